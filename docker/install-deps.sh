@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Installs every dependency relnwm needs to build, test and run on Debian 12 (bookworm).
+# Used by the README commands, .ci/run and docker/Dockerfile alike. Idempotent: when everything is
+# already present it returns in about a second without touching the network.
+set -euo pipefail
+
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+root="$(dirname "$here")"
+
+packages=(
+  # toolchain
+  build-essential cmake ninja-build pkg-config git ca-certificates
+  clang libclang-rt-14-dev            # libFuzzer target, sanitizers
+  # engine
+  libeigen3-dev nlohmann-json3-dev
+  # images and cameras (kept at the boundary, never inside engine/)
+  libopencv-dev
+  # trainer and the libtorch reference; openblas makes Debian's libtorch 20x faster
+  libtorch-dev libopenblas0-pthread
+  # server
+  libboost-dev libssl-dev
+  # simulator: MuJoCo rendered headless through OSMesa
+  libmujoco-dev libosmesa6-dev
+  # robot I/O
+  cyclonedds-dev cyclonedds-tools
+  # tests and benchmarks
+  libgtest-dev libgmock-dev libbenchmark-dev
+  python3 python3-numpy
+  chromium
+)
+# Node.js and npm for the browser tests: Debian's, unless the machine already has a Node.js with npm.
+command -v npm >/dev/null 2>&1 || packages+=(nodejs npm)
+
+missing=()
+for p in "${packages[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "install-deps: installing ${#missing[@]} Debian packages: ${missing[*]}"
+  sudo=""
+  [ "$(id -u)" -eq 0 ] || sudo="sudo"
+  export DEBIAN_FRONTEND=noninteractive
+  $sudo apt-get update -qq
+  $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}"
+else
+  echo "install-deps: all ${#packages[@]} Debian packages present"
+fi
+
+# npm packages for the browser tests (playwright-core drives Debian's chromium; it never downloads a
+# browser). Installed into tests/browser/node_modules from the committed lock file.
+if [ -f "$root/tests/browser/package.json" ] && [ ! -d "$root/tests/browser/node_modules" ]; then
+  echo "install-deps: installing npm packages for tests/browser"
+  (cd "$root/tests/browser" && npm ci --no-audit --no-fund --loglevel=error)
+fi

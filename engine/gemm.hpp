@@ -1,0 +1,49 @@
+// Single-precision matrix products on Eigen's packed kernels (AVX-512, AVX2/FMA or NEON, whatever
+// the build targets) with caller-owned packing buffers, so that a forward pass allocates nothing.
+// All matrices are row-major with explicit leading dimensions (elements between rows).
+#pragma once
+
+#include <Eigen/Core>
+#include <cstddef>
+#include <span>
+#include <vector>
+
+namespace relnwm::engine {
+
+/// Float storage aligned for the widest SIMD loads of the build. Activations live in these so that
+/// Eigen's vectorised reductions (LayerNorm means, softmax sums) take the same path, and give the
+/// same bits, whatever address malloc returned.
+using AlignedFloats = std::vector<float, Eigen::aligned_allocator<float>>;
+
+/// Packing buffers for one thread. Grown by gemm_reserve(), never inside a product.
+class GemmScratch {
+ public:
+  /// Makes the buffers large enough for products of up to m x n x k (call for every shape a
+  /// workspace will see).
+  void reserve(int m, int n, int k);
+  std::size_t bytes() const { return (block_a_.size() + block_b_.size()) * sizeof(float); }
+
+ private:
+  friend struct GemmAccess;
+  // Eigen's packing routines use aligned stores.
+  AlignedFloats block_a_, block_b_;
+};
+
+/// C[m,n] = beta·C + A[m,k] · B[n,k]ᵀ  (B holds rows of length k: a Linear weight [out, in]).
+/// beta is 0 or 1.
+void gemm_nt(int m, int n, int k, const float* a, int lda, const float* b, int ldb, float* c, int ldc,
+             GemmScratch& scratch, float alpha = 1.0f, float beta = 0.0f);
+
+/// C[m,n] = beta·C + alpha · A[m,k] · B[k,n].
+void gemm_nn(int m, int n, int k, const float* a, int lda, const float* b, int ldb, float* c, int ldc,
+             GemmScratch& scratch, float alpha = 1.0f, float beta = 0.0f);
+
+/// Reserves `scratch` (one per thread) for linear(m, n, k, ..., scratch).
+void linear_reserve(int m, int n, int k, std::span<GemmScratch> scratch);
+
+/// A Linear layer over `threads = scratch.size()` threads: Y[m,n] = X[m,k] · W[n,k]ᵀ + bias[n]
+/// (bias may be null). The output features are split between threads.
+void linear(int m, int n, int k, const float* x, int ldx, const float* w, const float* bias, float* y, int ldy,
+            std::span<GemmScratch> scratch);
+
+}  // namespace relnwm::engine

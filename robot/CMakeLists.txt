@@ -1,0 +1,4 @@
+# relnwm_robot: everything that touches a camera, a robot or a recording. Images enter here.
+add_library(relnwm_robot
+  image_io.cpp)
+target_link_libraries(relnwm_robot PUBLIC relnwm_core PRIVATE opencv_core opencv_imgproc opencv_imgcodecs)

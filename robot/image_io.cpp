@@ -1,0 +1,77 @@
+#include "robot/image_io.hpp"
+
+#include <fstream>
+#include <iterator>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "engine/core/error.hpp"
+
+namespace relnwm::robot {
+
+namespace {
+
+RgbImage to_rgb(const cv::Mat& m, const std::string& source) {
+  cv::Mat rgb;
+  switch (m.channels()) {
+    case 1: cv::cvtColor(m, rgb, cv::COLOR_GRAY2RGB); break;
+    case 3: cv::cvtColor(m, rgb, cv::COLOR_BGR2RGB); break;
+    case 4: cv::cvtColor(m, rgb, cv::COLOR_BGRA2RGB); break;
+    default: throw Error(source + ": unsupported image with " + std::to_string(m.channels()) + " channels");
+  }
+  double scale = 0;
+  switch (rgb.depth()) {
+    case CV_8U: scale = 1.0 / 255.0; break;
+    case CV_16U: scale = 1.0 / 65535.0; break;
+    case CV_32F: scale = 1.0; break;
+    default: throw Error(source + ": unsupported pixel depth");
+  }
+  cv::Mat f;
+  rgb.convertTo(f, CV_32FC3, scale);
+  RgbImage out;
+  out.width = f.cols;
+  out.height = f.rows;
+  out.data.resize(static_cast<std::size_t>(f.rows) * f.cols * 3);
+  for (int y = 0; y < f.rows; ++y) {
+    const float* row = f.ptr<float>(y);
+    std::copy(row, row + f.cols * 3, out.data.begin() + static_cast<std::ptrdiff_t>(y) * f.cols * 3);
+  }
+  return out;
+}
+
+}  // namespace
+
+RgbImage decode_image(std::span<const std::uint8_t> bytes, const std::string& source) {
+  if (bytes.empty()) throw Error(source + ": empty image");
+  const cv::Mat buf(1, static_cast<int>(bytes.size()), CV_8U, const_cast<std::uint8_t*>(bytes.data()));
+  cv::Mat m;
+  try {
+    m = cv::imdecode(buf, cv::IMREAD_UNCHANGED);
+  } catch (const cv::Exception& e) {
+    throw Error(source + ": cannot decode image: " + e.msg);
+  }
+  if (m.empty()) throw Error(source + ": not a decodable image (truncated, or not JPEG/PNG/WebP/BMP/TIFF)");
+  return to_rgb(m, source);
+}
+
+RgbImage load_image(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw Error(path + ": cannot open");
+  std::vector<std::uint8_t> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  return decode_image(bytes, path);
+}
+
+std::vector<std::uint8_t> encode_jpeg(const RgbImage& image, int quality) {
+  if (image.width < 1 || image.height < 1 ||
+      image.data.size() != static_cast<std::size_t>(image.width) * image.height * 3)
+    throw Error("encode_jpeg: malformed image");
+  cv::Mat f(image.height, image.width, CV_32FC3, const_cast<float*>(image.data.data()));
+  cv::Mat u8, bgr;
+  f.convertTo(u8, CV_8UC3, 255.0);
+  cv::cvtColor(u8, bgr, cv::COLOR_RGB2BGR);
+  std::vector<std::uint8_t> out;
+  if (!cv::imencode(".jpg", bgr, out, {cv::IMWRITE_JPEG_QUALITY, quality})) throw Error("encode_jpeg: encoder failed");
+  return out;
+}
+
+}  // namespace relnwm::robot

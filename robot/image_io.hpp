@@ -1,0 +1,29 @@
+// Image decoding at the boundary: files or bytes (JPEG, PNG, WebP, BMP, ...) -> RGB floats in [0, 1]
+// for the engine. OpenCV stays inside image_io.cpp.
+#pragma once
+
+#include <cstdint>
+#include <span>
+#include <string>
+#include <vector>
+
+namespace relnwm::robot {
+
+/// An RGB image, interleaved [height, width, 3], values in [0, 1].
+struct RgbImage {
+  int width = 0;
+  int height = 0;
+  std::vector<float> data;
+};
+
+/// Decodes an image file. Grey images are expanded to RGB, alpha is dropped (as PIL's
+/// convert("RGB")), 16-bit images are scaled by 1/65535. Throws relnwm::Error naming the file.
+RgbImage load_image(const std::string& path);
+
+/// Decodes encoded bytes; `source` names them in errors.
+RgbImage decode_image(std::span<const std::uint8_t> bytes, const std::string& source);
+
+/// Encodes 8-bit RGB as JPEG (quality 1..100).
+std::vector<std::uint8_t> encode_jpeg(const RgbImage& image, int quality = 90);
+
+}  // namespace relnwm::robot

@@ -1,0 +1,17 @@
+// The relnwm subcommands. Each returns the process exit code (0 success); usage errors are thrown
+// as cli::UsageError (exit 2) and failures as relnwm::Error (exit 1), both caught in main().
+#pragma once
+
+#include <span>
+#include <string>
+
+namespace relnwm::cli {
+
+int cmd_encode(std::span<const std::string> args);
+int cmd_encoder(std::span<const std::string> args);
+int cmd_bench(std::span<const std::string> args);
+
+/// Threads to use by default: the machine's cores.
+int default_threads();
+
+}  // namespace relnwm::cli

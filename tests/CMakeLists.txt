@@ -1,0 +1,69 @@
+find_package(GTest REQUIRED)
+include(GoogleTest)
+
+# One executable per module keeps link time down on two cores; one test file per source file.
+function(relnwm_gtest name)
+  cmake_parse_arguments(T "" "" "SOURCES;LIBS" ${ARGN})
+  add_executable(${name} ${T_SOURCES})
+  target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest_main GTest::gmock)
+  target_compile_definitions(${name} PRIVATE RELNWM_TEST_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures"
+                                             RELNWM_BINARY="$<TARGET_FILE:relnwm>")
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 120 PROPERTIES TIMEOUT 600)
+endfunction()
+
+relnwm_gtest(engine_tests
+  SOURCES
+    engine/config_test.cpp
+    engine/float16_test.cpp
+    engine/gemm_test.cpp
+    engine/kernels_test.cpp
+    engine/preprocess_test.cpp
+    engine/rng_test.cpp
+    engine/safetensors_test.cpp
+    engine/vit_encoder_test.cpp
+    engine/vit_weights_test.cpp
+  LIBS relnwm_engine)
+
+# Replaces malloc for the whole process to count allocations, so it gets an executable of its own.
+relnwm_gtest(engine_alloc_tests
+  SOURCES engine/vit_encoder_alloc_test.cpp
+  LIBS relnwm_engine)
+
+relnwm_gtest(robot_tests
+  SOURCES robot/image_io_test.cpp
+  LIBS relnwm_robot relnwm_engine opencv_core opencv_imgcodecs)
+
+# The command line, exercised by running the real binary.
+relnwm_gtest(cli_tests
+  SOURCES server/cli_test.cpp
+  LIBS relnwm_engine)
+add_dependencies(cli_tests relnwm)
+
+if(RELNWM_WITH_TRAINER)
+  # An independent libtorch implementation of the encoder and the preprocessing, for parity tests
+  # and for timing libtorch in `relnwm bench encoder` (which runs relnwm-torch-reference).
+  add_library(relnwm_torch_reference reference/torch_dinov3.cpp)
+  target_link_libraries(relnwm_torch_reference PUBLIC relnwm_engine ${TORCH_LIBRARIES})
+  target_compile_options(relnwm_torch_reference PRIVATE -Wno-unused-parameter)
+  add_executable(relnwm-torch-reference reference/torch_reference_main.cpp)
+  target_link_libraries(relnwm-torch-reference PRIVATE relnwm_torch_reference)
+  set_target_properties(relnwm-torch-reference PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR})
+
+  relnwm_gtest(parity_tests
+    SOURCES engine/vit_encoder_parity_test.cpp engine/preprocess_parity_test.cpp
+    LIBS relnwm_torch_reference relnwm_engine)
+endif()
+
+if(RELNWM_FUZZ)
+  # The sources under test are compiled into the fuzzer itself so that they carry coverage.
+  add_executable(safetensors_fuzz fuzz/safetensors_fuzz.cpp ${PROJECT_SOURCE_DIR}/engine/safetensors.cpp
+                 ${PROJECT_SOURCE_DIR}/engine/float16.cpp ${PROJECT_SOURCE_DIR}/engine/core/error.cpp)
+  target_link_libraries(safetensors_fuzz PRIVATE relnwm_options nlohmann_json::nlohmann_json)
+  target_compile_options(safetensors_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
+  target_link_options(safetensors_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
+  # A short, fixed-time run from the committed seed corpus.
+  add_test(NAME safetensors_fuzz
+           COMMAND safetensors_fuzz -max_total_time=30 -seed=1 -rss_limit_mb=2048
+                   ${CMAKE_CURRENT_BINARY_DIR}/fuzz_corpus ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/safetensors)
+  file(MAKE_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR}/fuzz_corpus)
+endif()

@@ -1,0 +1,75 @@
+// Tests for robot/image_io.cpp
+#include "robot/image_io.hpp"
+
+#include <gtest/gtest.h>
+
+#include <fstream>
+#include <opencv2/imgcodecs.hpp>
+
+#include "tests/test_util.hpp"
+
+namespace relnwm::robot {
+namespace {
+
+const std::string kRoom = std::string(RELNWM_TEST_DATA_DIR) + "/room.png";
+
+std::vector<std::uint8_t> read_bytes(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+TEST(ImageIo, DecodesPngAsRgbInUnitRange) {
+  const auto img = load_image(kRoom);
+  ASSERT_EQ(img.width, 640);
+  ASSERT_EQ(img.height, 480);
+  ASSERT_EQ(img.data.size(), 640u * 480 * 3);
+  // the left wall is blue-grey (0.55, 0.66, 0.74): red < green < blue, so channels are RGB, not BGR
+  const float* px = &img.data[(240 * 640 + 20) * 3];
+  EXPECT_NEAR(px[0], 0.55f, 0.02f);
+  EXPECT_NEAR(px[1], 0.66f, 0.02f);
+  EXPECT_NEAR(px[2], 0.74f, 0.02f);
+  for (float v : img.data) ASSERT_TRUE(v >= 0.0f && v <= 1.0f);
+}
+
+TEST(ImageIo, JpegRoundTrip) {
+  const auto img = load_image(kRoom);
+  const auto jpg = encode_jpeg(img, 95);
+  ASSERT_GT(jpg.size(), 100u);
+  EXPECT_EQ(jpg[0], 0xFF);
+  EXPECT_EQ(jpg[1], 0xD8);
+  const auto back = decode_image(jpg, "mem.jpg");
+  EXPECT_EQ(back.width, 640);
+  double mean_err = 0;  // JPEG's chroma subsampling blurs sharp colour edges, so compare on average
+  for (std::size_t i = 0; i < img.data.size(); ++i) mean_err += std::abs(img.data[i] - back.data[i]);
+  EXPECT_LT(mean_err / img.data.size(), 0.01);
+}
+
+TEST(ImageIo, GreyAndAlphaBecomeRgb) {
+  cv::Mat grey(8, 8, CV_8UC1, cv::Scalar(128)), bgra(8, 8, CV_8UC4, cv::Scalar(255, 0, 0, 10));
+  std::vector<std::uint8_t> a, b;
+  cv::imencode(".png", grey, a);
+  cv::imencode(".png", bgra, b);
+  const auto g = decode_image(a, "grey.png");
+  EXPECT_NEAR(g.data[0], 128 / 255.0f, 1e-6);
+  EXPECT_EQ(g.data[0], g.data[2]);
+  const auto c = decode_image(b, "bgra.png");  // pure blue, alpha dropped as PIL's convert("RGB")
+  EXPECT_EQ(c.data[0], 0.0f);
+  EXPECT_EQ(c.data[2], 1.0f);
+  cv::Mat deep(4, 4, CV_16UC3, cv::Scalar(65535, 0, 0));
+  std::vector<std::uint8_t> d;
+  cv::imencode(".png", deep, d);
+  EXPECT_EQ(decode_image(d, "deep.png").data[2], 1.0f);
+}
+
+TEST(ImageIo, BadBytesAreClearErrors) {
+  auto bytes = read_bytes(kRoom);
+  bytes.resize(bytes.size() / 3);
+  RELNWM_EXPECT_THROW_MESSAGE(decode_image(bytes, "cut.png"), Error, "cut.png");
+  const std::vector<std::uint8_t> text = {'h', 'e', 'l', 'l', 'o'};
+  RELNWM_EXPECT_THROW_MESSAGE(decode_image(text, "hello.txt"), Error, "hello.txt: not a decodable image");
+  RELNWM_EXPECT_THROW_MESSAGE(decode_image({}, "empty"), Error, "empty: empty image");
+  RELNWM_EXPECT_THROW_MESSAGE(load_image("/nonexistent/x.png"), Error, "/nonexistent/x.png: cannot open");
+}
+
+}  // namespace
+}  // namespace relnwm::robot
