@@ -1,5 +1,5 @@
 // relnwm encode, relnwm encoder init.
-#include <omp.h>
+#include <sys/resource.h>
 
 #include <chrono>
 #include <cstdio>
@@ -105,8 +105,11 @@ int cmd_encode(std::span<const std::string> argv) {
   std::printf("outputs: cls [%lld,%zu] registers [%lld,%zu,%zu] patches [%lld,%zu,%zu] (grid %dx%d, pool %d)\n",
               static_cast<long long>(n), d, static_cast<long long>(n), n_reg, d, static_cast<long long>(n), pooled, d,
               grid, grid, pool);
-  std::printf("timing: decode %.1f ms, preprocess %.1f ms, encode %.1f ms per image (%d threads, batch %d)\n",
-              decode_ms / n, prep_ms / n, encode_ms / n, threads, batch);
+  rusage ru{};
+  getrusage(RUSAGE_SELF, &ru);
+  std::printf("timing: decode %.1f ms, preprocess %.1f ms, encode %.1f ms per image (%d threads, batch %d); "
+              "peak RSS %.0f MB\n",
+              decode_ms / n, prep_ms / n, encode_ms / n, threads, batch, ru.ru_maxrss / 1024.0);
   if (auto out = a.maybe("out")) {
     const auto dd = static_cast<std::int64_t>(d);
     const engine::TensorToWrite tensors[] = {

@@ -1,6 +1,8 @@
 // The libtorch reference of the DINOv3 ViT (spec §3-§5, §7), modelled on HF's modeling_dinov3_vit.py.
 #include "tests/reference/torch_dinov3.hpp"
 
+#include <dlfcn.h>
+
 #include <cmath>
 #include <nlohmann/json.hpp>
 #include <numbers>
@@ -226,6 +228,13 @@ TorchDinov3::Output TorchDinov3::forward(const torch::Tensor& pixel_values) cons
   out.registers = y.slice(1, 1, 1 + r).contiguous();
   out.patches = y.slice(1, 1 + r).contiguous();
   return out;
+}
+
+void set_torch_threads(int n) {
+  at::set_num_threads(n);
+  using SetThreads = void (*)(int);
+  // looked up at run time: libtorch may use another BLAS, and nothing here links OpenBLAS itself
+  if (auto* f = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"))) f(n);
 }
 
 torch::Tensor torch_resize_antialias(const torch::Tensor& chw, int out_h, int out_w) {

@@ -94,6 +94,11 @@ class TorchDinov3 {
   torch::Tensor inv_freq_;         // [head_dim/4] = 1 / periods
 };
 
+/// Sets libtorch's intra-op threads to n and, when its BLAS is OpenBLAS, OpenBLAS's threads too:
+/// OpenBLAS keeps a pool of its own that otherwise takes every core whatever at::set_num_threads
+/// says (so "1 thread" would not be one) and fights OpenMP's spinning workers for the cores.
+void set_torch_threads(int n);
+
 /// The HF processor on a float image: rgb_hwc01 [H,W,3] in [0,1] -> interpolate(bilinear,
 /// align_corners=false, antialias=true) to (out_h, out_w) -> ImageNet normalisation -> [3,out_h,out_w].
 torch::Tensor torch_preprocess(const torch::Tensor& rgb_hwc01, int out_h, int out_w);

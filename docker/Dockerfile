@@ -1,0 +1,12 @@
+# relnwm on Debian 12, headless: builds and runs the test suite (default) or the demo.
+#   docker build -f docker/Dockerfile -t relnwm .
+#   docker run --rm relnwm                      # all tests, as CI runs them
+#   docker run --rm relnwm bash docker/demo.sh  # the main job
+FROM debian:12
+ENV DEBIAN_FRONTEND=noninteractive
+WORKDIR /src
+# the installer first, so the dependency layer is cached across source changes
+COPY docker/install-deps.sh docker/install-deps.sh
+RUN bash docker/install-deps.sh && rm -rf /var/lib/apt/lists/*
+COPY . .
+CMD ["bash", "docker/test.sh"]
