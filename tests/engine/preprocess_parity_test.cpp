@@ -45,11 +45,12 @@ struct Size {
     return std::to_string(in_w) + "x" + std::to_string(in_h) + "_to_" + std::to_string(out_w) + "x" +
            std::to_string(out_h);
   }
+  friend void PrintTo(const Size& s, std::ostream* os) { *os << s.name(); }
 };
 
 class PreprocessParity : public ::testing::TestWithParam<Size> {
  protected:
-  static void SetUpTestSuite() { at::set_num_threads(1); }
+  static void SetUpTestSuite() { testref::set_torch_threads(1); }
 };
 
 // HF processor on float RGB: engine::preprocess_rgb against torch_preprocess.
@@ -96,7 +97,7 @@ INSTANTIATE_TEST_SUITE_P(Sizes, PreprocessParity,
 
 // Multi-channel resize and the identity size, which must reproduce the input exactly.
 TEST(PreprocessParityExtra, ResizeThreeChannelsAndIdentity) {
-  at::set_num_threads(1);
+  testref::set_torch_threads(1);
   auto img = random_image(61, 83, 3, 5);
   std::vector<float> out(3 * 45 * 97);
   engine::resize_bilinear_antialias(std::span<const float>(img), 3, 61, 83, std::span<float>(out), 45, 97);
@@ -113,7 +114,7 @@ TEST(PreprocessParityExtra, ResizeThreeChannelsAndIdentity) {
 // Guards against a comparison that cannot fail: plain bilinear (no antialias) is far from the
 // antialiased result on a downscale, so the tolerance above does discriminate.
 TEST(PreprocessParityExtra, AntialiasMatters) {
-  at::set_num_threads(1);
+  testref::set_torch_threads(1);
   auto img = random_image(480, 640, 1, 9);
   const auto x = as_tensor(img, {1, 1, 480, 640});
   namespace F = torch::nn::functional;

@@ -137,7 +137,7 @@ void expect_within(const Diff& d, double tol) {
 class VitEncoderParity : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    at::set_num_threads(1);  // the reference need not be fast; two OpenMP pools on two cores thrash
+    testref::set_torch_threads(1);  // the reference need not be fast
   }
 
   // Random weights for `config` written in the HF layout.

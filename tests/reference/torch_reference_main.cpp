@@ -8,6 +8,14 @@
 //   {"median_ms":…, "min_ms":…, "runs":R, "threads":N, "batch":B}
 // and with --out writes "cls" [B,D], "registers" [B,R,D], "patches" [B,P,D] (F32).
 // Exit status: 0 success, 2 usage error, 1 any other failure (one line on stderr).
+//
+// Threads: --threads sets libtorch's intra-op threads and OpenBLAS's (set_torch_threads), one
+// interop thread. Unless OMP_WAIT_POLICY is set, the program re-executes itself once with
+// OMP_WAIT_POLICY=PASSIVE: libgomp reads it at load time, and its default (spinning workers)
+// starves OpenBLAS's threads on a small machine (ViT-S/16 at 224², 2 threads on 2 cores:
+// ~350 ms median spinning, ~95 ms passive).
+#include <unistd.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -94,9 +102,17 @@ std::string one_line(std::string s) {
   return s;
 }
 
+// Re-executes this program with OMP_WAIT_POLICY=PASSIVE unless the caller chose a policy; returns
+// only when that is not needed or exec failed (then the run goes on with the default policy).
+void ensure_omp_wait_policy(char** argv) {
+  if (std::getenv("OMP_WAIT_POLICY")) return;
+  ::setenv("OMP_WAIT_POLICY", "PASSIVE", 1);
+  ::execv("/proc/self/exe", argv);
+}
+
 int run(const Args& a) {
   using namespace relnwm;
-  at::set_num_threads(a.threads);
+  testref::set_torch_threads(a.threads);
   at::set_num_interop_threads(1);
 
   auto config = testref::infer_torch_config(a.weights);
@@ -151,6 +167,7 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "relnwm-torch-reference: %s (see --help)\n", e.message.c_str());
     return 2;
   }
+  ensure_omp_wait_policy(argv);
   try {
     return run(args);
   } catch (const c10::Error& e) {

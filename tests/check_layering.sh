@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Fails when an include points "up" the module graph (ARCHITECTURE.md): engine and robot are
+# leaves, server uses both; engine knows no OpenCV, sockets or Boost; robot uses only engine/core.
+set -u
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+bad=0
+check() {  # folder, forbidden regex, reason
+  hits=$(grep -rnE "^\s*#\s*include\s*[<\"]($2)" "$1" --include='*.hpp' --include='*.cpp' 2>/dev/null)
+  if [ -n "$hits" ]; then
+    echo "layering: $3:"
+    echo "$hits"
+    bad=1
+  fi
+}
+check engine 'robot/|server/|opencv|boost|dds/|mujoco' "engine/ must stay pure computation"
+check robot 'server/|engine/(train/|[a-z_]+\.hpp)' "robot/ may use engine/core only, never server/"
+check engine/core 'engine/[a-z_]+\.hpp' "engine/core must not include the rest of engine"
+[ $bad -eq 0 ] && echo "layering: ok"
+exit $bad
