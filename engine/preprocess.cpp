@@ -19,28 +19,29 @@ struct Taps {
 };
 
 Taps make_taps(int in, int out) {
-  const double scale = static_cast<double>(in) / out;
-  const double support = scale >= 1.0 ? scale : 1.0;  // bilinear: interp_size 2, half-width 1, widened when downscaling
-  const double inv = scale >= 1.0 ? 1.0 / scale : 1.0;
+  // in float, with torch's promotions (_compute_weights_aa, scalar_t = float)
+  const float scale = static_cast<float>(in) / out;
+  const float support = scale >= 1.0f ? scale : 1.0f;
+  const float inv = scale >= 1.0f ? static_cast<float>(1.0 / scale) : 1.0f;
   Taps t;
   t.max_taps = static_cast<int>(support * 2 + 2);
   t.first.resize(out);
   t.count.resize(out);
   t.weights.assign(static_cast<std::size_t>(out) * t.max_taps, 0.0f);
-  std::vector<double> w(t.max_taps);
+  std::vector<float> w(t.max_taps);
   for (int o = 0; o < out; ++o) {
-    const double center = scale * (o + 0.5);
+    const float center = static_cast<float>(scale * (o + 0.5));
     const int lo = std::max(static_cast<int>(center - support + 0.5), 0);
     const int hi = std::min(static_cast<int>(center + support + 0.5), in);
     const int n = std::min(hi - lo, t.max_taps);
-    double total = 0;
+    float total = 0;
     for (int j = 0; j < n; ++j) {
-      const double x = std::abs((j + lo - center + 0.5) * inv);
-      w[j] = x < 1.0 ? 1.0 - x : 0.0;
+      const float x = std::abs(static_cast<float>((static_cast<float>(j + lo) - center + 0.5) * inv));
+      w[j] = x < 1.0f ? 1.0f - x : 0.0f;
       total += w[j];
     }
     for (int j = 0; j < n; ++j)
-      t.weights[static_cast<std::size_t>(o) * t.max_taps + j] = static_cast<float>(total != 0 ? w[j] / total : 0);
+      t.weights[static_cast<std::size_t>(o) * t.max_taps + j] = total != 0.0f ? w[j] / total : 0.0f;
     t.first[o] = lo;
     t.count[o] = n;
   }

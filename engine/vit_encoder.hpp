@@ -9,7 +9,9 @@
 // VitWorkspace, sized once, and forward() allocates nothing.
 #pragma once
 
+#include <array>
 #include <cstdint>
+#include <map>
 #include <memory>
 #include <optional>
 #include <span>

@@ -140,10 +140,8 @@ int run(const Args& a) {
   std::sort(ms.begin(), ms.end());
   const auto n = ms.size();
   const double median = n % 2 ? ms[n / 2] : 0.5 * (ms[n / 2 - 1] + ms[n / 2]);
-  std::printf("{\"median_ms\":%.4f,\"min_ms\":%.4f,\"runs\":%d,\"threads\":%d,\"batch\":%lld}\n", median, ms.front(),
-              a.runs, a.threads, static_cast<long long>(batch));
-  std::fflush(stdout);
 
+  // outputs first, so that a printed line means the whole run succeeded
   if (!a.out.empty()) {
     auto to_write = [](const std::string& name, const torch::Tensor& t) {
       return engine::TensorToWrite{name, t.sizes().vec(),
@@ -154,6 +152,9 @@ int run(const Args& a) {
                                                         to_write("patches", out.patches)};
     engine::write_safetensors(a.out, tensors, {{"producer", "relnwm-torch-reference"}});
   }
+  std::printf("{\"median_ms\":%.4f,\"min_ms\":%.4f,\"runs\":%d,\"threads\":%d,\"batch\":%lld}\n", median, ms.front(),
+              a.runs, a.threads, static_cast<long long>(batch));
+  std::fflush(stdout);
   return 0;
 }
 
