@@ -127,3 +127,198 @@ void linear(int m, int n, int k, const float* x, int ldx, const float* w, const 
 }
 
 }  // namespace relnwm::engine
+
+// ---- PackedLinear: a BLIS-style micro-kernel over pre-packed weight panels ------------------
+//
+// Y[m, n] = X[m, k]·Wᵀ with the vector dimension along the output features n (contiguous in Y):
+// a register tile of kMr tokens x kNr features, kMr·kNr/kLanes accumulators, one broadcast of X
+// per token and kNr/kLanes loads of the weight panel per step of k. Loops, outermost first:
+// token chunks of kMc (packed X stays in L2), k blocks of kKc (a weight panel block stays in L1),
+// the thread's feature panels, the chunk's token tiles.
+#if defined(__AVX512F__) || (defined(__AVX2__) && defined(__FMA__))
+#include <immintrin.h>
+#define RELNWM_MICRO_KERNEL 1
+#endif
+
+namespace relnwm::engine {
+
+namespace {
+
+constexpr int kKc = 256;
+#if defined(__AVX512F__)
+constexpr int kLanes = 16, kNr = 32, kMr = 12;
+#elif defined(RELNWM_MICRO_KERNEL)
+constexpr int kLanes = 8, kNr = 16, kMr = 6;
+#else
+constexpr int kLanes = 1, kNr = 1, kMr = 1;
+#endif
+constexpr int kMc = 16 * kMr;
+
+#if defined(RELNWM_MICRO_KERNEL)
+#if defined(__AVX512F__)
+using Vec = __m512;
+inline Vec vzero() { return _mm512_setzero_ps(); }
+inline Vec vload(const float* p) { return _mm512_load_ps(p); }
+inline Vec vloadu(const float* p) { return _mm512_loadu_ps(p); }
+inline void vstoreu(float* p, Vec v) { _mm512_storeu_ps(p, v); }
+inline Vec vbroadcast(const float* p) { return _mm512_set1_ps(*p); }
+inline Vec vfmadd(Vec a, Vec b, Vec c) { return _mm512_fmadd_ps(a, b, c); }
+#else
+using Vec = __m256;
+inline Vec vzero() { return _mm256_setzero_ps(); }
+inline Vec vload(const float* p) { return _mm256_load_ps(p); }
+inline Vec vloadu(const float* p) { return _mm256_loadu_ps(p); }
+inline void vstoreu(float* p, Vec v) { _mm256_storeu_ps(p, v); }
+inline Vec vbroadcast(const float* p) { return _mm256_broadcast_ss(p); }
+inline Vec vfmadd(Vec a, Vec b, Vec c) { return _mm256_fmadd_ps(a, b, c); }
+#endif
+constexpr int kVecs = kNr / kLanes;
+
+// C[rows, kNr] (stride ldc) += Xp[kc][kMr]ᵀ · Wp[kc][kNr]; rows <= kMr, Xp zero-padded.
+void micro_kernel(int kc, const float* __restrict wp, const float* __restrict xp, float* __restrict c, int ldc,
+                  int rows) {
+  Vec acc[kMr][kVecs];
+#pragma GCC unroll 16
+  for (int i = 0; i < kMr; ++i)
+#pragma GCC unroll 4
+    for (int v = 0; v < kVecs; ++v) acc[i][v] = vzero();
+  for (int p = 0; p < kc; ++p) {
+    Vec w[kVecs];
+#pragma GCC unroll 4
+    for (int v = 0; v < kVecs; ++v) w[v] = vload(wp + v * kLanes);
+#pragma GCC unroll 16
+    for (int i = 0; i < kMr; ++i) {
+      const Vec b = vbroadcast(xp + i);
+#pragma GCC unroll 4
+      for (int v = 0; v < kVecs; ++v) acc[i][v] = vfmadd(w[v], b, acc[i][v]);
+    }
+    wp += kNr;
+    xp += kMr;
+  }
+  for (int i = 0; i < rows; ++i)
+#pragma GCC unroll 4
+    for (int v = 0; v < kVecs; ++v) {
+      float* dst = c + static_cast<std::ptrdiff_t>(i) * ldc + v * kLanes;
+      vstoreu(dst, acc[i][v] + vloadu(dst));
+    }
+}
+#endif
+
+int round_up(int v, int to) { return (v + to - 1) / to * to; }
+
+}  // namespace
+
+PackedLinear::PackedLinear(std::span<const float> weight, std::span<const float> bias, int n, int k)
+    : n_(n), k_(k), bias_(bias.begin(), bias.end()) {
+  RELNWM_DEMAND(n > 0 && k > 0 && weight.size() == static_cast<std::size_t>(n) * k);
+  RELNWM_DEMAND(bias.empty() || bias.size() == static_cast<std::size_t>(n));
+#if defined(RELNWM_MICRO_KERNEL)
+  // panel j holds features [j·kNr, (j+1)·kNr) as [k][kNr], zero beyond n
+  const int panels = round_up(n, kNr) / kNr;
+  w_.assign(static_cast<std::size_t>(panels) * k * kNr, 0.0f);
+  for (int j = 0; j < panels; ++j)
+    for (int f = 0; f < kNr && j * kNr + f < n; ++f) {
+      const float* src = weight.data() + static_cast<std::size_t>(j * kNr + f) * k;
+      float* dst = w_.data() + static_cast<std::size_t>(j) * k * kNr + f;
+      for (int p = 0; p < k; ++p) dst[static_cast<std::size_t>(p) * kNr] = src[p];
+    }
+#else
+  w_.assign(weight.begin(), weight.end());
+#endif
+}
+
+std::vector<float> PackedLinear::unpack() const {
+  std::vector<float> w(static_cast<std::size_t>(n_) * k_);
+#if defined(RELNWM_MICRO_KERNEL)
+  for (int f = 0; f < n_; ++f)
+    for (int p = 0; p < k_; ++p)
+      w[static_cast<std::size_t>(f) * k_ + p] =
+          w_[(static_cast<std::size_t>(f / kNr) * k_ + p) * kNr + f % kNr];
+#else
+  std::copy(w_.begin(), w_.end(), w.begin());
+#endif
+  return w;
+}
+
+void PackedLinear::reserve(int m, int n, int k, std::span<GemmScratch> scratch) {
+#if defined(RELNWM_MICRO_KERNEL)
+  (void)n;
+  const auto need = static_cast<std::size_t>(std::min(round_up(m, kMr), kMc)) * std::min(k, kKc);
+  for (auto& s : scratch) {
+    if (s.block_b_.size() < need) s.block_b_.resize(need);
+  }
+#else
+  linear_reserve(m, n, k, scratch);
+#endif
+}
+
+void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, std::span<GemmScratch> scratch) const {
+  const int threads = static_cast<int>(scratch.size());
+  RELNWM_DEMAND(threads >= 1);
+#if defined(RELNWM_MICRO_KERNEL)
+  const int panels = round_up(n_, kNr) / kNr;
+  const int per_thread = (panels + threads - 1) / threads;
+  const int n_threads = (panels + per_thread - 1) / per_thread;
+  auto run = [&](int t) {
+    const int p0 = t * per_thread, p1 = std::min(panels, p0 + per_thread);
+    const int f0 = p0 * kNr, f1 = std::min(n_, p1 * kNr);
+    // C starts as the bias
+    for (int i = 0; i < m; ++i) {
+      float* row = y + static_cast<std::ptrdiff_t>(i) * ldy;
+      if (bias_.empty())
+        std::fill(row + f0, row + f1, 0.0f);
+      else
+        std::copy(bias_.begin() + f0, bias_.begin() + f1, row + f0);
+    }
+    float* xp = scratch[t].block_b_.data();
+    RELNWM_DEMAND(scratch[t].block_b_.size() >= static_cast<std::size_t>(std::min(round_up(m, kMr), kMc)) *
+                                                    std::min(k_, kKc));
+    for (int m0 = 0; m0 < m; m0 += kMc) {
+      const int mc = std::min(kMc, m - m0), tiles = (mc + kMr - 1) / kMr;
+      for (int k0 = 0; k0 < k_; k0 += kKc) {
+        const int kc = std::min(kKc, k_ - k0);
+        // pack X[m0 .. m0+mc, k0 .. k0+kc] as tiles of [kc][kMr], zero-padded
+        for (int tile = 0; tile < tiles; ++tile) {
+          float* dst = xp + static_cast<std::size_t>(tile) * kc * kMr;
+          for (int i = 0; i < kMr; ++i) {
+            const int r = m0 + tile * kMr + i;
+            if (r < m0 + mc) {
+              const float* src = x + static_cast<std::ptrdiff_t>(r) * ldx + k0;
+              for (int p = 0; p < kc; ++p) dst[p * kMr + i] = src[p];
+            } else {
+              for (int p = 0; p < kc; ++p) dst[p * kMr + i] = 0.0f;
+            }
+          }
+        }
+        for (int j = p0; j < p1; ++j) {
+          const float* wp = w_.data() + (static_cast<std::size_t>(j) * k_ + k0) * kNr;
+          const bool full = (j + 1) * kNr <= n_;
+          for (int tile = 0; tile < tiles; ++tile) {
+            const int r0 = m0 + tile * kMr, rows = std::min(kMr, m - r0);
+            float* c = y + static_cast<std::ptrdiff_t>(r0) * ldy + j * kNr;
+            if (full) {
+              micro_kernel(kc, wp, xp + static_cast<std::size_t>(tile) * kc * kMr, c, ldy, rows);
+            } else {
+              // a ragged last panel: compute into a full tile, add the valid columns
+              alignas(64) float tmp[kMr * kNr] = {};
+              micro_kernel(kc, wp, xp + static_cast<std::size_t>(tile) * kc * kMr, tmp, kNr, rows);
+              for (int i = 0; i < rows; ++i)
+                for (int f = 0; f < n_ - j * kNr; ++f) c[static_cast<std::ptrdiff_t>(i) * ldy + f] += tmp[i * kNr + f];
+            }
+          }
+        }
+      }
+    }
+  };
+  if (n_threads == 1) {
+    run(0);
+    return;
+  }
+#pragma omp parallel for num_threads(n_threads) schedule(static, 1)
+  for (int t = 0; t < n_threads; ++t) run(t);
+#else
+  linear(m, n_, k_, x, ldx, w_.data(), bias_.empty() ? nullptr : bias_.data(), y, ldy, scratch);
+#endif
+}
+
+}  // namespace relnwm::engine

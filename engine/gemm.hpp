@@ -25,6 +25,7 @@ class GemmScratch {
 
  private:
   friend struct GemmAccess;
+  friend class PackedLinear;
   // Eigen's packing routines use aligned stores.
   AlignedFloats block_a_, block_b_;
 };
@@ -37,6 +38,31 @@ void gemm_nt(int m, int n, int k, const float* a, int lda, const float* b, int l
 /// C[m,n] = beta·C + alpha · A[m,k] · B[k,n].
 void gemm_nn(int m, int n, int k, const float* a, int lda, const float* b, int ldb, float* c, int ldc,
              GemmScratch& scratch, float alpha = 1.0f, float beta = 0.0f);
+
+/// A Linear layer whose weight [n, k] is packed once, at load, into the panels the micro-kernel
+/// streams (AVX-512: 32 features x k, AVX2: 16 x k; other ISAs keep the row-major weight and use
+/// gemm_nt). Immutable; forward() allocates nothing once `scratch` was reserved.
+class PackedLinear {
+ public:
+  PackedLinear() = default;
+  /// `bias` is empty or has n values.
+  PackedLinear(std::span<const float> weight, std::span<const float> bias, int n, int k);
+
+  int n() const { return n_; }
+  int k() const { return k_; }
+  /// The weight back in row-major [n, k] (for saving and tests).
+  std::vector<float> unpack() const;
+
+  /// Makes `scratch` (one per thread) large enough for forward() with up to m rows.
+  static void reserve(int m, int n, int k, std::span<GemmScratch> scratch);
+  /// Y[m, n] = X[m, k] · Wᵀ + bias; output features are split between scratch.size() threads.
+  void forward(int m, const float* x, int ldx, float* y, int ldy, std::span<GemmScratch> scratch) const;
+
+ private:
+  int n_ = 0, k_ = 0;
+  AlignedFloats w_;  // packed panels, or row-major [n, k] without a micro-kernel
+  std::vector<float> bias_;
+};
 
 /// Reserves `scratch` (one per thread) for linear(m, n, k, ..., scratch).
 void linear_reserve(int m, int n, int k, std::span<GemmScratch> scratch);

@@ -94,12 +94,12 @@ VitWorkspace::VitWorkspace(const VitEncoder& encoder, const VitWorkspaceOptions&
   // every product shape forward() can run, at every batch size up to the maximum
   for (int b = 1; b <= options.max_batch; ++b) {
     const int m = b * max_tok;
-    linear_reserve(m, 3 * dim_, dim_, gemm_);
-    linear_reserve(m, dim_, dim_, gemm_);
-    linear_reserve(m, c.ffn_dim, dim_, gemm_);
-    linear_reserve(m, dim_, c.ffn_dim, gemm_);
+    PackedLinear::reserve(m, 3 * dim_, dim_, gemm_);
+    PackedLinear::reserve(m, dim_, dim_, gemm_);
+    PackedLinear::reserve(m, c.ffn_dim, dim_, gemm_);
+    PackedLinear::reserve(m, dim_, c.ffn_dim, gemm_);
   }
-  linear_reserve(max_patches, dim_, 3 * p * p, gemm_);
+  PackedLinear::reserve(max_patches, dim_, 3 * p * p, gemm_);
   for (auto& g : gemm_) {
     g.reserve(max_tok, max_tok, hd);
     g.reserve(max_tok, hd, max_tok);
@@ -120,19 +120,19 @@ std::span<const float> VitWorkspace::patches(int b) const {
 
 // ---- encoder ----------------------------------------------------------------------------------
 
-VitEncoder::VitEncoder(VitConfig config, VitWeights weights) : config_(config), weights_(std::move(weights)) {
-  config_.validate();
-  const std::size_t d = config_.embed_dim, f = config_.ffn_dim, p = config_.patch_size;
-  check_size(weights_.patch_w, d * 3 * p * p, "patch_w");
-  check_size(weights_.patch_b, d, "patch_b");
-  check_size(weights_.cls, d, "cls");
-  check_size(weights_.registers, d * config_.num_registers, "registers");
-  check_size(weights_.norm_w, d, "norm_w");
-  check_size(weights_.norm_b, d, "norm_b");
-  if (weights_.blocks.size() != static_cast<std::size_t>(config_.depth))
-    throw Error("VitEncoder: " + std::to_string(weights_.blocks.size()) + " blocks, expected " +
-                std::to_string(config_.depth));
-  for (const auto& b : weights_.blocks) {
+void check_vit_weights(const VitConfig& config, const VitWeights& weights) {
+  config.validate();
+  const std::size_t d = config.embed_dim, f = config.ffn_dim, p = config.patch_size;
+  check_size(weights.patch_w, d * 3 * p * p, "patch_w");
+  check_size(weights.patch_b, d, "patch_b");
+  check_size(weights.cls, d, "cls");
+  check_size(weights.registers, d * config.num_registers, "registers");
+  check_size(weights.norm_w, d, "norm_w");
+  check_size(weights.norm_b, d, "norm_b");
+  if (weights.blocks.size() != static_cast<std::size_t>(config.depth))
+    throw Error("VitEncoder: " + std::to_string(weights.blocks.size()) + " blocks, expected " +
+                std::to_string(config.depth));
+  for (const auto& b : weights.blocks) {
     for (const auto* v : {&b.norm1_w, &b.norm1_b, &b.proj_b, &b.ls1, &b.norm2_w, &b.norm2_b, &b.fc2_b, &b.ls2})
       check_size(*v, d, "block vector");
     check_size(b.qkv_w, 3 * d * d, "qkv_w");
@@ -142,6 +142,21 @@ VitEncoder::VitEncoder(VitConfig config, VitWeights weights) : config_(config), 
     check_size(b.fc1_b, f, "fc1_b");
     check_size(b.fc2_w, d * f, "fc2_w");
   }
+}
+
+VitEncoder::VitEncoder(VitConfig config, VitWeights weights) : config_(config), weights_(std::move(weights)) {
+  check_vit_weights(config_, weights_);
+  const int d = config_.embed_dim, f = config_.ffn_dim, p = config_.patch_size;
+  // pack each Linear weight and free the row-major copy at once, so load never holds two
+  auto pack = [](std::vector<float>& w, const std::vector<float>& b, int n, int k) {
+    PackedLinear l(w, b, n, k);
+    std::vector<float>().swap(w);
+    return l;
+  };
+  patch_ = pack(weights_.patch_w, weights_.patch_b, d, 3 * p * p);
+  for (auto& b : weights_.blocks)
+    linears_.push_back({pack(b.qkv_w, b.qkv_b, 3 * d, d), pack(b.proj_w, b.proj_b, d, d), pack(b.fc1_w, b.fc1_b, f, d),
+                        pack(b.fc2_w, b.fc2_b, d, f)});
   periods_ = rope_periods(config_.head_dim(), config_.rope_base, config_.rope_periods == RopePeriods::bf16);
 }
 
@@ -211,8 +226,7 @@ void VitEncoder::forward(std::span<const float> pixels, int batch, int height, i
       }
     });
     float* xb = ws.x_.data() + static_cast<Idx>(b) * n * d;
-    linear(n_patch, d, kdim, ws.cols_.data(), kdim, weights_.patch_w.data(), weights_.patch_b.data(),
-           xb + static_cast<Idx>(c.num_prefix()) * d, d, ws.gemm_);
+    patch_.forward(n_patch, ws.cols_.data(), kdim, xb + static_cast<Idx>(c.num_prefix()) * d, d, ws.gemm_);
     std::copy(weights_.cls.begin(), weights_.cls.end(), xb);
     std::copy(weights_.registers.begin(), weights_.registers.end(), xb + d);
   }
@@ -256,7 +270,8 @@ void VitEncoder::block(int i, VitWorkspace& ws, int rows) const {
 
   // attention
   norm(w.norm1_w, w.norm1_b);
-  linear(rows, 3 * d, d, xn, d, w.qkv_w.data(), w.qkv_b.data(), qkv, 3 * d, ws.gemm_);
+  const Linears& lin = linears_[i];
+  lin.qkv.forward(rows, xn, d, qkv, 3 * d, ws.gemm_);
   // RoPE on the q and k of patch tokens only: jobs are (image, q|k, head)
   parallel_rows(batch * 2 * heads, threads, [&](int begin, int end, int) {
     for (int job = begin; job < end; ++job) {
@@ -276,16 +291,16 @@ void VitEncoder::block(int i, VitWorkspace& ws, int rows) const {
                      g);
     }
   });
-  linear(rows, d, d, attn, d, w.proj_w.data(), w.proj_b.data(), xn, d, ws.gemm_);
+  lin.proj.forward(rows, attn, d, xn, d, ws.gemm_);
   residual(xn, w.ls1);
 
   // MLP
   norm(w.norm2_w, w.norm2_b);
-  linear(rows, f, d, xn, d, w.fc1_w.data(), w.fc1_b.data(), mlp, f, ws.gemm_);
+  lin.fc1.forward(rows, xn, d, mlp, f, ws.gemm_);
   parallel_rows(rows, threads, [&](int begin, int end, int) {
     gelu_erf(mlp + static_cast<Idx>(begin) * f, (end - begin) * f);
   });
-  linear(rows, d, f, mlp, f, w.fc2_w.data(), w.fc2_b.data(), attn, d, ws.gemm_);
+  lin.fc2.forward(rows, mlp, f, attn, d, ws.gemm_);
   residual(attn, w.ls2);
 }
 

@@ -103,6 +103,9 @@ WeightsLayout detect_layout(const SafetensorsFile& file);
 /// that tests exercise every path. Activations stay in the range of a trained ViT.
 VitWeights init_vit_weights(const VitConfig& config, std::uint64_t seed);
 
+/// Checks every tensor size against `config`; throws relnwm::Error naming the first that differs.
+void check_vit_weights(const VitConfig& config, const VitWeights& weights);
+
 /// Writes weights in `layout` with the config in `relnwm.vit_config` metadata. The HF layout has no
 /// K bias, so writing it requires the K part of every qkv_b to be zero.
 void write_vit_weights(const std::string& path, const VitConfig& config, const VitWeights& weights,
@@ -155,7 +158,6 @@ class VitEncoder {
   static VitEncoder load(const std::string& path, std::optional<RopePeriods> rope_periods = {});
 
   const VitConfig& config() const { return config_; }
-  const VitWeights& weights() const { return weights_; }
   /// The RoPE period table in use (head_dim / 4 values).
   const std::vector<float>& periods() const { return periods_; }
 
@@ -169,7 +171,12 @@ class VitEncoder {
  private:
   void block(int i, VitWorkspace& ws, int rows) const;
   VitConfig config_;
-  VitWeights weights_;
+  VitWeights weights_;  // the Linear weights are moved into the packed layers below
+  struct Linears {
+    PackedLinear qkv, proj, fc1, fc2;
+  };
+  PackedLinear patch_;
+  std::vector<Linears> linears_;
   std::vector<float> periods_;
 };
 

@@ -252,7 +252,7 @@ VitWeights init_vit_weights(const VitConfig& c, std::uint64_t seed) {
 
 void write_vit_weights(const std::string& path, const VitConfig& config, const VitWeights& weights,
                        WeightsLayout layout, const std::map<std::string, std::string>& extra_metadata) {
-  VitEncoder check(config, weights);  // validates every size
+  check_vit_weights(config, weights);
   const std::size_t d = config.embed_dim;
   VitWeights w = weights;  // manifest() wants mutable destinations; we only read them
   Manifest m = manifest(layout, config, w);

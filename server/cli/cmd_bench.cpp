@@ -45,13 +45,15 @@ std::vector<float> random_values(std::size_t n, std::uint64_t seed) {
   return v;
 }
 
-// GFLOPS of linear() on a large product: what the kernels reach on this machine and build.
+// GFLOPS of the encoder's Linear layers (PackedLinear) on a large product: what the kernels reach
+// on this machine and build.
 double gemm_gflops(int m, int n, int k, int threads, int runs) {
   const auto x = random_values(static_cast<std::size_t>(m) * k, 1), w = random_values(static_cast<std::size_t>(n) * k, 2);
   std::vector<float> y(static_cast<std::size_t>(m) * n);
   std::vector<engine::GemmScratch> s(threads);
-  engine::linear_reserve(m, n, k, s);
-  const double ms = median_ms(3, runs, [&] { engine::linear(m, n, k, x.data(), k, w.data(), nullptr, y.data(), n, s); });
+  engine::PackedLinear::reserve(m, n, k, s);
+  const engine::PackedLinear lin(w, {}, n, k);
+  const double ms = median_ms(3, runs, [&] { lin.forward(m, x.data(), k, y.data(), n, s); });
   return 2.0 * m * n * k / (ms * 1e6);
 }
 

@@ -87,5 +87,44 @@ TEST(Gemm, UndersizedScratchStillComputesCorrectly) {
   EXPECT_LT(test::max_abs_diff(c, ref), 2e-3);
 }
 
+class PackedLinearShapes : public ::testing::TestWithParam<Shape> {};
+
+TEST_P(PackedLinearShapes, MatchesNaiveForEveryThreadCount) {
+  const auto [m, n, k] = GetParam();
+  const int ldx = k + 4, ldy = n + 3;
+  const auto x = random_normal(static_cast<std::size_t>(m) * ldx, 10), w = random_normal(static_cast<std::size_t>(n) * k, 11),
+             bias = random_normal(n, 12);
+  const PackedLinear lin(w, bias, n, k);
+  EXPECT_EQ(lin.unpack(), w);
+  const auto ref = naive(m, n, k, x, ldx, w, k, true);
+  for (int threads : {1, 2, 3}) {
+    std::vector<GemmScratch> s(threads);
+    PackedLinear::reserve(m, n, k, s);
+    std::vector<float> y(static_cast<std::size_t>(m) * ldy, 7.0f);
+    lin.forward(m, x.data(), ldx, y.data(), ldy, s);
+    for (int i = 0; i < m; ++i) {
+      for (int j = 0; j < n; ++j)
+        ASSERT_NEAR(y[i * ldy + j], ref[i * n + j] + bias[j], 1e-4 * std::sqrt(k)) << i << "," << j << ", " << threads;
+      for (int j = n; j < ldy; ++j) ASSERT_EQ(y[i * ldy + j], 7.0f);  // the padding between rows is untouched
+    }
+  }
+}
+
+// ragged tokens (not a multiple of the 6/12-row tile), ragged features (not a multiple of the
+// 16/32-wide panel), k across several 256-blocks, and more rows than one 192-row chunk
+INSTANTIATE_TEST_SUITE_P(Shapes, PackedLinearShapes,
+                         ::testing::Values(Shape{1, 1, 1}, Shape{5, 7, 3}, Shape{201, 1152, 384}, Shape{13, 40, 600},
+                                           Shape{400, 33, 257}, Shape{1608, 64, 1536}));
+
+TEST(PackedLinear, NoBiasMeansZero) {
+  const auto x = random_normal(3 * 5, 13), w = random_normal(4 * 5, 14);
+  const PackedLinear lin(w, {}, 4, 5);
+  std::vector<GemmScratch> s(1);
+  PackedLinear::reserve(3, 4, 5, s);
+  std::vector<float> y(12, 99.0f);
+  lin.forward(3, x.data(), 5, y.data(), 4, s);
+  EXPECT_LT(test::max_abs_diff(y, naive(3, 4, 5, x, 5, w, 5, true)), 1e-5);
+}
+
 }  // namespace
 }  // namespace relnwm::engine
