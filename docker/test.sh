@@ -1,15 +1,11 @@
 #!/usr/bin/env bash
-# Installs every dependency, builds, and runs all tests: ctest over the GoogleTest suites (unit,
-# integration, libtorch parity), then the safetensors fuzzer for a fixed 30 s. The README's test
-# command; .ci/run calls exactly this.
+# Installs every dependency, builds, and runs all tests: the safetensors fuzzer for a fixed 30 s
+# (clang, ASan + UBSan), then ctest over every GoogleTest suite (unit, integration, libtorch
+# parity) of the warnings-as-errors build. The README's test command; .ci/run calls exactly this.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 bash docker/install-deps.sh
-preset=ci
-cmake --preset "$preset"
-cmake --build --preset "$preset"
-ctest --preset "$preset"
 
 if command -v clang++ >/dev/null 2>&1; then
   cmake --preset fuzz
@@ -18,3 +14,7 @@ if command -v clang++ >/dev/null 2>&1; then
 else
   echo "test.sh: clang++ not found, fuzz target skipped"
 fi
+
+cmake --preset ci
+cmake --build --preset ci
+ctest --preset ci

@@ -17,6 +17,7 @@ relnwm_gtest(engine_tests
     engine/float16_test.cpp
     engine/gemm_test.cpp
     engine/kernels_test.cpp
+    engine/log_test.cpp
     engine/preprocess_test.cpp
     engine/rng_test.cpp
     engine/safetensors_test.cpp

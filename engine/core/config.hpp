@@ -29,9 +29,6 @@ namespace relnwm::config {
 using Json = nlohmann::json;
 
 template <class T>
-concept Visitable = requires(T t) { t.visit(std::declval<int&>()); } || requires { typename T::is_config; };
-
-template <class T>
 concept Enum = std::is_enum_v<T> && requires(T t) { enum_table(t); };
 
 template <class E>
