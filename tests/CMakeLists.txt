@@ -34,6 +34,11 @@ relnwm_gtest(robot_tests
   SOURCES robot/image_io_test.cpp
   LIBS relnwm_robot relnwm_engine opencv_core opencv_imgcodecs)
 
+# The official weights' reference values; skipped unless the weights and image are provided.
+relnwm_gtest(official_weights_tests
+  SOURCES engine/vit_encoder_official_test.cpp
+  LIBS relnwm_robot relnwm_engine)
+
 # The command line, exercised by running the real binary.
 relnwm_gtest(cli_tests
   SOURCES server/cli_test.cpp
