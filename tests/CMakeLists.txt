@@ -23,6 +23,7 @@ relnwm_gtest(engine_tests
     engine/safetensors_test.cpp
     engine/vit_encoder_test.cpp
     engine/vit_weights_test.cpp
+    engine/world_model_test.cpp
   LIBS relnwm_engine)
 
 # Replaces malloc for the whole process to count allocations, so it gets an executable of its own.
