@@ -14,7 +14,8 @@ add_library(relnwm_engine
   safetensors.cpp
   vit_encoder.cpp
   vit_weights.cpp
-  world_model.cpp)
+  world_model.cpp
+  world_model_rollout.cpp)
 target_link_libraries(relnwm_engine PUBLIC relnwm_core Eigen3::Eigen PRIVATE OpenMP::OpenMP_CXX)
 # Random initialisation must give the same numbers everywhere: no fused multiply-add contraction.
 set_source_files_properties(vit_weights.cpp world_model.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)

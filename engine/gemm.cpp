@@ -252,7 +252,8 @@ void PackedLinear::reserve(int m, int n, int k, std::span<GemmScratch> scratch) 
 #endif
 }
 
-void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, std::span<GemmScratch> scratch) const {
+void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, std::span<GemmScratch> scratch,
+                           bool accumulate) const {
   const int threads = static_cast<int>(scratch.size());
   RELNWM_DEMAND(threads >= 1);
 #if defined(RELNWM_MICRO_KERNEL)
@@ -262,8 +263,8 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
   auto run = [&](int t) {
     const int p0 = t * per_thread, p1 = std::min(panels, p0 + per_thread);
     const int f0 = p0 * kNr, f1 = std::min(n_, p1 * kNr);
-    // C starts as the bias
-    for (int i = 0; i < m; ++i) {
+    // C starts as the bias (or as it is, when accumulating)
+    for (int i = 0; i < m && !accumulate; ++i) {
       float* row = y + static_cast<std::ptrdiff_t>(i) * ldy;
       if (bias_.empty())
         std::fill(row + f0, row + f1, 0.0f);
@@ -317,7 +318,10 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
 #pragma omp parallel for num_threads(n_threads) schedule(static, 1)
   for (int t = 0; t < n_threads; ++t) run(t);
 #else
-  linear(m, n_, k_, x, ldx, w_.data(), bias_.empty() ? nullptr : bias_.data(), y, ldy, scratch);
+  if (accumulate)
+    gemm_nt(m, n_, k_, x, ldx, w_.data(), k_, y, ldy, scratch[0], 1.0f, 1.0f);
+  else
+    linear(m, n_, k_, x, ldx, w_.data(), bias_.empty() ? nullptr : bias_.data(), y, ldy, scratch);
 #endif
 }
 

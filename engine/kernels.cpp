@@ -91,11 +91,16 @@ void rope_apply(int rows, int head_dim, float* v, int ld, const float* sin, cons
   }
 }
 
+void attention(int nq, int nk, int hd, const float* q, int ldq, const float* k, int ldk, const float* v, int ldv,
+               float scale, float* out, int ldo, float* scores, GemmScratch& scratch) {
+  gemm_nt(nq, nk, hd, q, ldq, k, ldk, scores, nk, scratch, scale);
+  softmax_rows(nq, nk, scores, nk);
+  gemm_nn(nq, hd, nk, scores, nk, v, ldv, out, ldo, scratch);
+}
+
 void attention_head(int n, int hd, const float* q, const float* k, const float* v, int ld, float scale, float* out,
                     int ldo, float* scores, GemmScratch& scratch) {
-  gemm_nt(n, n, hd, q, ld, k, ld, scores, n, scratch, scale);
-  softmax_rows(n, n, scores, n);
-  gemm_nn(n, hd, n, scores, n, v, ld, out, ldo, scratch);
+  attention(n, n, hd, q, ld, k, ld, v, ld, scale, out, ldo, scores, scratch);
 }
 
 }  // namespace relnwm::engine

@@ -31,7 +31,12 @@ void rope_tables(int grid_h, int grid_w, std::span<const float> periods, int hea
 /// table row r used for vector r.
 void rope_apply(int rows, int head_dim, float* v, int ld, const float* sin, const float* cos);
 
-/// One head of softmax attention: out[n, hd] = softmax(q·kᵀ·scale)·v, where q, k and v are n rows of
+/// One head of softmax attention of nq queries on nk keys: out[nq, hd] = softmax(q·kᵀ·scale)·v,
+/// rows of q, k, v with strides ldq, ldk, ldv. `scores` holds nq·nk floats.
+void attention(int nq, int nk, int hd, const float* q, int ldq, const float* k, int ldk, const float* v, int ldv,
+               float scale, float* out, int ldo, float* scores, GemmScratch& scratch);
+
+/// One head of self-attention: out[n, hd] = softmax(q·kᵀ·scale)·v, where q, k and v are n rows of
 /// hd values with stride ld. `scores` holds n·n floats.
 void attention_head(int n, int hd, const float* q, const float* k, const float* v, int ld, float scale, float* out,
                     int ldo, float* scores, GemmScratch& scratch);

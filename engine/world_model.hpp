@@ -188,6 +188,8 @@ class WorldModel {
 
   const WorldModelConfig& config() const { return config_; }
   const WorldModelWeights& weights() const { return weights_; }
+  /// The action encoding's frequencies (action_frequencies(F)).
+  const std::vector<float>& omegas() const { return omegas_; }
 
   /// One step: history [T, M, Ds] oldest first, action (x, y, θ) normalised (x, y in dataset units,
   /// θ in radians); returns ŝ_{t+1} [M, Ds]. The plain reference computation: allocates freely.

@@ -23,12 +23,13 @@ relnwm_gtest(engine_tests
     engine/safetensors_test.cpp
     engine/vit_encoder_test.cpp
     engine/vit_weights_test.cpp
+    engine/world_model_rollout_test.cpp
     engine/world_model_test.cpp
   LIBS relnwm_engine)
 
 # Replaces malloc for the whole process to count allocations, so it gets an executable of its own.
 relnwm_gtest(engine_alloc_tests
-  SOURCES engine/vit_encoder_alloc_test.cpp
+  SOURCES engine/alloc_counter.cpp engine/vit_encoder_alloc_test.cpp engine/world_model_rollout_alloc_test.cpp
   LIBS relnwm_engine)
 
 relnwm_gtest(robot_tests
@@ -59,6 +60,7 @@ if(RELNWM_WITH_TRAINER)
   relnwm_gtest(parity_tests
     SOURCES engine/vit_encoder_parity_test.cpp engine/preprocess_parity_test.cpp
     LIBS relnwm_torch_reference relnwm_engine)
+
 endif()
 
 if(RELNWM_FUZZ)

@@ -1,5 +1,4 @@
-// Tests that VitEncoder::forward allocates nothing: this executable replaces malloc and friends for
-// the whole process (libstdc++, libgomp and Eigen included) and counts calls while a guard is active.
+// Tests that VitEncoder::forward allocates nothing (allocations counted by alloc_counter.cpp).
 #include <gtest/gtest.h>
 
 #include <atomic>
@@ -7,63 +6,13 @@
 #include <functional>
 
 #include "engine/vit_encoder.hpp"
+#include "tests/engine/alloc_counter.hpp"
 #include "tests/test_util.hpp"
-
-extern "C" {
-void* __libc_malloc(std::size_t);
-void* __libc_calloc(std::size_t, std::size_t);
-void* __libc_realloc(void*, std::size_t);
-void* __libc_memalign(std::size_t, std::size_t);
-void __libc_free(void*);
-}
-
-namespace {
-std::atomic<bool> g_counting{false};
-std::atomic<long> g_allocations{0};
-inline void count() {
-  if (g_counting.load(std::memory_order_relaxed)) g_allocations.fetch_add(1, std::memory_order_relaxed);
-}
-}  // namespace
-
-extern "C" {
-void* malloc(std::size_t n) {
-  count();
-  return __libc_malloc(n);
-}
-void* calloc(std::size_t a, std::size_t b) {
-  count();
-  return __libc_calloc(a, b);
-}
-void* realloc(void* p, std::size_t n) {
-  count();
-  return __libc_realloc(p, n);
-}
-void* memalign(std::size_t a, std::size_t n) {
-  count();
-  return __libc_memalign(a, n);
-}
-void* aligned_alloc(std::size_t a, std::size_t n) {
-  count();
-  return __libc_memalign(a, n);
-}
-int posix_memalign(void** p, std::size_t a, std::size_t n) {
-  count();
-  *p = __libc_memalign(a, n);
-  return *p ? 0 : 12;  // ENOMEM
-}
-void free(void* p) { __libc_free(p); }
-}
 
 namespace relnwm::engine {
 namespace {
 
-long allocations_during(const std::function<void()>& f) {
-  g_allocations = 0;
-  g_counting = true;
-  f();
-  g_counting = false;
-  return g_allocations.load();
-}
+using test::allocations_during;
 
 TEST(VitEncoderAlloc, TheCounterSeesAllocations) {
   // guards against a counter that cannot fail
