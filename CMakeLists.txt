@@ -81,6 +81,9 @@ message(STATUS "relnwm: robot I/O over DDS (Cyclone) ${RELNWM_WITH_DDS}")
 # ---- modules (dependencies point one way: engine, robot <- server; engine <- engine/train) ----
 add_subdirectory(engine)
 add_subdirectory(robot)
+if(RELNWM_WITH_TRAINER)
+  add_subdirectory(engine/train)
+endif()
 add_subdirectory(server)
 
 if(RELNWM_BUILD_TESTS)

@@ -7,11 +7,13 @@ target_link_libraries(relnwm_core PUBLIC relnwm_options nlohmann_json::nlohmann_
 
 # relnwm_engine: pure computation on Eigen. No sockets, cameras or OpenCV.
 add_library(relnwm_engine
+  cem_planner.cpp
   float16.cpp
   gemm.cpp
   kernels.cpp
   preprocess.cpp
   safetensors.cpp
+  se2.cpp
   vit_encoder.cpp
   vit_weights.cpp
   world_model.cpp

@@ -13,6 +13,7 @@ endfunction()
 
 relnwm_gtest(engine_tests
   SOURCES
+    engine/cem_planner_test.cpp
     engine/config_test.cpp
     engine/float16_test.cpp
     engine/gemm_test.cpp
@@ -21,6 +22,7 @@ relnwm_gtest(engine_tests
     engine/preprocess_test.cpp
     engine/rng_test.cpp
     engine/safetensors_test.cpp
+    engine/se2_test.cpp
     engine/vit_encoder_test.cpp
     engine/vit_weights_test.cpp
     engine/world_model_rollout_test.cpp
@@ -61,6 +63,7 @@ if(RELNWM_WITH_TRAINER)
     SOURCES engine/vit_encoder_parity_test.cpp engine/preprocess_parity_test.cpp
     LIBS relnwm_torch_reference relnwm_engine)
 
+  relnwm_gtest(train_tests SOURCES train/world_model_parity_test.cpp LIBS relnwm_engine_train relnwm_engine)
 endif()
 
 if(RELNWM_FUZZ)
