@@ -1,5 +1,7 @@
 #include "engine/world_model_rollout.hpp"
 
+#include <omp.h>
+
 #include <algorithm>
 #include <cmath>
 
@@ -99,10 +101,11 @@ WorldModelRollout::WorldModelRollout(const WorldModel& model, const RolloutOptio
   act_h_.assign(static_cast<std::size_t>(bc) * p, 0.0f);
   film_out_.assign(static_cast<std::size_t>(bc) * 2 * d, 0.0f);
   cat_.assign(toks * (d + dz), 0.0f);
-  at_.assign(static_cast<std::size_t>(k) * l, 0.0f);
-  kv_k_.assign(static_cast<std::size_t>(l) * d, 0.0f);
-  kv_v_.assign(static_cast<std::size_t>(l) * d, 0.0f);
-  scores_.assign(static_cast<std::size_t>(std::max(m * l, k * k)), 0.0f);
+  const std::size_t nt = static_cast<std::size_t>(opt_.threads);
+  at_.assign(nt * k * l, 0.0f);
+  kv_k_.assign(nt * l * d, 0.0f);
+  kv_v_.assign(nt * l * d, 0.0f);
+  scores_.assign(nt * std::max(m * l, k * k), 0.0f);
   if (!cross) {
     grid_.assign(rows * t * d, 0.0f);
     shifted_.assign(rows * t * d, 0.0f);
@@ -126,13 +129,27 @@ WorldModelRollout::WorldModelRollout(const WorldModel& model, const RolloutOptio
   for (const auto& cv : conv2_) res(bc * m, cv);
   res(bc * m, head_.fc0), res(bc * m, head_.fc2), res(bc * m, head_out_);
   const int hd = c.head_dim();
-  small_.reserve(k, d, m);
-  small_.reserve(k, d, k);
-  small_.reserve(m, d, k);
-  small_.reserve(k, k, hd);
-  small_.reserve(k, hd, k);
-  small_.reserve(m, l, hd);
-  small_.reserve(m, hd, l);
+  small_.resize(opt_.threads);
+  for (auto& s : small_) {
+    s.reserve(k, d, m);
+    s.reserve(k, d, k);
+    s.reserve(m, d, k);
+    s.reserve(k, k, hd);
+    s.reserve(k, hd, k);
+    s.reserve(m, l, hd);
+    s.reserve(m, hd, l);
+  }
+}
+
+template <class Fn>
+void WorldModelRollout::for_candidates(int bc, Fn&& fn) {
+  const int threads = std::min(opt_.threads, bc);
+  if (threads <= 1) {
+    for (int b = 0; b < bc; ++b) fn(b, 0);
+    return;
+  }
+#pragma omp parallel for num_threads(threads) schedule(static)
+  for (int b = 0; b < bc; ++b) fn(b, omp_get_thread_num());
 }
 
 WorldModelRollout::Entry WorldModelRollout::obs_entry(int j, int tau) const {
@@ -278,17 +295,18 @@ void WorldModelRollout::step(int k, int bc, std::span<const float> actions, int 
   }
 
   // 4. TokenLearner: softmax over all L positions per token; S_tl = Aᵀ·S_pos
-  for (int b = 0; b < bc; ++b) {
+  for_candidates(bc, [&](int b, int th) {
+    float* at = at_.data() + static_cast<Idx>(th) * nk * l;
     for (int tau = 0; tau < t; ++tau) {
       const Entry e = slot(tau, b);
       for (int i = 0; i < m; ++i)
-        for (int q = 0; q < nk; ++q) at_[static_cast<std::size_t>(q) * l + tau * m + i] = e.tl[static_cast<Idx>(i) * nk + q];
+        for (int q = 0; q < nk; ++q) at[static_cast<std::size_t>(q) * l + tau * m + i] = e.tl[static_cast<Idx>(i) * nk + q];
     }
-    softmax_rows(nk, l, at_.data(), l);
+    softmax_rows(nk, l, at, l);
     for (int tau = 0; tau < t; ++tau)
-      gemm_nn(nk, d, m, at_.data() + tau * m, l, slot(tau, b).spos, d, tok_.data() + static_cast<Idx>(b) * nk * d, d,
-              small_, 1.0f, tau > 0 ? 1.0f : 0.0f);
-  }
+      gemm_nn(nk, d, m, at + tau * m, l, slot(tau, b).spos, d, tok_.data() + static_cast<Idx>(b) * nk * d, d, small_[th],
+              1.0f, tau > 0 ? 1.0f : 0.0f);
+  });
 
   // 5. action fusion
   if (c.action_fusion == ActionFusion::film) {
@@ -317,12 +335,13 @@ void WorldModelRollout::step(int k, int bc, std::span<const float> actions, int 
     const auto& wb = w.blocks[bi];
     norm_rows(kr, d, tok_.data(), wb.ln1, eps, tok_n_.data());
     blk.qkv.forward(kr, tok_n_.data(), d, tok_qkv_.data(), 3 * d, scratch_);
-    for (int b = 0; b < bc; ++b)
+    for_candidates(bc, [&](int b, int th) {
       for (int h = 0; h < c.heads; ++h) {
         const float* q = tok_qkv_.data() + static_cast<Idx>(b) * nk * 3 * d + h * hd;
         attention_head(nk, hd, q, q + d, q + 2 * d, 3 * d, scale, tok_att_.data() + static_cast<Idx>(b) * nk * d + h * hd, d,
-                       scores_.data(), small_);
+                       scores_.data() + static_cast<Idx>(th) * (scores_.size() / opt_.threads), small_[th]);
       }
+    });
     blk.proj.forward(kr, tok_att_.data(), d, tok_n_.data(), d, scratch_);
     add_inplace(tok_.data(), tok_n_.data(), bk_rows * d);
     norm_rows(kr, d, tok_.data(), wb.ln2, eps, tok_n_.data());
@@ -334,54 +353,58 @@ void WorldModelRollout::step(int k, int bc, std::span<const float> actions, int 
 
   // 7. TokenFuser: Y = LN_mix2(Mix(LN_mix1(S_at))) per candidate, Mix over the token axis
   norm_rows(kr, d, tok_.data(), w.mix_ln1, eps, tok_n_.data());
-  for (int b = 0; b < bc; ++b) {
+  for_candidates(bc, [&](int b, int th) {
     float* y = tok_y_.data() + static_cast<Idx>(b) * nk * d;
-    gemm_nn(nk, d, nk, w.mix.weight.data(), nk, tok_n_.data() + static_cast<Idx>(b) * nk * d, d, y, d, small_);
+    gemm_nn(nk, d, nk, w.mix.weight.data(), nk, tok_n_.data() + static_cast<Idx>(b) * nk * d, d, y, d, small_[th]);
     for (int q = 0; q < nk; ++q)
       for (int j = 0; j < d; ++j) y[static_cast<Idx>(q) * d + j] += w.mix.bias[q];
-  }
+  });
   norm_rows(kr, d, tok_y_.data(), w.mix_ln2, eps, tok_y_.data());
 
   // 8. the newest frame reads the history: S_tf = S_pos + B·Y, row by row of the window
   float* u = rows_a_.data();
   if (c.history_block == HistoryBlock::cross_attention) {
-    for (int b = 0; b < bc; ++b) {
+    for_candidates(bc, [&](int b, int th) {
       const Entry e = slot(t - 1, b);
       float* q = u + static_cast<Idx>(b) * m * d;
       std::copy_n(e.spos, static_cast<Idx>(m) * d, q);
-      gemm_nn(m, d, nk, e.bm, nk, tok_y_.data() + static_cast<Idx>(b) * nk * d, d, q, d, small_, 1.0f, 1.0f);
-    }
+      gemm_nn(m, d, nk, e.bm, nk, tok_y_.data() + static_cast<Idx>(b) * nk * d, d, q, d, small_[th], 1.0f, 1.0f);
+    });
     norm_rows(static_cast<int>(bm_rows), d, u, w.ln_q, eps, rows_b_.data());
     q_proj_.forward(static_cast<int>(bm_rows), rows_b_.data(), d, rows_c_.data(), d, scratch_);
     k_nobias_.forward(kr, tok_y_.data(), d, tok_yk_.data(), d, scratch_);
     v_nobias_.forward(kr, tok_y_.data(), d, tok_yv_.data(), d, scratch_);
-    for (int b = 0; b < bc; ++b) {
+    for_candidates(bc, [&](int b, int th) {
       // keys and values of S_tf: S_pos·W (+ bias), cached, plus B·(Y·W) of this candidate
+      float* kv_k = kv_k_.data() + static_cast<Idx>(th) * l * d;
+      float* kv_v = kv_v_.data() + static_cast<Idx>(th) * l * d;
+      GemmScratch& g = small_[th];
       for (int tau = 0; tau < t; ++tau) {
         const Entry e = slot(tau, b);
-        float* kk = kv_k_.data() + static_cast<Idx>(tau) * m * d;
-        float* vv = kv_v_.data() + static_cast<Idx>(tau) * m * d;
+        float* kk = kv_k + static_cast<Idx>(tau) * m * d;
+        float* vv = kv_v + static_cast<Idx>(tau) * m * d;
         std::copy_n(e.sk, static_cast<Idx>(m) * d, kk);
         std::copy_n(e.sv, static_cast<Idx>(m) * d, vv);
-        gemm_nn(m, d, nk, e.bm, nk, tok_yk_.data() + static_cast<Idx>(b) * nk * d, d, kk, d, small_, 1.0f, 1.0f);
-        gemm_nn(m, d, nk, e.bm, nk, tok_yv_.data() + static_cast<Idx>(b) * nk * d, d, vv, d, small_, 1.0f, 1.0f);
+        gemm_nn(m, d, nk, e.bm, nk, tok_yk_.data() + static_cast<Idx>(b) * nk * d, d, kk, d, g, 1.0f, 1.0f);
+        gemm_nn(m, d, nk, e.bm, nk, tok_yv_.data() + static_cast<Idx>(b) * nk * d, d, vv, d, g, 1.0f, 1.0f);
       }
       for (int h = 0; h < c.heads; ++h)
-        attention(m, l, hd, rows_c_.data() + static_cast<Idx>(b) * m * d + h * hd, d, kv_k_.data() + h * hd, d,
-                  kv_v_.data() + h * hd, d, scale, rows_d_.data() + static_cast<Idx>(b) * m * d + h * hd, d,
-                  scores_.data(), small_);
-    }
+        attention(m, l, hd, rows_c_.data() + static_cast<Idx>(b) * m * d + h * hd, d, kv_k + h * hd, d, kv_v + h * hd, d,
+                  scale, rows_d_.data() + static_cast<Idx>(b) * m * d + h * hd, d,
+                  scores_.data() + static_cast<Idx>(th) * (scores_.size() / opt_.threads), g);
+    });
     o_proj_.forward(static_cast<int>(bm_rows), rows_d_.data(), d, rows_b_.data(), d, scratch_);
     add_inplace(u, rows_b_.data(), bm_rows * d);
   } else {
     const int td = t * d, side = c.state_side();
-    for (int b = 0; b < bc; ++b)
+    for_candidates(bc, [&](int b, int th) {
       for (int tau = 0; tau < t; ++tau) {
         const Entry e = slot(tau, b);
         float* g = grid_.data() + static_cast<Idx>(b) * m * td + tau * d;
         for (int i = 0; i < m; ++i) std::copy_n(e.spos + static_cast<Idx>(i) * d, d, g + static_cast<Idx>(i) * td);
-        gemm_nn(m, d, nk, e.bm, nk, tok_y_.data() + static_cast<Idx>(b) * nk * d, d, g, td, small_, 1.0f, 1.0f);
+        gemm_nn(m, d, nk, e.bm, nk, tok_y_.data() + static_cast<Idx>(b) * nk * d, d, g, td, small_[th], 1.0f, 1.0f);
       }
+    });
     // 3×3 convolutions, zero padding 1, as nine shifted products per layer
     auto conv = [&](const float* in, int cin, const std::vector<PackedLinear>& taps, const std::vector<float>& bias,
                     float* out) {

@@ -71,8 +71,12 @@ class WorldModelRollout {
   std::vector<Block> blocks_;
   std::vector<PackedLinear> conv1_, conv2_;  // one per 3×3 tap, [D, Cin] each, no bias
 
+  // Runs fn(b, thread) for every candidate of a chunk, split between the threads.
+  template <class Fn>
+  void for_candidates(int bc, Fn&& fn);
+
   std::vector<GemmScratch> scratch_;  // per thread, for the packed layers
-  GemmScratch small_;                 // for the per-candidate products
+  std::vector<GemmScratch> small_;    // per thread, for the per-candidate products
   bool observed_ = false;
   // observed frames: X [T][M, D] and an Entry per (frame j, position τ <= j)
   AlignedFloats obs_x_, obs_, obs_last_;  // obs_last_: the newest observed state [M, Ds]
@@ -82,7 +86,8 @@ class WorldModelRollout {
   AlignedFloats rows_a_, rows_b_, rows_c_, rows_d_, rows_h_;  // [bc·M, *] work rows
   AlignedFloats tok_, tok_n_, tok_qkv_, tok_att_, tok_h_, tok_y_, tok_yk_, tok_yv_;  // [bc·K, *]
   AlignedFloats z_, enc_, act_h_, film_out_, cat_;
-  AlignedFloats at_, kv_k_, kv_v_, scores_, grid_, shifted_;
+  AlignedFloats at_, kv_k_, kv_v_, scores_;  // per thread
+  AlignedFloats grid_, shifted_;
 };
 
 }  // namespace relnwm::engine
