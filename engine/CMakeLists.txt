@@ -8,6 +8,7 @@ target_link_libraries(relnwm_core PUBLIC relnwm_options nlohmann_json::nlohmann_
 # relnwm_engine: pure computation on Eigen. No sockets, cameras or OpenCV.
 add_library(relnwm_engine
   cem_planner.cpp
+  feature_cache.cpp
   float16.cpp
   gemm.cpp
   kernels.cpp

@@ -1,13 +1,24 @@
 # relnwm_server: the application and its command line.
 add_library(relnwm_server
   cli/args.cpp
+  cli/dispatch.cpp
   cli/cmd_bench.cpp
-  cli/cmd_encode.cpp)
+  cli/cmd_encode.cpp
+  cli/cmd_model.cpp
+  cli/cmd_plan.cpp)
 target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot PRIVATE OpenMP::OpenMP_CXX)
-
 add_executable(relnwm main.cpp)
 target_link_libraries(relnwm PRIVATE relnwm_server)
 set_target_properties(relnwm PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR})
+
+# relnwm-train: the libtorch commands (train, the libtorch side of bench planner). `relnwm train`
+# runs it, so relnwm itself never loads libtorch. The loss plot is drawn here with OpenCV.
+if(TARGET relnwm_engine_train)
+  add_executable(relnwm-train train_main.cpp cli/cmd_train.cpp cli/cmd_bench_rollouts.cpp)
+  target_link_libraries(relnwm-train PRIVATE relnwm_server relnwm_engine_train opencv_core opencv_imgproc
+                                             opencv_imgcodecs)
+  set_target_properties(relnwm-train PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR})
+endif()
 string(JOIN " " _arch ${RELNWM_ARCH_FLAGS})
 if(_arch STREQUAL "")
   set(_arch "baseline")

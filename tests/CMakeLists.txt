@@ -8,13 +8,16 @@ function(relnwm_gtest name)
   target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest_main GTest::gmock)
   target_compile_definitions(${name} PRIVATE RELNWM_TEST_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures"
                                              RELNWM_BINARY="$<TARGET_FILE:relnwm>")
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 120 PROPERTIES TIMEOUT 600)
+  # ctest runs two tests at once on two cores: OpenMP workers that spin while they wait would
+  # steal the other test's core (docs/design/encoder.md), so they sleep instead.
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 120 PROPERTIES TIMEOUT 600 ENVIRONMENT OMP_WAIT_POLICY=passive)
 endfunction()
 
 relnwm_gtest(engine_tests
   SOURCES
     engine/cem_planner_test.cpp
     engine/config_test.cpp
+    engine/feature_cache_test.cpp
     engine/float16_test.cpp
     engine/gemm_test.cpp
     engine/kernels_test.cpp
@@ -63,7 +66,10 @@ if(RELNWM_WITH_TRAINER)
     SOURCES engine/vit_encoder_parity_test.cpp engine/preprocess_parity_test.cpp
     LIBS relnwm_torch_reference relnwm_engine)
 
-  relnwm_gtest(train_tests SOURCES train/world_model_parity_test.cpp LIBS relnwm_engine_train relnwm_engine)
+  relnwm_gtest(train_tests SOURCES train/world_model_parity_test.cpp train/trainer_test.cpp
+               LIBS relnwm_engine_train relnwm_engine)
+  add_dependencies(train_tests relnwm relnwm-train)  # trainer_test runs `relnwm train` for the plot
+  add_dependencies(cli_tests relnwm-train)  # bench planner times libtorch through it
 endif()
 
 if(RELNWM_FUZZ)

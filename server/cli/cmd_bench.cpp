@@ -1,9 +1,13 @@
 // relnwm bench encoder: the encoder's speed next to the GEMM ceiling of the same build and the
-// libtorch reference on the same input. Medians of repeated runs after warm-up.
+// libtorch reference on the same input. relnwm bench planner: one full CEM plan at the robot setting
+// (spec §5, §7), its FLOP rate against the same ceiling, and the same rollouts through the libtorch
+// twin of the world model. Medians of repeated runs after warm-up.
+#include <sys/resource.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <functional>
@@ -11,10 +15,15 @@
 #include "engine/core/config.hpp"
 #include "engine/gemm.hpp"
 #include "engine/rng.hpp"
+#include "engine/cem_planner.hpp"
 #include "engine/safetensors.hpp"
 #include "engine/vit_encoder.hpp"
+#include "engine/world_model.hpp"
+#include "engine/world_model_rollout.hpp"
 #include "server/cli/args.hpp"
 #include "server/cli/commands.hpp"
+
+#include "server/cli/dispatch.hpp"
 
 #ifndef RELNWM_ARCH
 #define RELNWM_ARCH "unknown"
@@ -63,11 +72,6 @@ std::string shell_quote(const std::string& s) {
   return q + "'";
 }
 
-std::filesystem::path self_dir() {
-  std::error_code ec;
-  auto p = std::filesystem::read_symlink("/proc/self/exe", ec);
-  return ec ? std::filesystem::path(".") : p.parent_path();
-}
 
 // Runs the libtorch reference (tests/reference, built with libtorch) on the same weights and input.
 std::optional<double> torch_median_ms(const std::string& exe, const std::string& weights, const std::string& input,
@@ -86,7 +90,7 @@ std::optional<double> torch_median_ms(const std::string& exe, const std::string&
 }
 
 int bench_encoder(const ParsedArgs& a) {
-  const int runs = static_cast<int>(a.get_int("runs", 1, 100000));
+  const int runs = a.has("runs") ? static_cast<int>(a.get_int("runs", 1, 100000)) : 20;
   const int size = static_cast<int>(a.get_int("size", 16, 4096));
   namespace fs = std::filesystem;
   const fs::path tmp = fs::temp_directory_path() / ("relnwm-bench-" + std::to_string(getpid()));
@@ -138,7 +142,7 @@ int bench_encoder(const ParsedArgs& a) {
   }
 
   double ratio = std::nan("");
-  const std::string ref = a.has("torch-reference") ? a.get("torch-reference") : (self_dir() / "relnwm-torch-reference").string();
+  const std::string ref = a.has("torch-reference") ? a.get("torch-reference") : self_dir() + "/relnwm-torch-reference";
   if (a.has("no-torch")) {
     std::printf("libtorch reference: skipped (--no-torch)\n");
   } else if (!fs::exists(ref)) {
@@ -158,25 +162,204 @@ int bench_encoder(const ParsedArgs& a) {
   return 0;
 }
 
+// FLOPs (multiply-add = 2) of the matrix products of `candidates` rollouts of `horizon` steps as
+// WorldModelRollout computes them (spec §5), after observe(): per candidate and step, the action
+// MLPs, the TokenLearner pooling Aᵀ·S_pos, FiLM (or the concat Linear), the `depth` token blocks
+// (qkv, attention, proj, MLP), the token mix, the history block (cross-attention: B·Y for the
+// queries, q/o projections, Y·W_k and Y·W_v, the per-frame B·(Y·W) of the cached keys and values,
+// QKᵀ and A·V over L = T·M; or CNN: B·Y per frame and two 3×3 convolutions) and the head MLP and
+// output. Each predicted frame in the window also derives its τ-dependent rows at every step
+// (TokenLearner and TokenFuser MLPs, S_pos·W_k and S_pos·W_v): at step k (0-based) min(k, T) such
+// frames; and each new prediction but the last is projected once (X = ŝ·W_in). Element-wise work
+// (LayerNorms, activations, softmax, the energy) is not counted. Linear in `candidates`.
+double rollout_flops(const engine::WorldModelConfig& c, int candidates, int horizon) {
+  const double t = c.history, m = c.state_tokens(), ds = c.state_dim, d = c.dim, k = c.tokens, l = c.sequence();
+  const double r = c.hidden(), hh = c.tl_hidden, dz = c.action_dim, p = c.action_part(), f2 = 2.0 * c.frequencies;
+  const double hd = c.head_dim(), heads = c.heads;
+  const bool cross = c.history_block == engine::HistoryBlock::cross_attention;
+  double step = 3 * 2 * (f2 * p + p * p);  // action MLPs
+  step += 2 * k * l * d;                   // S_tl = Aᵀ·S_pos
+  step += c.action_fusion == engine::ActionFusion::film ? 2 * dz * 2 * d : 2 * k * (d + dz) * d;
+  step += c.depth * (2 * k * (3 * d * d + d * d + 2 * r * d) + heads * 2 * (2 * k * k * hd));
+  step += 2 * k * k * d;  // token mix
+  if (cross)
+    step += 2 * m * k * d + 2 * m * d * d + 2 * 2 * k * d * d + t * 2 * (2 * m * k * d) + heads * 2 * (2 * m * l * hd) +
+            2 * m * d * d;
+  else
+    step += t * 2 * m * k * d + 9 * 2 * m * (t * d) * d + 9 * 2 * m * d * d;
+  step += 2 * 2 * m * d * r + 2 * m * d * ds;  // head MLP and output
+  const double entry = 2 * 2 * m * (d * hh + hh * k) + (cross ? 2 * 2 * m * d * d : 0.0);
+  double entries = 0;
+  for (int s = 0; s < horizon; ++s) entries += std::min<double>(s, t);
+  const double per_candidate = horizon * step + entries * entry + std::max(horizon - 1, 0) * 2 * m * ds * d;
+  return per_candidate * candidates;
+}
+
+double peak_rss_mb() {
+  rusage ru{};
+  getrusage(RUSAGE_SELF, &ru);
+  return ru.ru_maxrss / 1024.0;
+}
+
+int bench_planner(const ParsedArgs& a) {
+  std::setvbuf(stdout, nullptr, _IOLBF, 0);  // progress line by line when piped: a full run takes minutes
+  const int runs = a.has("runs") ? static_cast<int>(a.get_int("runs", 1, 100000)) : 10;
+  const int threads = static_cast<int>(a.get_int("threads", 1, 256));
+  const bool overrides = a.has("dim") || a.has("depth") || a.has("state-pool");
+  if (a.has("model") && overrides) throw UsageError("--dim, --depth and --state-pool apply to random weights, not --model");
+  if (a.has("weights")) throw UsageError("--weights is for bench encoder; bench planner takes --model");
+
+  engine::WorldModelConfig cfg;
+  engine::WorldModelWeights weights;
+  std::string source;
+  if (auto path = a.maybe("model")) {
+    auto [c, w] = engine::read_world_model(engine::SafetensorsFile::open(*path));
+    cfg = std::move(c);
+    weights = std::move(w);
+    source = *path;
+  } else {
+    if (a.has("dim")) cfg.dim = static_cast<int>(a.get_int("dim", 1, 1 << 16));
+    if (a.has("depth")) cfg.depth = static_cast<int>(a.get_int("depth", 1, 1024));
+    if (a.has("state-pool")) cfg.state_pool = static_cast<int>(a.get_int("state-pool", 1, 2));
+    cfg.validate();
+    weights = engine::init_world_model_weights(cfg, 0, false);
+    source = "random weights, seed 0";
+  }
+  const engine::WorldModel model(cfg, weights);
+  const int t = cfg.history, m = cfg.state_tokens(), ds = cfg.state_dim;
+
+  engine::PlannerConfig pc;  // the robot setting of spec §7: 120 samples x 3 iterations x 8 steps
+  pc.metric_waypoint_spacing = cfg.metric_waypoint_spacing;
+  const int samples = pc.samples, iterations = pc.iterations, horizon = pc.horizon;
+  const double plan_flops = iterations * rollout_flops(cfg, samples, horizon);
+  std::printf("relnwm bench planner: build %s, Eigen SIMD %s, %d cores, %d thread%s\n", RELNWM_ARCH,
+              Eigen::SimdInstructionSetsInUse(), default_threads(), threads, threads > 1 ? "s" : "");
+  std::printf("world model (%s): T %d, M %d, Ds %d, D %d, K %d, depth %d, heads %d, %s, %s\n", source.c_str(), t, m, ds,
+              cfg.dim, cfg.tokens, cfg.depth, cfg.heads, std::string(config::enum_name(cfg.action_fusion)).c_str(),
+              std::string(config::enum_name(cfg.history_block)).c_str());
+  std::printf("plan: %d samples x %d iterations x %d steps, %.1f GFLOP of rollout products, median of %d plans after "
+              "2 warm-up plans\n",
+              samples, iterations, horizon, plan_flops / 1e9, runs);
+
+  // the GEMM ceiling: the rollout's largest product shape (head MLP over a chunk's rows), same build
+  const engine::RolloutOptions ro{.max_candidates = samples, .horizon = horizon, .threads = threads};
+  const int gm = std::min(ro.chunk, samples) * m;
+  const double ceiling = gemm_gflops(gm, cfg.hidden(), cfg.dim, threads, std::max(runs, 5));
+  std::printf("gemm ceiling %dx%dx%d, %d thread%s: %.1f GFLOPS\n", gm, cfg.hidden(), cfg.dim, threads,
+              threads > 1 ? "s" : "", ceiling);
+
+  const auto history = random_values(static_cast<std::size_t>(t) * m * ds, 11);
+  const auto goal = random_values(static_cast<std::size_t>(m) * ds, 12);
+  engine::WorldModelRollout rollout(model, ro);
+  engine::CemPlanner planner(pc);
+  engine::Plan plan;
+  const double plan_ms = median_ms(2, runs, [&] {
+    planner.reset();
+    rollout.observe(history);
+    plan = planner.plan([&](std::span<const float> actions, int s, std::span<float> energies) {
+      rollout.rollout(actions, s, horizon, goal, energies);
+    });
+  });
+  const double sample_steps = static_cast<double>(samples) * iterations * horizon;
+  const double gflops = plan_flops / (plan_ms * 1e6);
+  std::printf("plan: %.1f ms (last: rollouts %.1f ms, sampling %.2f ms, refit %.2f ms), %.0f sample-steps/s, "
+              "%.1f GFLOPS (%.0f%% of the ceiling), best energy %.4f\n",
+              plan_ms, plan.timings.energy_ms, plan.timings.sampling_ms, plan.timings.refit_ms,
+              sample_steps / (plan_ms / 1e3), gflops, 100 * gflops / ceiling, plan.best_energy);
+
+  // the same rollouts alone: one plan's worth of candidates (iterations x samples), as the planner calls them
+  engine::Rng rng(13);
+  std::vector<float> actions(static_cast<std::size_t>(samples) * horizon * 3);
+  for (std::size_t i = 0; i < actions.size(); ++i) {
+    const int j = static_cast<int>(i % 3);
+    actions[i] = planner.lower_bound()[j] + rng.uniform() * (planner.upper_bound()[j] - planner.lower_bound()[j]);
+  }
+  std::vector<float> energies(static_cast<std::size_t>(samples) * horizon);
+  rollout.observe(history);
+  const double engine_ms = median_ms(1, runs, [&] {
+    for (int it = 0; it < iterations; ++it) rollout.rollout(actions, samples, horizon, goal, energies);
+  });
+  std::printf("engine rollouts: %d x %d candidates x %d steps in %.1f ms\n", iterations, samples, horizon, engine_ms);
+  const double rss_mb = peak_rss_mb();
+
+  // the same rollouts through the libtorch twin, in relnwm-train (this binary never loads libtorch)
+  double ratio = std::nan("");
+  const std::string trainer = self_dir() + "/relnwm-train";
+  if (a.has("no-torch")) {
+    std::printf("libtorch world model: skipped (--no-torch)\n");
+  } else if (!std::filesystem::exists(trainer)) {
+    std::printf("libtorch world model: not built (%s absent: configure with libtorch)\n", trainer.c_str());
+  } else {
+    namespace fs = std::filesystem;
+    const fs::path tmp = fs::temp_directory_path() / ("relnwm-bench-planner-" + std::to_string(getpid()));
+    fs::create_directories(tmp);
+    struct Cleanup {
+      fs::path p;
+      ~Cleanup() {
+        std::error_code ec;
+        fs::remove_all(p, ec);
+      }
+    } cleanup{tmp};
+    const std::string model_path = (tmp / "model.safetensors").string(), input = (tmp / "input.safetensors").string();
+    engine::write_world_model(model_path, cfg, weights);
+    const engine::TensorToWrite tensors[] = {
+        {"history", {t, m, ds}, history},
+        {"goal", {m, ds}, goal},
+        {"actions", {samples, horizon, 3}, actions},
+    };
+    engine::write_safetensors(input, tensors, {});
+    const std::string cmd = shell_quote(trainer) + " bench-rollouts --model " + shell_quote(model_path) + " --input " +
+                            shell_quote(input) + " --threads " + std::to_string(threads) + " --runs " +
+                            std::to_string(runs) + " --iterations " + std::to_string(iterations);
+    FILE* f = popen(cmd.c_str(), "r");
+    if (!f) throw Error("cannot run " + trainer);
+    std::string out;
+    char buf[512];
+    while (std::fgets(buf, sizeof buf, f)) out += buf;
+    if (pclose(f) != 0) throw Error("libtorch rollouts failed: " + cmd);
+    const auto j = config::parse(out, "relnwm-train bench-rollouts output");
+    const double torch_ms = j.at("median_ms").get<double>();
+    ratio = torch_ms / engine_ms;
+    std::printf("libtorch world model (eval, no grad, %d thread%s): %d x %d candidates x %d steps in %.1f ms "
+                "(relnwm is %.2fx faster; libtorch's process peaked at %.0f MB)\n",
+                threads, threads > 1 ? "s" : "", iterations, samples, horizon, torch_ms, ratio,
+                j.at("peak_rss_mb").get<double>());
+  }
+  std::printf("bench planner plan_ms=%.1f sample_steps_per_s=%.0f gflops=%.1f peak_rss_mb=%.0f ratio_vs_libtorch=%.2f\n",
+              plan_ms, sample_steps / (plan_ms / 1e3), gflops, rss_mb, ratio);
+  return 0;
+}
+
 }  // namespace
 
 int cmd_bench(std::span<const std::string> argv) {
-  ArgParser p("bench encoder [--weights W] [--runs N]",
-              "Benchmarks that print figures. encoder: a 224x224 frame at batch 1 and 8 with 1 and 2 threads,\n"
-              "the GEMM ceiling of this build, and the libtorch reference on the same input.");
-  p.positionals("encoder", "what to benchmark", 1, 1)
-      .option("weights", "W", "encoder weights (default: random ViT-S/16 weights, seed 0)")
-      .option("runs", "N", "timed runs per case (the median is reported)", "20")
-      .option("size", "S", "input size S x S", "224")
-      .option("torch-reference", "PATH", "the relnwm-torch-reference executable (default: next to relnwm)")
-      .flag("no-torch", "do not time the libtorch reference");
+  ArgParser p("bench encoder|planner [--weights W] [--model M] [--runs N]",
+              "Benchmarks that print figures, ending with one summary line.\n"
+              "encoder: a 224x224 frame at batch 1 and 8 with 1 and 2 threads, the GEMM ceiling of this build,\n"
+              "and the libtorch reference on the same input.\n"
+              "planner: one full CEM plan at the robot setting (120 samples x 3 iterations x 8 steps) with the\n"
+              "batched rollouts, its FLOP rate against the GEMM ceiling, peak RSS, and the same rollouts through\n"
+              "the libtorch world model (when built with the trainer). Random weights of the default model\n"
+              "unless --model; --dim, --depth and --state-pool change the random model's size.");
+  p.positionals("encoder|planner", "what to benchmark", 1, 1)
+      .option("weights", "W", "encoder: weights (default: random ViT-S/16 weights, seed 0)")
+      .option("model", "M", "planner: world model (default: random weights of the default config, seed 0)")
+      .option("runs", "N", "timed runs per case, the median is reported (default: encoder 20, planner 10)")
+      .option("size", "S", "encoder: input size S x S", "224")
+      .option("threads", "N", "planner: threads", std::to_string(default_threads()))
+      .option("dim", "D", "planner: model width of the random model")
+      .option("depth", "N", "planner: token blocks of the random model")
+      .option("state-pool", "P", "planner: state_pool of the random model (1 or 2)")
+      .option("torch-reference", "PATH", "encoder: the relnwm-torch-reference executable (default: next to relnwm)")
+      .flag("no-torch", "do not time libtorch");
   const ParsedArgs a = p.parse(argv);
   if (a.help()) {
     std::fputs(p.help_text().c_str(), stdout);
     return 0;
   }
   if (a.positionals()[0] == "encoder") return bench_encoder(a);
-  throw UsageError("unknown benchmark '" + a.positionals()[0] + "' (expected encoder)");
+  if (a.positionals()[0] == "planner") return bench_planner(a);
+  throw UsageError("unknown benchmark '" + a.positionals()[0] + "' (expected encoder or planner)");
 }
 
 }  // namespace relnwm::cli

@@ -10,6 +10,11 @@ namespace relnwm::cli {
 int cmd_encode(std::span<const std::string> args);
 int cmd_encoder(std::span<const std::string> args);
 int cmd_bench(std::span<const std::string> args);
+int cmd_model(std::span<const std::string> args);
+int cmd_plan(std::span<const std::string> args);
+// relnwm-train only (libtorch):
+int cmd_train(std::span<const std::string> args);
+int cmd_bench_rollouts(std::span<const std::string> args);
 
 /// Threads to use by default: the machine's cores.
 int default_threads();

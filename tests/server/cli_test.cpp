@@ -2,7 +2,9 @@
 #include <gtest/gtest.h>
 #include <sys/wait.h>
 
+#include <cmath>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <sstream>
 
 #include "engine/safetensors.hpp"
@@ -125,6 +127,138 @@ TEST(Cli, BenchPrintsTheSummaryLine) {
   ASSERT_EQ(r.code, 0) << r.err;
   EXPECT_NE(r.out.find("bench encoder ms_per_frame="), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("ceiling_gflops="), std::string::npos) << r.out;
+}
+
+// A tiny world model for the small encoder above (state_dim 32 = its embed_dim, grid 14 at 224²).
+std::string small_model(const test::TempDir& dir, const std::string& name = "wm", const std::string& extra = "",
+                        int seed = 3) {
+  std::ofstream(dir.file(name + ".json"))
+      << R"({"state_dim": 32, "dim": 32, "heads": 2, "tokens": 4, "depth": 1, "action_dim": 24, "tl_hidden": 16,)"
+      << R"( "frequencies": 4, "mlp_ratio": 2)" << extra << "}";
+  const std::string path = dir.file(name + ".safetensors");
+  const auto r = run("model init --seed " + std::to_string(seed) + " --out " + path + " --config " + dir.file(name + ".json"));
+  EXPECT_EQ(r.code, 0) << r.err;
+  return path;
+}
+
+std::string context_args(int n) {
+  std::string s = " --context";
+  for (int i = 0; i < n; ++i) s += " " + kRoom;
+  return s;
+}
+
+TEST(Cli, PlanAndModelHelp) {
+  for (const char* cmd : {"plan", "model"}) {
+    const auto r = run(std::string(cmd) + " --help");
+    EXPECT_EQ(r.code, 0) << cmd;
+    EXPECT_NE(r.out.find("usage: relnwm " + std::string(cmd)), std::string::npos) << r.out;
+  }
+  EXPECT_NE(run("--help").out.find("plan"), std::string::npos);
+}
+
+TEST(Cli, ModelInitIsDeterministic) {
+  test::TempDir dir;
+  const auto a = small_model(dir, "a");
+  const auto b = small_model(dir, "b");
+  EXPECT_EQ(slurp(a), slurp(b));
+  EXPECT_NE(slurp(a), slurp(small_model(dir, "c", "", 4)));
+  std::ofstream(dir.file("typo.json")) << R"({"dimm": 32})";
+  const auto r = run("model init --out " + dir.file("t.safetensors") + " --config " + dir.file("typo.json"));
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("dimm: unknown key"), std::string::npos) << r.err;
+}
+
+TEST(Cli, PlanEndToEnd) {
+  test::TempDir dir;
+  const auto enc = small_weights(dir);
+  const auto wm = small_model(dir);
+  std::ofstream(dir.file("planner.json")) << R"({"samples": 24, "iterations": 2, "elites": 4})";
+  const std::string args = "plan --model " + wm + " --weights " + enc + context_args(4) + " --goal " + kRoom +
+                           " --config " + dir.file("planner.json") + " --seed 7 --threads 1";
+  const auto r = run(args + " --json");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j.at("horizon"), 8);
+  EXPECT_EQ(j.at("samples"), 24);
+  EXPECT_EQ(j.at("iterations"), 2);
+  const auto lo = j.at("bounds").at("lower").get<std::vector<float>>();
+  const auto hi = j.at("bounds").at("upper").get<std::vector<float>>();
+  ASSERT_EQ(lo.size(), 3u);
+  ASSERT_EQ(hi.size(), 3u);
+  // the default robot limits at 0.25 s per step, 1 m per unit: x in [0, 0.2], y in ±0.075, θ in ±0.25
+  EXPECT_NEAR(hi[0], 0.2f, 1e-6f);
+  EXPECT_NEAR(lo[0], 0.0f, 1e-6f);
+  EXPECT_NEAR(hi[1], 0.075f, 1e-6f);
+  EXPECT_NEAR(hi[2], 0.25f, 1e-6f);
+  const auto& best = j.at("best");
+  ASSERT_EQ(best.at("actions").size(), 8u);
+  for (const auto& a : best.at("actions")) {
+    ASSERT_EQ(a.size(), 3u);
+    for (int i = 0; i < 3; ++i) {
+      EXPECT_GE(a[i].get<float>(), lo[i]) << a;
+      EXPECT_LE(a[i].get<float>(), hi[i]) << a;
+    }
+  }
+  EXPECT_EQ(best.at("actions_metric").size(), 8u);
+  EXPECT_EQ(best.at("trajectory").size(), 8u);
+  const float best_energy = best.at("energy").get<float>();
+  EXPECT_TRUE(std::isfinite(best_energy));
+  // the first pose is the first displacement (integrated from the origin)
+  EXPECT_NEAR(best.at("trajectory")[0][0].get<double>(), best.at("actions_metric")[0][0].get<double>(), 1e-9);
+  const auto& cands = j.at("candidates");
+  ASSERT_EQ(cands.size(), 24u);
+  for (const auto& c : cands) {
+    EXPECT_EQ(c.at("actions").size(), 8u);
+    EXPECT_EQ(c.at("trajectory").size(), 8u);
+    EXPECT_EQ(c.at("trajectory")[0].size(), 3u);
+    EXPECT_TRUE(std::isfinite(c.at("energy").get<float>()));
+    EXPECT_GE(c.at("energy").get<float>(), best_energy - 1e-6f);
+  }
+  for (const char* key : {"encode_ms", "observe_ms", "energy_ms", "plan_ms"}) EXPECT_TRUE(j.at("timings").contains(key)) << key;
+  // deterministic for a given seed and input
+  const auto again = run(args + " --json");
+  ASSERT_EQ(again.code, 0) << again.err;
+  EXPECT_EQ(nlohmann::json::parse(again.out).at("best"), best);
+  // the text form
+  const auto text = run(args);
+  ASSERT_EQ(text.code, 0) << text.err;
+  EXPECT_NE(text.out.find("best plan: energy"), std::string::npos) << text.out;
+  EXPECT_NE(text.out.find("timing:"), std::string::npos) << text.out;
+}
+
+TEST(Cli, PlanChecksItsInputs) {
+  test::TempDir dir;
+  const auto enc = small_weights(dir);
+  const auto wm = small_model(dir);
+  const std::string base = "plan --model " + wm + " --weights " + enc + " --goal " + kRoom + " --threads 1";
+  // the number of context images must be the model's history T
+  auto r = run(base + context_args(3));
+  EXPECT_EQ(r.code, 2) << r.err;
+  EXPECT_NE(r.err.find("history T = 4"), std::string::npos) << r.err;
+  EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
+  r = run(base);
+  EXPECT_EQ(r.code, 2) << r.err;
+  EXPECT_NE(r.err.find("--context"), std::string::npos) << r.err;
+  // a model that does not fit the encoder: the differing field is named
+  const auto wide = small_model(dir, "wide", R"(, "state_dim": 48)");
+  r = run("plan --model " + wide + " --weights " + enc + context_args(4) + " --goal " + kRoom + " --threads 1");
+  EXPECT_EQ(r.code, 1) << r.err;
+  EXPECT_NE(r.err.find("state_dim"), std::string::npos) << r.err;
+  const auto coarse = small_model(dir, "coarse", R"(, "grid": 7, "state_pool": 1)");
+  r = run("plan --model " + coarse + " --weights " + enc + context_args(4) + " --goal " + kRoom + " --threads 1");
+  EXPECT_EQ(r.code, 1) << r.err;
+  EXPECT_NE(r.err.find("grid"), std::string::npos) << r.err;
+}
+
+TEST(Cli, BenchPlannerPrintsTheSummaryLine) {
+  const auto r = run("bench planner --runs 2 --dim 32 --depth 1 --threads 1");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto at = r.out.find("bench planner plan_ms=");
+  ASSERT_NE(at, std::string::npos) << r.out;
+  const std::string line = r.out.substr(at);
+  for (const char* key : {"sample_steps_per_s=", "gflops=", "peak_rss_mb=", "ratio_vs_libtorch="})
+    EXPECT_NE(line.find(key), std::string::npos) << line;
+  EXPECT_EQ(std::count(line.begin(), line.end(), '\n'), 1) << line;  // the last line
 }
 
 }  // namespace

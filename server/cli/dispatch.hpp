@@ -1,0 +1,22 @@
+// The dispatch shared by the relnwm and relnwm-train executables: a command table, --help, and the
+// exit codes (0 success, 1 failure with one line on stderr, 2 usage error).
+#pragma once
+
+#include <span>
+#include <string>
+
+namespace relnwm::cli {
+
+struct Command {
+  const char* name;
+  const char* summary;
+  int (*run)(std::span<const std::string>);
+};
+
+/// Runs the command argv[1] names, catching every error into its exit code.
+int dispatch(std::span<const Command> commands, int argc, char** argv, const char* program);
+
+/// The directory of the running executable (where relnwm-train and relnwm-torch-reference live).
+std::string self_dir();
+
+}  // namespace relnwm::cli
