@@ -17,7 +17,7 @@ option(RELNWM_FUZZ "Build libFuzzer targets (needs clang)" OFF)
 
 # The portable default: x86-64-v3 (AVX2 + FMA) on x86-64, the baseline (NEON) on aarch64.
 if(RELNWM_NATIVE)
-  set(RELNWM_ARCH_FLAGS -march=native)
+  set(RELNWM_ARCH_FLAGS -march=native)  # only with RELNWM_NATIVE
 elseif(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
   set(RELNWM_ARCH_FLAGS -march=x86-64-v3)
 else()

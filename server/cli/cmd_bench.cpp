@@ -73,41 +73,42 @@ std::string shell_quote(const std::string& s) {
 }
 
 
-// Runs the libtorch reference (tests/reference, built with libtorch) on the same weights and input.
-std::optional<double> torch_median_ms(const std::string& exe, const std::string& weights, const std::string& input,
-                                      int threads, int runs) {
-  const std::string cmd = shell_quote(exe) + " --weights " + shell_quote(weights) + " --input " + shell_quote(input) +
-                          " --threads " + std::to_string(threads) + " --runs " + std::to_string(runs) +
-                          " --warmup 3";
+// A temporary directory removed at scope exit.
+struct TempDir {
+  std::filesystem::path path;
+  explicit TempDir(const std::string& stem)
+      : path(std::filesystem::temp_directory_path() / (stem + "-" + std::to_string(getpid()))) {
+    std::filesystem::create_directories(path);
+  }
+  ~TempDir() {
+    std::error_code ec;
+    std::filesystem::remove_all(path, ec);
+  }
+  std::string file(const std::string& name) const { return (path / name).string(); }
+};
+
+// Runs a helper executable that prints one line of JSON (the libtorch sides of the benchmarks) and
+// returns the parsed reply.
+config::Json run_json(const std::string& cmd) {
   FILE* f = popen(cmd.c_str(), "r");
-  if (!f) return std::nullopt;
+  if (!f) throw Error("cannot run: " + cmd);
   std::string out;
   char buf[512];
   while (std::fgets(buf, sizeof buf, f)) out += buf;
-  if (pclose(f) != 0) throw Error("libtorch reference failed: " + cmd);
-  const auto j = config::parse(out, "relnwm-torch-reference output");
-  return j.at("median_ms").get<double>();
+  if (pclose(f) != 0) throw Error("failed: " + cmd);
+  return config::parse(out, "output of " + cmd);
 }
 
 int bench_encoder(const ParsedArgs& a) {
   const int runs = a.has("runs") ? static_cast<int>(a.get_int("runs", 1, 100000)) : 20;
   const int size = static_cast<int>(a.get_int("size", 16, 4096));
   namespace fs = std::filesystem;
-  const fs::path tmp = fs::temp_directory_path() / ("relnwm-bench-" + std::to_string(getpid()));
-  fs::create_directories(tmp);
-  struct Cleanup {
-    fs::path p;
-    ~Cleanup() {
-      std::error_code ec;
-      fs::remove_all(p, ec);
-    }
-  } cleanup{tmp};
-
+  const TempDir tmp("relnwm-bench-encoder");
   std::string weights;
   if (auto w = a.maybe("weights")) {
     weights = *w;
   } else {
-    weights = (tmp / "random-vits16.safetensors").string();
+    weights = tmp.file("random-vits16.safetensors");
     const engine::VitConfig cfg;
     engine::write_vit_weights(weights, cfg, engine::init_vit_weights(cfg, 0), engine::WeightsLayout::hf);
   }
@@ -148,14 +149,16 @@ int bench_encoder(const ParsedArgs& a) {
   } else if (!fs::exists(ref)) {
     std::printf("libtorch reference: not built (%s absent: configure with libtorch)\n", ref.c_str());
   } else {
-    const std::string input = (tmp / "input.safetensors").string();
+    const std::string input = tmp.file("input.safetensors");
     const auto pixels = random_values(frame, 3);
     const engine::TensorToWrite t[] = {{"pixel_values", {1, 3, size, size}, pixels}};
     engine::write_safetensors(input, t, {});
-    if (auto ms = torch_median_ms(ref, weights, input, 2, runs)) {
-      ratio = *ms / ms_b1_t2;
-      std::printf("libtorch reference batch 1, 2 threads: %.1f ms/frame (relnwm is %.2fx faster)\n", *ms, ratio);
-    }
+    const double ms = run_json(shell_quote(ref) + " --weights " + shell_quote(weights) + " --input " +
+                               shell_quote(input) + " --threads 2 --runs " + std::to_string(runs) + " --warmup 3")
+                          .at("median_ms")
+                          .get<double>();
+    ratio = ms / ms_b1_t2;
+    std::printf("libtorch reference batch 1, 2 threads: %.1f ms/frame (relnwm is %.2fx faster)\n", ms, ratio);
   }
   std::printf("bench encoder ms_per_frame=%.2f gflops=%.1f ceiling_gflops=%.1f ratio_vs_libtorch=%.2f\n", ms_b1_t2,
               flops / (ms_b1_t2 * 1e6), ceiling[2], ratio);
@@ -290,17 +293,8 @@ int bench_planner(const ParsedArgs& a) {
   } else if (!std::filesystem::exists(trainer)) {
     std::printf("libtorch world model: not built (%s absent: configure with libtorch)\n", trainer.c_str());
   } else {
-    namespace fs = std::filesystem;
-    const fs::path tmp = fs::temp_directory_path() / ("relnwm-bench-planner-" + std::to_string(getpid()));
-    fs::create_directories(tmp);
-    struct Cleanup {
-      fs::path p;
-      ~Cleanup() {
-        std::error_code ec;
-        fs::remove_all(p, ec);
-      }
-    } cleanup{tmp};
-    const std::string model_path = (tmp / "model.safetensors").string(), input = (tmp / "input.safetensors").string();
+    const TempDir tmp("relnwm-bench-planner");
+    const std::string model_path = tmp.file("model.safetensors"), input = tmp.file("input.safetensors");
     engine::write_world_model(model_path, cfg, weights);
     const engine::TensorToWrite tensors[] = {
         {"history", {t, m, ds}, history},
@@ -311,13 +305,7 @@ int bench_planner(const ParsedArgs& a) {
     const std::string cmd = shell_quote(trainer) + " bench-rollouts --model " + shell_quote(model_path) + " --input " +
                             shell_quote(input) + " --threads " + std::to_string(threads) + " --runs " +
                             std::to_string(runs) + " --iterations " + std::to_string(iterations);
-    FILE* f = popen(cmd.c_str(), "r");
-    if (!f) throw Error("cannot run " + trainer);
-    std::string out;
-    char buf[512];
-    while (std::fgets(buf, sizeof buf, f)) out += buf;
-    if (pclose(f) != 0) throw Error("libtorch rollouts failed: " + cmd);
-    const auto j = config::parse(out, "relnwm-train bench-rollouts output");
+    const auto j = run_json(cmd);
     const double torch_ms = j.at("median_ms").get<double>();
     ratio = torch_ms / engine_ms;
     std::printf("libtorch world model (eval, no grad, %d thread%s): %d x %d candidates x %d steps in %.1f ms "
