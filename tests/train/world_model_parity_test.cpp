@@ -31,11 +31,7 @@ using test::TempDir;
 
 constexpr int kBatch = 3;
 constexpr int kHorizon = 8;
-constexpr float kTolerance = 1e-4f;  // max-abs
-// The random test weights grow the states to |ŝ| ≈ 45 over 8 steps, where float32 rounding of
-// two different summation orders reaches ~1e-4; the rollout is held to the larger of kTolerance
-// and this fraction of the largest predicted value (spec §5 holds the cached rollout to 1e-5 relative).
-constexpr float kRolloutRelative = 1e-5f;
+constexpr float kTolerance = 1e-4f;  // max-abs, single steps and 8-step rollouts alike
 
 struct Variant {
   const char* name;
@@ -78,7 +74,13 @@ class WorldModelTorchParity : public ::testing::TestWithParam<Variant> {
   void SetUp() override {
     cfg_ = config_of(GetParam());
     path_ = dir_.file("wm.safetensors");
-    engine::write_world_model(path_, cfg_, engine::init_world_model_weights(cfg_, 11, /*zero_init_as_spec=*/false));
+    auto w = engine::init_world_model_weights(cfg_, 11, /*zero_init_as_spec=*/false);
+    // A trained model changes a state by a fraction of its size per step; these random weights
+    // would grow it ~45x over 8 steps (float32 rounding then grows with it), so the output layer is
+    // scaled down to keep the states O(1), as a trained model's are.
+    for (auto& x : w.head_out.weight) x *= 0.1f;
+    for (auto& x : w.head_out.bias) x *= 0.1f;
+    engine::write_world_model(path_, cfg_, w);
   }
   TempDir dir_;
   WorldModelConfig cfg_;
@@ -127,7 +129,7 @@ TEST_P(WorldModelTorchParity, RolloutMatchesEngineNaive) {
   RecordProperty("one_step_max_abs", std::to_string(step_err));
   RecordProperty("rollout_max_abs", std::to_string(roll_err));
   EXPECT_LE(step_err, kTolerance);
-  EXPECT_LE(roll_err, std::max(kTolerance, kRolloutRelative * magnitude)) << "max |ŝ| " << magnitude;
+  EXPECT_LE(roll_err, kTolerance) << "max |ŝ| " << magnitude;
   // the candidates really differ (the batch is not one candidate repeated)
   EXPECT_GT(test::max_abs_diff(std::span(engine_out[0]), std::span(engine_out[1])), 1e-2f);
   EXPECT_GT(test::max_abs_diff(std::span(engine_out[1]), std::span(engine_out[2])), 1e-2f);
