@@ -6,6 +6,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cmath>
 #include <atomic>
 #include <bit>
 #include <cerrno>
@@ -425,6 +426,55 @@ void write_safetensors(const std::string& path, std::span<const TensorToWrite> t
     ::unlink(tmp.c_str());
     throw Error(path + ": " + failed + ": " + std::strerror(error));
   }
+}
+
+std::string shape_str(const std::vector<std::int64_t>& shape) {
+  std::string out = "[";
+  for (std::size_t i = 0; i < shape.size(); ++i) out += (i ? "," : "") + std::to_string(shape[i]);
+  return out + "]";
+}
+
+void read_expected(const SafetensorsFile& file, std::span<const ExpectedTensor> tensors, const std::string& what,
+                   const std::string& hint) {
+  std::vector<std::string> problems;
+  std::set<std::string> expected;
+  for (const ExpectedTensor& e : tensors) {
+    expected.insert(e.name);
+    const TensorInfo* t = file.find(e.name);
+    if (!t) {
+      if (!e.optional) problems.push_back("missing '" + e.name + "' " + shape_str(e.shape));
+      continue;
+    }
+    if (t->shape != e.shape) {
+      problems.push_back("'" + e.name + "' is " + t->shape_str() + ", expected " + shape_str(e.shape));
+      continue;
+    }
+    if (t->dtype != DType::F32 && t->dtype != DType::F16 && t->dtype != DType::BF16) {
+      problems.push_back("'" + e.name + "' has dtype " + std::string(dtype_name(t->dtype)) + ", expected F32, F16 or BF16");
+      continue;
+    }
+    e.dest->resize(static_cast<std::size_t>(t->numel()));
+    file.read_f32(*t, *e.dest);
+    for (float v : *e.dest)
+      if (!std::isfinite(v)) {
+        problems.push_back("'" + e.name + "' contains non-finite values");
+        break;
+      }
+  }
+  std::vector<std::string> unexpected;
+  for (const auto& t : file.tensors())
+    if (!expected.count(t.name)) unexpected.push_back(t.name);
+  if (!unexpected.empty()) {
+    std::string list;
+    for (std::size_t i = 0; i < unexpected.size() && i < 8; ++i) list += (i ? ", " : "") + unexpected[i];
+    if (unexpected.size() > 8) list += ", ... (" + std::to_string(unexpected.size()) + " in all)";
+    problems.push_back("unexpected tensors: " + list);
+  }
+  if (problems.empty()) return;
+  std::string msg = file.source() + ": not " + what + ": ";
+  for (std::size_t i = 0; i < problems.size() && i < 12; ++i) msg += (i ? "; " : "") + problems[i];
+  if (problems.size() > 12) msg += "; ... (" + std::to_string(problems.size()) + " problems in all)";
+  throw Error(msg + "." + hint);
 }
 
 }  // namespace relnwm::engine

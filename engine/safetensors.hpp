@@ -74,6 +74,22 @@ class SafetensorsFile {
   std::vector<TensorInfo> tensors_;
 };
 
+/// One tensor a model file must (or may) hold, and where its floats go.
+struct ExpectedTensor {
+  std::string name;
+  std::vector<std::int64_t> shape;
+  std::vector<float>* dest;
+  bool optional = false;
+};
+
+/// Reads every expected tensor into its `dest`, checking presence, shape, dtype (F32/F16/BF16) and
+/// finiteness, and that the file holds no other tensor. Collects every problem and throws one
+/// relnwm::Error: "<file>: not <what>: problem; problem; ...<hint>".
+void read_expected(const SafetensorsFile& file, std::span<const ExpectedTensor> tensors, const std::string& what,
+                   const std::string& hint = {});
+
+std::string shape_str(const std::vector<std::int64_t>& shape);
+
 /// One tensor to write: float data stored as `dtype` (F32, F16 or BF16; rounded to nearest even).
 struct TensorToWrite {
   std::string name;

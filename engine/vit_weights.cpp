@@ -15,11 +15,6 @@ namespace {
 constexpr const char* kConfigKey = "relnwm.vit_config";
 using Shape = std::vector<std::int64_t>;
 
-std::string shape_str(const Shape& s) {
-  std::string out = "[";
-  for (std::size_t i = 0; i < s.size(); ++i) out += (i ? "," : "") + std::to_string(s[i]);
-  return out + "]";
-}
 
 // One tensor of a layout: its name, shape, and where its values go (or come from).
 struct Slot {
@@ -137,50 +132,14 @@ std::pair<VitConfig, VitWeights> read_vit_weights(const SafetensorsFile& file) {
   VitWeights w;
   Manifest m = manifest(layout, config, w);
 
-  std::vector<std::string> problems;
-  std::set<std::string> expected;
-  for (const Slot& s : m.slots) {
-    expected.insert(s.name);
-    const TensorInfo* t = file.find(s.name);
-    if (!t) {
-      if (!s.optional) problems.push_back("missing '" + s.name + "' " + shape_str(s.shape));
-      continue;
-    }
-    if (t->shape != s.shape) {
-      problems.push_back("'" + s.name + "' is " + t->shape_str() + ", expected " + shape_str(s.shape));
-      continue;
-    }
-    if (t->dtype != DType::F32 && t->dtype != DType::F16 && t->dtype != DType::BF16) {
-      problems.push_back("'" + s.name + "' has dtype " + std::string(dtype_name(t->dtype)) +
-                         ", expected F32, F16 or BF16");
-      continue;
-    }
-    s.dest->resize(static_cast<std::size_t>(t->numel()));
-    file.read_f32(*t, *s.dest);
-    for (float v : *s.dest)
-      if (!std::isfinite(v)) {
-        problems.push_back("'" + s.name + "' contains non-finite values");
-        break;
-      }
-  }
-  std::vector<std::string> unexpected;
-  for (const auto& t : file.tensors())
-    if (!expected.count(t.name)) unexpected.push_back(t.name);
-  if (!unexpected.empty()) {
-    std::string list;
-    for (std::size_t i = 0; i < unexpected.size() && i < 8; ++i) list += (i ? ", " : "") + unexpected[i];
-    if (unexpected.size() > 8) list += ", ... (" + std::to_string(unexpected.size()) + " in all)";
-    problems.push_back("unexpected tensors: " + list);
-  }
-  if (!problems.empty()) {
-    std::string msg = file.source() + ": not the expected DINOv3 ViT (patch " + std::to_string(config.patch_size) +
-                      ", dim " + std::to_string(config.embed_dim) + ", depth " + std::to_string(config.depth) +
-                      ", heads " + std::to_string(config.num_heads) + ", " + std::to_string(config.num_registers) +
-                      " registers, " + (layout == WeightsLayout::hf ? "HF" : ".pth") + " layout): ";
-    for (std::size_t i = 0; i < problems.size() && i < 12; ++i) msg += (i ? "; " : "") + problems[i];
-    if (problems.size() > 12) msg += "; ... (" + std::to_string(problems.size()) + " problems in all)";
-    throw Error(msg + "." + diagnose(file, layout, config));
-  }
+  std::vector<ExpectedTensor> expected;
+  for (const Slot& s : m.slots) expected.push_back({s.name, s.shape, s.dest, s.optional});
+  read_expected(file, expected,
+                "the expected DINOv3 ViT (patch " + std::to_string(config.patch_size) + ", dim " +
+                    std::to_string(config.embed_dim) + ", depth " + std::to_string(config.depth) + ", heads " +
+                    std::to_string(config.num_heads) + ", " + std::to_string(config.num_registers) + " registers, " +
+                    (layout == WeightsLayout::hf ? "HF" : ".pth") + " layout)",
+                diagnose(file, layout, config));
 
   // assemble the fused qkv projection with its effective bias (K bias masked, spec §4)
   const std::size_t d = config.embed_dim;

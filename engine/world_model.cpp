@@ -19,11 +19,6 @@ constexpr const char* kFormatKey = "relnwm.format";
 constexpr const char* kConfigKey = "relnwm.config";
 using Shape = std::vector<std::int64_t>;
 
-std::string shape_str(const Shape& s) {
-  std::string out = "[";
-  for (std::size_t i = 0; i < s.size(); ++i) out += (i ? "," : "") + std::to_string(s[i]);
-  return out + "]";
-}
 
 std::size_t numel(const Shape& s) {
   std::size_t n = 1;
@@ -295,49 +290,14 @@ std::pair<WorldModelConfig, WorldModelWeights> read_world_model(const Safetensor
   }
 
   WorldModelWeights w;
-  std::vector<std::string> problems;
-  std::set<std::string> expected;
+  std::vector<ExpectedTensor> expected;
   for_each_tensor(config, w, [&](const std::string& name, const Shape& shape, Init, std::vector<float>& dest) {
-    expected.insert(name);
-    const TensorInfo* t = file.find(name);
-    if (!t) {
-      problems.push_back("missing '" + name + "' " + shape_str(shape));
-      return;
-    }
-    if (t->shape != shape) {
-      problems.push_back("'" + name + "' is " + t->shape_str() + ", expected " + shape_str(shape));
-      return;
-    }
-    if (t->dtype != DType::F32 && t->dtype != DType::F16 && t->dtype != DType::BF16) {
-      problems.push_back("'" + name + "' has dtype " + std::string(dtype_name(t->dtype)) + ", expected F32, F16 or BF16");
-      return;
-    }
-    dest.resize(static_cast<std::size_t>(t->numel()));
-    file.read_f32(*t, dest);
-    for (float v : dest)
-      if (!std::isfinite(v)) {
-        problems.push_back("'" + name + "' contains non-finite values");
-        break;
-      }
+    expected.push_back({name, shape, &dest});
   });
-  std::vector<std::string> unexpected;
-  for (const auto& t : file.tensors())
-    if (!expected.count(t.name)) unexpected.push_back(t.name);
-  if (!unexpected.empty()) {
-    std::string list;
-    for (std::size_t i = 0; i < unexpected.size() && i < 8; ++i) list += (i ? ", " : "") + unexpected[i];
-    if (unexpected.size() > 8) list += ", ... (" + std::to_string(unexpected.size()) + " in all)";
-    problems.push_back("unexpected tensors: " + list);
-  }
-  if (!problems.empty()) {
-    std::string msg = file.source() + ": not the world model its config describes (" +
-                      std::string(config::enum_name(config.action_fusion)) + ", " +
-                      std::string(config::enum_name(config.history_block)) + ", dim " + std::to_string(config.dim) +
-                      ", depth " + std::to_string(config.depth) + "): ";
-    for (std::size_t i = 0; i < problems.size() && i < 12; ++i) msg += (i ? "; " : "") + problems[i];
-    if (problems.size() > 12) msg += "; ... (" + std::to_string(problems.size()) + " problems in all)";
-    throw Error(msg);
-  }
+  read_expected(file, expected,
+                "the world model its config describes (" + std::string(config::enum_name(config.action_fusion)) + ", " +
+                    std::string(config::enum_name(config.history_block)) + ", dim " + std::to_string(config.dim) +
+                    ", depth " + std::to_string(config.depth) + ")");
   return {config, std::move(w)};
 }
 
