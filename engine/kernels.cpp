@@ -1,7 +1,9 @@
 #include "engine/kernels.hpp"
 
 #include <Eigen/Core>
+#include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <numbers>
 #include <unsupported/Eigen/SpecialFunctions>
 
@@ -96,6 +98,117 @@ void attention(int nq, int nk, int hd, const float* q, int ldq, const float* k, 
   gemm_nt(nq, nk, hd, q, ldq, k, ldk, scores, nk, scratch, scale);
   softmax_rows(nq, nk, scores, nk);
   gemm_nn(nq, hd, nk, scores, nk, v, ldv, out, ldo, scratch);
+}
+
+namespace {
+
+// GCC/Clang vector extensions: one SIMD register of the build's widest float vectors, lowered to
+// AVX-512, AVX2 or SSE/NEON by the compiler.
+#if defined(__AVX512F__)
+constexpr int kLanes = 16;
+#elif defined(__AVX__)
+constexpr int kLanes = 8;
+#else
+constexpr int kLanes = 4;
+#endif
+typedef float VecF __attribute__((vector_size(kLanes * sizeof(float))));
+
+inline VecF load(const float* p) {
+  VecF v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+inline void store(float* p, VecF v) { std::memcpy(p, &v, sizeof v); }
+
+constexpr int kKeyTile = 2 * kLanes;  // keys per score tile
+
+int padded_keys(int nk) { return (nk + kKeyTile - 1) / kKeyTile * kKeyTile; }
+
+// scores[r, :] = q[r, :]·ktᵀ for R query rows, over all padded key columns.
+template <int R>
+void score_rows(int hd, int nkp, const float* q, int ldq, const float* kt, float* s) {
+  for (int l = 0; l < nkp; l += kKeyTile) {
+    VecF acc[R][2] = {};
+    for (int d = 0; d < hd; ++d) {
+      const VecF k0 = load(kt + static_cast<std::ptrdiff_t>(d) * nkp + l);
+      const VecF k1 = load(kt + static_cast<std::ptrdiff_t>(d) * nkp + l + kLanes);
+      for (int r = 0; r < R; ++r) {
+        const float qv = q[static_cast<std::ptrdiff_t>(r) * ldq + d];
+        acc[r][0] += qv * k0;
+        acc[r][1] += qv * k1;
+      }
+    }
+    for (int r = 0; r < R; ++r) {
+      store(s + static_cast<std::ptrdiff_t>(r) * nkp + l, acc[r][0]);
+      store(s + static_cast<std::ptrdiff_t>(r) * nkp + l + kLanes, acc[r][1]);
+    }
+  }
+}
+
+// out[r, :] = Σ_l p[r, l]·v[l, :] for R rows, hd = HV vectors.
+template <int R, int HV>
+void weighted_rows(int nk, int nkp, const float* p, const float* v, int ldv, float* out, int ldo) {
+  VecF acc[R][HV] = {};
+  for (int l = 0; l < nk; ++l) {
+    VecF vv[HV];
+    for (int h = 0; h < HV; ++h) vv[h] = load(v + static_cast<std::ptrdiff_t>(l) * ldv + h * kLanes);
+    for (int r = 0; r < R; ++r) {
+      const float pr = p[static_cast<std::ptrdiff_t>(r) * nkp + l];
+      for (int h = 0; h < HV; ++h) acc[r][h] += pr * vv[h];
+    }
+  }
+  for (int r = 0; r < R; ++r)
+    for (int h = 0; h < HV; ++h) store(out + static_cast<std::ptrdiff_t>(r) * ldo + h * kLanes, acc[r][h]);
+}
+
+template <int HV>
+void weighted_all(int nq, int nk, int nkp, const float* p, const float* v, int ldv, float* out, int ldo) {
+  constexpr int R = HV <= 2 ? 4 : (HV == 4 ? 2 : 1);
+  int i = 0;
+  for (; i + R <= nq; i += R)
+    weighted_rows<R, HV>(nk, nkp, p + static_cast<std::ptrdiff_t>(i) * nkp, v, ldv, out + static_cast<std::ptrdiff_t>(i) * ldo, ldo);
+  for (; i < nq; ++i)
+    weighted_rows<1, HV>(nk, nkp, p + static_cast<std::ptrdiff_t>(i) * nkp, v, ldv, out + static_cast<std::ptrdiff_t>(i) * ldo, ldo);
+}
+
+}  // namespace
+
+std::size_t attention_fused_scratch(int nq, int nk, int hd) {
+  return static_cast<std::size_t>(padded_keys(nk)) * (hd + nq);
+}
+
+void attention_fused(int nq, int nk, int hd, const float* q, int ldq, const float* k, int ldk, const float* v,
+                     int ldv, float scale, float* out, int ldo, float* scratch) {
+  const int nkp = padded_keys(nk);
+  float* kt = scratch;                                    // [hd, nkp], the keys transposed, scaled
+  float* s = scratch + static_cast<std::ptrdiff_t>(hd) * nkp;  // [nq, nkp]
+  for (int d = 0; d < hd; ++d) {
+    float* row = kt + static_cast<std::ptrdiff_t>(d) * nkp;
+    for (int l = 0; l < nk; ++l) row[l] = k[static_cast<std::ptrdiff_t>(l) * ldk + d] * scale;
+    std::fill(row + nk, row + nkp, 0.0f);
+  }
+  int i = 0;
+  for (; i + 4 <= nq; i += 4)
+    score_rows<4>(hd, nkp, q + static_cast<std::ptrdiff_t>(i) * ldq, ldq, kt, s + static_cast<std::ptrdiff_t>(i) * nkp);
+  for (; i < nq; ++i)
+    score_rows<1>(hd, nkp, q + static_cast<std::ptrdiff_t>(i) * ldq, ldq, kt, s + static_cast<std::ptrdiff_t>(i) * nkp);
+  softmax_rows(nq, nk, s, nkp);
+  switch (hd % kLanes == 0 ? hd / kLanes : 0) {
+    case 1: return weighted_all<1>(nq, nk, nkp, s, v, ldv, out, ldo);
+    case 2: return weighted_all<2>(nq, nk, nkp, s, v, ldv, out, ldo);
+    case 4: return weighted_all<4>(nq, nk, nkp, s, v, ldv, out, ldo);
+    case 8: return weighted_all<8>(nq, nk, nkp, s, v, ldv, out, ldo);
+    default:
+      for (int r = 0; r < nq; ++r) {
+        float* o = out + static_cast<std::ptrdiff_t>(r) * ldo;
+        std::fill_n(o, hd, 0.0f);
+        for (int l = 0; l < nk; ++l) {
+          const float p = s[static_cast<std::ptrdiff_t>(r) * nkp + l];
+          const float* vl = v + static_cast<std::ptrdiff_t>(l) * ldv;
+          for (int d = 0; d < hd; ++d) o[d] += p * vl[d];
+        }
+      }
+  }
 }
 
 void attention_head(int n, int hd, const float* q, const float* k, const float* v, int ld, float scale, float* out,

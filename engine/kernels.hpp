@@ -36,6 +36,16 @@ void rope_apply(int rows, int head_dim, float* v, int ld, const float* sin, cons
 void attention(int nq, int nk, int hd, const float* q, int ldq, const float* k, int ldk, const float* v, int ldv,
                float scale, float* out, int ldo, float* scores, GemmScratch& scratch);
 
+/// Floats of scratch attention_fused() needs for nq queries on nk keys of hd values.
+std::size_t attention_fused_scratch(int nq, int nk, int hd);
+
+/// The same as attention() for the small heads of the world model (hd of a few SIMD vectors, tens
+/// to hundreds of keys): scores, softmax and the weighted sum in one pass over register tiles,
+/// without GEMM calls whose setup would cost more than the arithmetic. `scratch` holds
+/// attention_fused_scratch(nq, nk, hd) floats.
+void attention_fused(int nq, int nk, int hd, const float* q, int ldq, const float* k, int ldk, const float* v,
+                     int ldv, float scale, float* out, int ldo, float* scratch);
+
 /// One head of self-attention: out[n, hd] = softmax(q·kᵀ·scale)·v, where q, k and v are n rows of
 /// hd values with stride ld. `scores` holds n·n floats.
 void attention_head(int n, int hd, const float* q, const float* k, const float* v, int ld, float scale, float* out,

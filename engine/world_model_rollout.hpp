@@ -1,20 +1,26 @@
 // Batched, cached rollouts of the world model (../shared/spec/world-model.md §5): the hot path of
 // the CEM planner. Everything that depends only on the observed frames is computed once per plan
-// (observe()); a predicted frame's input projection once per candidate; the products run over
-// candidates in chunks so that they are large.
+// (observe()); a predicted frame's products once per candidate; candidates run in chunks, one
+// chunk per thread, so that the products are large and the threads never wait for each other.
 //
 //   WorldModelRollout r(model, {.max_candidates = 120, .horizon = 8, .threads = 2});
 //   r.observe(history);                                    // [T, M, Ds], once per plan
 //   r.rollout(actions, 120, 8, goal, energies);            // [B, H, 3] -> energies [B, H]
 //   r.final_state(b)                                       // ŝ after the last step [M, Ds]
 //
-// A frame's rows depend on its window position τ (P_time), so each observed frame is cached at
-// every τ it will take during the horizon; a predicted frame keeps its projection X = ŝ·W_inᵀ and
-// derives its τ-dependent rows (S_pos, TokenLearner logits, fuser weights, S_pos·W_k, S_pos·W_v)
-// at each step. Cross-attention keys and values use S_tf·W = S_pos·W + B·(Y·W): only the K-token
-// part is per candidate. Equal to WorldModel::rollout_naive up to rounding (world_model_rollout_test).
+// A frame's rows depend on its window position τ through P_time inside LN_pos, and a predicted
+// frame takes a new τ at every step. LayerNorm is affine once its row statistics are known, so
+// every product of S_pos that is followed by something linear (K and V of the cross-attention, the
+// first layers of the TokenLearner and TokenFuser MLPs) splits into a per-frame product of the
+// centred projection, a per-(τ, token) table of the centred positions, and per-row scalars:
+//   S_pos·Wᵀ = σ⁻¹·((X − X̄)·(W·diag g)ᵀ + (P − P̄)·(W·diag g)ᵀ) + W·b
+// so a frame's matrix products run once, and each new τ costs O(M·D) (docs/design/world-model.md).
+// Cross-attention keys and values use S_tf·W = S_pos·W + B·(Y·W): only the K-token part is per
+// candidate. The next frame's projection follows from the head's output h without forming the
+// state: X_{k+1} = X_k + h·(W_in·W_out)ᵀ + W_in·b_out (a D×D product instead of D×Ds twice). Equal to WorldModel::rollout_naive up to rounding (world_model_rollout_test).
 #pragma once
 
+#include <memory>
 #include <span>
 #include <vector>
 
@@ -26,7 +32,7 @@ namespace relnwm::engine {
 struct RolloutOptions {
   int max_candidates = 120;
   int horizon = 8;
-  int chunk = 24;  // candidates per batched pass: bounds the buffers, keeps the products large
+  int chunk = 4;  // candidates per pass: 4·M rows keep a pass's activations in L2 (measured: 2–24, best 4)
   int threads = 1;
 };
 
@@ -35,27 +41,36 @@ class WorldModelRollout {
   /// Packs the model's Linear layers and sizes every buffer; rollouts then allocate nothing.
   /// `model` must outlive this object.
   WorldModelRollout(const WorldModel& model, const RolloutOptions& options);
+  ~WorldModelRollout();
 
   /// Caches the observed history [T, M, Ds] (oldest first) for the following rollouts.
   void observe(std::span<const float> history);
 
   /// Rolls out `candidates` action sequences [B, H, 3] (normalised) from the observed history.
-  /// With a goal [M, Ds] (else empty), writes energies[b·H + k] = 1 − mean_m cos(ŝ_{k+1}[m], g[m]);
-  /// `energies` may be empty. Throws relnwm::Error on sizes beyond the options or a missing observe().
+  /// With a goal [M, Ds] (else empty), writes energies[b·H + k] = 1 − mean_m cos(ŝ_{k+1}[m], g[m])
+  /// for every step k, or with `every_step = false` for the last step only (the planner's `last`
+  /// energy; the states in between are then never formed, which saves the output head's product
+  /// per step). `energies` may be empty. Throws relnwm::Error on sizes beyond the options or a
+  /// missing observe().
   void rollout(std::span<const float> actions, int candidates, int horizon, std::span<const float> goal,
-               std::span<float> energies);
+               std::span<float> energies, bool every_step = true);
 
   /// The last predicted state of candidate b after the last rollout() [M, Ds].
   std::span<const float> final_state(int b) const;
 
  private:
-  struct Entry {  // the τ-dependent rows of n frames: n·M rows each
-    float *spos, *tl, *bm, *sk, *sv;
+  struct Workspace;  // one thread's buffers for a chunk of candidates
+  struct Frame {     // one frame's τ-independent rows, n·M of each
+    float *xc, *u;   // centred projection X − X̄ [rows, D]; its folded products [rows, U]
   };
-  void make_entries(const float* x, int n, int tau, const Entry& e);
-  void step(int k, int bc, std::span<const float> actions, int horizon, int b0);
+  struct Entry {     // one frame's rows at one window position τ
+    float *spos, *inv_sigma, *tl, *bm;  // S_pos [rows, D], LN_pos 1/σ [rows], logits [rows, K], B [rows, K]
+  };
+  void project(Workspace& ws, const float* state, int rows, const Frame& f) const;
+  void make_entries(Workspace& ws, const Frame& f, int rows, int tau, const Entry& e) const;
+  void step(Workspace& ws, int k, int bc, std::span<const float> actions, int horizon, int b0, bool every_step) const;
+  Frame obs_frame(int j) const;
   Entry obs_entry(int j, int tau) const;
-  Entry pred_entry(int tau) const;
 
   const WorldModel& model_;
   RolloutOptions opt_;
@@ -66,28 +81,25 @@ class WorldModelRollout {
     PackedLinear qkv, proj;
     Mlp mlp;
   };
-  PackedLinear in_proj_, film_, concat_, q_proj_, k_proj_, v_proj_, k_nobias_, v_nobias_, o_proj_, head_out_;
-  Mlp act_[3], tl_, tf_, head_;
+  PackedLinear in_proj_, film_, concat_, q_proj_, k_nobias_, v_nobias_, o_proj_, head_out_;  // head_out_: no bias
+  PackedLinear x_next_;              // centring · W_in · W_out [D, D]
+  std::vector<float> x_next_bias_;   // centring · W_in · b_out [D]
+  Mlp act_[3], head_;
+  PackedLinear tl_fc2_, tf_fc2_;
   std::vector<Block> blocks_;
   std::vector<PackedLinear> conv1_, conv2_;  // one per 3×3 tap, [D, Cin] each, no bias
+  // the LN_pos factorisation: folded first layers [U, D] (TokenLearner | TokenFuser | K | V), their
+  // products with the centred positions [T·M, U], and the constant terms
+  int u_cols_ = 0;
+  PackedLinear u_proj_;
+  AlignedFloats pos_c_, pos_u_;  // centred P_time[τ] + P_space[m] [T·M, D]; its products [T·M, U]
+  std::vector<float> tl_b_, tl_g_, tl_c_, tf_b_, tf_g_, tf_c_, k_c_, v_c_;
 
-  // Runs fn(b, thread) for every candidate of a chunk, split between the threads.
-  template <class Fn>
-  void for_candidates(int bc, Fn&& fn);
-
-  std::vector<GemmScratch> scratch_;  // per thread, for the packed layers
-  std::vector<GemmScratch> small_;    // per thread, for the per-candidate products
+  std::vector<std::unique_ptr<Workspace>> ws_;  // one per thread
   bool observed_ = false;
-  // observed frames: X [T][M, D] and an Entry per (frame j, position τ <= j)
-  AlignedFloats obs_x_, obs_, obs_last_;  // obs_last_: the newest observed state [M, Ds]
-  // predicted frames of the current chunk: X ring [T][bc·M, D], one Entry per window position
-  AlignedFloats pred_x_, pred_;
-  AlignedFloats state_, final_;          // newest state [bc·M, Ds]; final states [B, M, Ds]
-  AlignedFloats rows_a_, rows_b_, rows_c_, rows_d_, rows_h_;  // [bc·M, *] work rows
-  AlignedFloats tok_, tok_n_, tok_qkv_, tok_att_, tok_h_, tok_y_, tok_yk_, tok_yv_;  // [bc·K, *]
-  AlignedFloats z_, enc_, act_h_, film_out_, cat_;
-  AlignedFloats at_, kv_k_, kv_v_, scores_;  // per thread
-  AlignedFloats grid_, shifted_;
+  AlignedFloats obs_, obs_last_;  // observed frames: Frame and Entry rows; the newest state [M, Ds]
+  AlignedFloats final_;  // final states [B, M, Ds]
+  std::vector<double> goal_norm_;  // |g| per token
 };
 
 }  // namespace relnwm::engine

@@ -66,6 +66,23 @@ double gemm_gflops(int m, int n, int k, int threads, int runs) {
   return 2.0 * m * n * k / (ms * 1e6);
 }
 
+// The rollout's way: every thread runs its own m x n x k products (a chunk of candidates each);
+// the aggregate rate of `threads` threads doing 50 products each.
+double gemm_gflops_per_chunk(int m, int n, int k, int threads, int runs) {
+  const auto x = random_values(static_cast<std::size_t>(m) * k, 1), w = random_values(static_cast<std::size_t>(n) * k, 2);
+  std::vector<std::vector<float>> y(threads, std::vector<float>(static_cast<std::size_t>(m) * n));
+  std::vector<std::vector<engine::GemmScratch>> s(threads, std::vector<engine::GemmScratch>(1));
+  for (auto& one : s) engine::PackedLinear::reserve(m, n, k, one);
+  const engine::PackedLinear lin(w, {}, n, k);
+  constexpr int kRepeats = 50;
+  const double ms = median_ms(3, runs, [&] {
+#pragma omp parallel for num_threads(threads) schedule(static, 1)
+    for (int t = 0; t < threads; ++t)
+      for (int i = 0; i < kRepeats; ++i) lin.forward(m, x.data(), k, y[t].data(), n, s[t]);
+  });
+  return 2.0 * m * n * k * kRepeats * threads / (ms * 1e6);
+}
+
 std::string shell_quote(const std::string& s) {
   std::string q = "'";
   for (char c : s) q += c == '\'' ? std::string("'\\''") : std::string(1, c);
@@ -175,7 +192,7 @@ int bench_encoder(const ParsedArgs& a) {
 // (TokenLearner and TokenFuser MLPs, S_pos·W_k and S_pos·W_v): at step k (0-based) min(k, T) such
 // frames; and each new prediction but the last is projected once (X = ŝ·W_in). Element-wise work
 // (LayerNorms, activations, softmax, the energy) is not counted. Linear in `candidates`.
-double rollout_flops(const engine::WorldModelConfig& c, int candidates, int horizon) {
+double rollout_flops(const engine::WorldModelConfig& c, int candidates, int horizon, bool every_step) {
   const double t = c.history, m = c.state_tokens(), ds = c.state_dim, d = c.dim, k = c.tokens, l = c.sequence();
   const double r = c.hidden(), hh = c.tl_hidden, dz = c.action_dim, p = c.action_part(), f2 = 2.0 * c.frequencies;
   const double hd = c.head_dim(), heads = c.heads;
@@ -190,11 +207,16 @@ double rollout_flops(const engine::WorldModelConfig& c, int candidates, int hori
             2 * m * d * d;
   else
     step += t * 2 * m * k * d + 9 * 2 * m * (t * d) * d + 9 * 2 * m * d * d;
-  step += 2 * 2 * m * d * r + 2 * m * d * ds;  // head MLP and output
-  const double entry = 2 * 2 * m * (d * hh + hh * k) + (cross ? 2 * 2 * m * d * d : 0.0);
+  step += 2 * 2 * m * d * r;  // head MLP
+  // a frame at a new window position: the second layers of the TokenLearner and TokenFuser MLPs
+  // (the first layers and K, V are per frame, engine/world_model_rollout.hpp)
+  const double entry = 2 * 2 * m * hh * k;
   double entries = 0;
   for (int s = 0; s < horizon; ++s) entries += std::min<double>(s, t);
-  const double per_candidate = horizon * step + entries * entry + std::max(horizon - 1, 0) * 2 * m * ds * d;
+  // a new frame's projection (from the last one's: D x D) and products
+  const double frame = 2 * m * d * d + 2 * m * d * (2 * hh + (cross ? 2 * d : 0.0));
+  const double head_out = (every_step ? horizon : 1) * 2 * m * d * ds;  // states formed
+  const double per_candidate = horizon * step + entries * entry + std::max(horizon - 1, 0) * frame + head_out;
   return per_candidate * candidates;
 }
 
@@ -208,8 +230,10 @@ int bench_planner(const ParsedArgs& a) {
   std::setvbuf(stdout, nullptr, _IOLBF, 0);  // progress line by line when piped: a full run takes minutes
   const int runs = a.has("runs") ? static_cast<int>(a.get_int("runs", 1, 100000)) : 10;
   const int threads = static_cast<int>(a.get_int("threads", 1, 256));
-  const bool overrides = a.has("dim") || a.has("depth") || a.has("state-pool");
-  if (a.has("model") && overrides) throw UsageError("--dim, --depth and --state-pool apply to random weights, not --model");
+  const bool overrides =
+      a.has("dim") || a.has("depth") || a.has("heads") || a.has("mlp-ratio") || a.has("state-pool");
+  if (a.has("model") && overrides)
+    throw UsageError("--dim, --depth, --heads, --mlp-ratio and --state-pool apply to random weights, not --model");
   if (a.has("weights")) throw UsageError("--weights is for bench encoder; bench planner takes --model");
 
   engine::WorldModelConfig cfg;
@@ -223,6 +247,8 @@ int bench_planner(const ParsedArgs& a) {
   } else {
     if (a.has("dim")) cfg.dim = static_cast<int>(a.get_int("dim", 1, 1 << 16));
     if (a.has("depth")) cfg.depth = static_cast<int>(a.get_int("depth", 1, 1024));
+    if (a.has("heads")) cfg.heads = static_cast<int>(a.get_int("heads", 1, 1024));
+    if (a.has("mlp-ratio")) cfg.mlp_ratio = static_cast<int>(a.get_int("mlp-ratio", 1, 64));
     if (a.has("state-pool")) cfg.state_pool = static_cast<int>(a.get_int("state-pool", 1, 2));
     cfg.validate();
     weights = engine::init_world_model_weights(cfg, 0, false);
@@ -234,21 +260,23 @@ int bench_planner(const ParsedArgs& a) {
   engine::PlannerConfig pc;  // the robot setting of spec §7: 120 samples x 3 iterations x 8 steps
   pc.metric_waypoint_spacing = cfg.metric_waypoint_spacing;
   const int samples = pc.samples, iterations = pc.iterations, horizon = pc.horizon;
-  const double plan_flops = iterations * rollout_flops(cfg, samples, horizon);
+  const double plan_flops = iterations * rollout_flops(cfg, samples, horizon, pc.energy == engine::EnergyMode::all);
   std::printf("relnwm bench planner: build %s, Eigen SIMD %s, %d cores, %d thread%s\n", RELNWM_ARCH,
               Eigen::SimdInstructionSetsInUse(), default_threads(), threads, threads > 1 ? "s" : "");
-  std::printf("world model (%s): T %d, M %d, Ds %d, D %d, K %d, depth %d, heads %d, %s, %s\n", source.c_str(), t, m, ds,
-              cfg.dim, cfg.tokens, cfg.depth, cfg.heads, std::string(config::enum_name(cfg.action_fusion)).c_str(),
+  std::printf("world model (%s): T %d, M %d, Ds %d, D %d, K %d, depth %d, heads %d, mlp_ratio %d, %s, %s\n",
+              source.c_str(), t, m, ds, cfg.dim, cfg.tokens, cfg.depth, cfg.heads, cfg.mlp_ratio,
+              std::string(config::enum_name(cfg.action_fusion)).c_str(),
               std::string(config::enum_name(cfg.history_block)).c_str());
   std::printf("plan: %d samples x %d iterations x %d steps, %.1f GFLOP of rollout products, median of %d plans after "
               "2 warm-up plans\n",
               samples, iterations, horizon, plan_flops / 1e9, runs);
 
-  // the GEMM ceiling: the rollout's largest product shape (head MLP over a chunk's rows), same build
+  // the GEMM ceiling: the rollout's largest product shape (head MLP over a chunk's rows), run as
+  // the rollout runs it (one chunk per thread), same build
   const engine::RolloutOptions ro{.max_candidates = samples, .horizon = horizon, .threads = threads};
   const int gm = std::min(ro.chunk, samples) * m;
-  const double ceiling = gemm_gflops(gm, cfg.hidden(), cfg.dim, threads, std::max(runs, 5));
-  std::printf("gemm ceiling %dx%dx%d, %d thread%s: %.1f GFLOPS\n", gm, cfg.hidden(), cfg.dim, threads,
+  const double ceiling = gemm_gflops_per_chunk(gm, cfg.hidden(), cfg.dim, threads, std::max(runs, 5));
+  std::printf("gemm ceiling %dx%dx%d per thread, %d thread%s: %.1f GFLOPS\n", gm, cfg.hidden(), cfg.dim, threads,
               threads > 1 ? "s" : "", ceiling);
 
   const auto history = random_values(static_cast<std::size_t>(t) * m * ds, 11);
@@ -260,7 +288,7 @@ int bench_planner(const ParsedArgs& a) {
     planner.reset();
     rollout.observe(history);
     plan = planner.plan([&](std::span<const float> actions, int s, std::span<float> energies) {
-      rollout.rollout(actions, s, horizon, goal, energies);
+      rollout.rollout(actions, s, horizon, goal, energies, pc.energy == engine::EnergyMode::all);
     });
   });
   const double sample_steps = static_cast<double>(samples) * iterations * horizon;
@@ -328,7 +356,7 @@ int cmd_bench(std::span<const std::string> argv) {
               "planner: one full CEM plan at the robot setting (120 samples x 3 iterations x 8 steps) with the\n"
               "batched rollouts, its FLOP rate against the GEMM ceiling, peak RSS, and the same rollouts through\n"
               "the libtorch world model (when built with the trainer). Random weights of the default model\n"
-              "unless --model; --dim, --depth and --state-pool change the random model's size.");
+              "unless --model; --dim, --depth, --heads, --mlp-ratio and --state-pool change the random model's size.");
   p.positionals("encoder|planner", "what to benchmark", 1, 1)
       .option("weights", "W", "encoder: weights (default: random ViT-S/16 weights, seed 0)")
       .option("model", "M", "planner: world model (default: random weights of the default config, seed 0)")
@@ -337,6 +365,8 @@ int cmd_bench(std::span<const std::string> argv) {
       .option("threads", "N", "planner: threads", std::to_string(default_threads()))
       .option("dim", "D", "planner: model width of the random model")
       .option("depth", "N", "planner: token blocks of the random model")
+      .option("heads", "N", "planner: attention heads of the random model")
+      .option("mlp-ratio", "R", "planner: MLP width / D of the random model")
       .option("state-pool", "P", "planner: state_pool of the random model (1 or 2)")
       .option("torch-reference", "PATH", "encoder: the relnwm-torch-reference executable (default: next to relnwm)")
       .flag("no-torch", "do not time libtorch");

@@ -138,7 +138,7 @@ int cmd_plan(std::span<const std::string> argv_in) {
   engine::CemPlanner planner(pc);
   const int horizon = pc.horizon;
   const engine::Plan plan = planner.plan([&](std::span<const float> actions, int samples, std::span<float> energies) {
-    rollout.rollout(actions, samples, horizon, goal, energies);
+    rollout.rollout(actions, samples, horizon, goal, energies, pc.energy == engine::EnergyMode::all);
   });
 
   const auto& tm = plan.timings;

@@ -3,6 +3,8 @@
 
 #include <gtest/gtest.h>
 
+#include <array>
+#include <cmath>
 #include <numbers>
 
 #include "tests/test_util.hpp"
@@ -149,6 +151,39 @@ TEST(Kernels, AttentionHeadMatchesNaive) {
       double o = 0;
       for (int j = 0; j < n; ++j) o += w[j] / sum * v[j * ld + t];
       ASSERT_NEAR(out[i * hd + t], o, 1e-5);
+    }
+  }
+}
+
+// The world model's heads: query tiles with remainders, ragged key tiles, vector and scalar head
+// widths; compared with a double-precision loop.
+TEST(Kernels, AttentionFusedMatchesNaive) {
+  for (const auto& [nq, nk, hd] : {std::array{49, 196, 16}, std::array{8, 8, 32}, std::array{5, 37, 64},
+                                   std::array{3, 1, 16}, std::array{7, 50, 12}, std::array{49, 196, 128}}) {
+    SCOPED_TRACE(testing::Message() << "nq " << nq << " nk " << nk << " hd " << hd);
+    const int ldq = hd + 3, ldk = 2 * hd, ldv = hd + 1, ldo = hd + 5;
+    const auto q = random_normal(static_cast<std::size_t>(nq) * ldq, 21);
+    const auto k = random_normal(static_cast<std::size_t>(nk) * ldk, 22);
+    const auto v = random_normal(static_cast<std::size_t>(nk) * ldv, 23);
+    std::vector<float> out(static_cast<std::size_t>(nq) * ldo, -7.0f), scratch(attention_fused_scratch(nq, nk, hd));
+    const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
+    attention_fused(nq, nk, hd, q.data(), ldq, k.data(), ldk, v.data(), ldv, scale, out.data(), ldo, scratch.data());
+    for (int i = 0; i < nq; ++i) {
+      std::vector<double> w(nk);
+      double mx = -1e30, sum = 0;
+      for (int j = 0; j < nk; ++j) {
+        double d = 0;
+        for (int t = 0; t < hd; ++t) d += static_cast<double>(q[i * ldq + t]) * k[j * ldk + t];
+        w[j] = d * scale;
+        mx = std::max(mx, w[j]);
+      }
+      for (auto& x : w) sum += x = std::exp(x - mx);
+      for (int t = 0; t < hd; ++t) {
+        double o = 0;
+        for (int j = 0; j < nk; ++j) o += w[j] / sum * v[j * ldv + t];
+        EXPECT_NEAR(out[i * ldo + t], o, 2e-5) << i << "," << t;
+      }
+      for (int t = hd; t < ldo; ++t) EXPECT_EQ(out[i * ldo + t], -7.0f);  // beyond the head: untouched
     }
   }
 }

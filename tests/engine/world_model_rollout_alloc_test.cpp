@@ -23,6 +23,7 @@ TEST(WorldModelRolloutAlloc, ObserveAndRolloutAllocateNothing) {
     r.rollout(actions, 10, 8, goal, energies);  // warm-up: OpenMP creates its thread team once
     EXPECT_EQ(test::allocations_during([&] { r.observe(history); }), 0);
     EXPECT_EQ(test::allocations_during([&] { r.rollout(actions, 10, 8, goal, energies); }), 0);
+    EXPECT_EQ(test::allocations_during([&] { r.rollout(actions, 10, 8, goal, energies, false); }), 0);
     EXPECT_EQ(test::allocations_during([&] { r.rollout(std::span(actions).first(3 * 5 * 3), 3, 5, {}, {}); }), 0);
   }
 }

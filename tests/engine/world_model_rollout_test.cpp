@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <utility>
 
 #include "tests/test_util.hpp"
 
@@ -65,13 +66,16 @@ TEST_P(RolloutVariants, CachedEqualsNaive) {
   const int m = c.state_tokens(), ds = c.state_dim, b_count = 5;
   const auto history = test::random_normal(static_cast<std::size_t>(c.history) * m * ds, 4);
   const auto goal = test::random_normal(static_cast<std::size_t>(m) * ds, 5);
-  // chunks of 2 candidates: the last chunk is ragged; 2 threads split the packed layers
+  // chunks of at most 2 candidates, one chunk per thread at a time: the last chunk is ragged
   WorldModelRollout r(model, {.max_candidates = b_count, .horizon = 8, .chunk = 2, .threads = 2});
   r.observe(history);
-  for (int horizon : {1, 3, 8}) {  // 8 > T: the ring of predicted frames wraps
+  // 8 > T: the ring of predicted frames wraps; without every_step the states in between are never
+  // formed and only the last step's energy is written
+  for (const auto& [horizon, every_step] : {std::pair{1, true}, {3, true}, {8, true}, {1, false}, {8, false}}) {
+    SCOPED_TRACE(testing::Message() << "horizon " << horizon << ", every_step " << every_step);
     auto actions = test::random_normal(static_cast<std::size_t>(b_count) * horizon * 3, 6 + horizon, 0.6f);
-    std::vector<float> energies(static_cast<std::size_t>(b_count) * horizon);
-    r.rollout(actions, b_count, horizon, goal, energies);
+    std::vector<float> energies(static_cast<std::size_t>(b_count) * horizon, -1.0f);
+    r.rollout(actions, b_count, horizon, goal, energies, every_step);
     for (int b = 0; b < b_count; ++b) {
       const auto naive = model.rollout_naive(
           history, std::span<const float>(actions).subspan(static_cast<std::size_t>(b) * horizon * 3, horizon * 3));
@@ -80,8 +84,11 @@ TEST_P(RolloutVariants, CachedEqualsNaive) {
       EXPECT_LT(relative_error(r.final_state(b), last), 1e-5) << "candidate " << b << ", horizon " << horizon;
       for (int k = 0; k < horizon; ++k) {
         const std::span<const float> sk(naive.data() + static_cast<std::size_t>(k) * m * ds, static_cast<std::size_t>(m) * ds);
-        EXPECT_NEAR(energies[static_cast<std::size_t>(b) * horizon + k], energy(sk, goal, m, ds), 1e-5)
-            << "candidate " << b << ", step " << k;
+        const float got = energies[static_cast<std::size_t>(b) * horizon + k];
+        if (every_step || k + 1 == horizon)
+          EXPECT_NEAR(got, energy(sk, goal, m, ds), 1e-5) << "candidate " << b << ", step " << k;
+        else
+          EXPECT_EQ(got, -1.0f) << "candidate " << b << ", step " << k;
       }
     }
   }
