@@ -1,4 +1,6 @@
 # relnwm_robot: everything that touches a camera, a robot or a recording. Images enter here.
 add_library(relnwm_robot
+  dataset/gnm_dataset.cpp
+  dataset/pickle_reader.cpp
   image_io.cpp)
 target_link_libraries(relnwm_robot PUBLIC relnwm_core PRIVATE opencv_core opencv_imgproc opencv_imgcodecs)

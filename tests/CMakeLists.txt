@@ -38,7 +38,7 @@ relnwm_gtest(engine_alloc_tests
   LIBS relnwm_engine)
 
 relnwm_gtest(robot_tests
-  SOURCES robot/image_io_test.cpp
+  SOURCES robot/gnm_dataset_test.cpp robot/image_io_test.cpp robot/pickle_reader_test.cpp
   LIBS relnwm_robot relnwm_engine opencv_core opencv_imgcodecs)
 
 # The official weights' reference values; skipped unless the weights and image are provided.
