@@ -458,8 +458,10 @@ GnmTrajectory GnmDataset::trajectory(const std::string& name) const {
   const auto poses = static_cast<long long>(t.poses.size());
   if (frames != poses) {
     if (frame_mismatch_ == FrameMismatch::Error)
-      throw Error(t.dir + ": trajectory '" + name + "' has " + std::to_string(frames) + " frames (0.jpg.." +
-                  std::to_string(frames - 1) + ".jpg) but " + kTrajDataName + " holds " + std::to_string(poses) + " poses");
+      throw Error(t.dir + ": trajectory '" + name + "' has " +
+                  (frames ? std::to_string(frames) + " frames (0.jpg.." + std::to_string(frames - 1) + ".jpg)"
+                          : std::string("no frames (no 0.jpg)")) +
+                  " but " + kTrajDataName + " holds " + std::to_string(poses) + " poses");
     t.poses.resize(static_cast<std::size_t>(std::min(frames, poses)));
   }
   t.frames = static_cast<int>(t.poses.size());

@@ -196,6 +196,9 @@ TEST(GnmDataset, FrameCountsThatDisagreeWithThePosesAreErrorsOrTruncated) {
   const auto ds = GnmDataset::open(dir);
   EXPECT_THROW_MESSAGE(ds.trajectory("short"), "trajectory 'short' has 4 frames (0.jpg..3.jpg) but traj_data.pkl holds 5 poses");
   EXPECT_THROW_MESSAGE(ds.trajectory("holey"), "frame 1.jpg is missing but 4.jpg exists");
+  fs::create_directories(dir + "/bare");
+  fs::copy_file(dir + "/short/traj_data.pkl", dir + "/bare/traj_data.pkl");
+  EXPECT_THROW_MESSAGE(ds.trajectory("bare"), "trajectory 'bare' has no frames (no 0.jpg) but traj_data.pkl holds 5 poses");
   GnmOpenOptions lenient;
   lenient.frame_mismatch = FrameMismatch::UseShorter;
   const auto t = GnmDataset::open(dir, lenient).trajectory("short");
