@@ -59,6 +59,22 @@ void FeatureCacheInfo::validate() const {
   if (!(frame_rate_hz > 0) || !std::isfinite(frame_rate_hz)) throw Error("frame_rate_hz: must be > 0");
 }
 
+namespace {
+
+// Everything a state depends on, as cache.json lists it (and every trajectory file repeats it).
+config::Json info_json(const FeatureCacheInfo& info) {
+  return {{"format", kFeatureCacheFormat},
+          {"encoder_id", info.encoder_id},
+          {"state_pool", info.state_pool},
+          {"grid", info.grid},
+          {"state_tokens", info.state_tokens()},
+          {"state_dim", info.state_dim},
+          {"metric_waypoint_spacing", info.metric_waypoint_spacing},
+          {"frame_rate_hz", info.frame_rate_hz}};
+}
+
+}  // namespace
+
 FeatureCacheWriter::FeatureCacheWriter(std::string dir, FeatureCacheInfo info) : dir_(std::move(dir)), info_(std::move(info)) {
   info_.validate();
   std::error_code ec;
@@ -88,21 +104,42 @@ void FeatureCacheWriter::add(const std::string& name, std::span<const float> sta
       {"poses", {n, 3}, p, DType::F32},
   };
   const std::string file = name + ".safetensors";
-  write_safetensors((fs::path(dir_) / file).string(), tensors, {{"relnwm.format", kFeatureCacheFormat}});
+  write_safetensors((fs::path(dir_) / file).string(), tensors,
+                    {{"relnwm.format", kFeatureCacheFormat}, {"relnwm.cache_info", info_json(info_).dump()}});
   trajectories_.push_back({name, static_cast<int>(n), file});
+}
+
+bool FeatureCacheWriter::resume(const std::string& name, int frames) {
+  if (finished_) throw Error(dir_ + ": resume() after finish()");
+  if (!valid_name(name)) throw Error(dir_ + ": trajectory name '" + name + "' must be non-empty [A-Za-z0-9._-]");
+  for (const auto& t : trajectories_)
+    if (t.name == name) throw Error(dir_ + ": duplicate trajectory name '" + name + "'");
+  const std::string file = name + ".safetensors";
+  const fs::path path = fs::path(dir_) / file;
+  if (!fs::exists(path)) return false;
+  try {
+    const auto f = SafetensorsFile::open(path.string());
+    const auto& meta = f.metadata();
+    const auto fmt = meta.find("relnwm.format"), inf = meta.find("relnwm.cache_info");
+    if (fmt == meta.end() || fmt->second != kFeatureCacheFormat || inf == meta.end() ||
+        config::Json::parse(inf->second) != info_json(info_))
+      return false;
+    const TensorInfo *states = f.find("states"), *poses = f.find("poses");
+    const std::vector<std::int64_t> want_states = {frames, info_.state_tokens(), info_.state_dim}, want_poses = {frames, 3};
+    if (!states || !poses || states->shape != want_states || poses->shape != want_poses) return false;
+  } catch (const Error&) {
+    return false;  // not ours or damaged: add() rewrites it
+  } catch (const config::Json::exception&) {
+    return false;
+  }
+  trajectories_.push_back({name, frames, file});
+  return true;
 }
 
 void FeatureCacheWriter::finish() {
   if (finished_) return;
-  config::Json j = {{"format", kFeatureCacheFormat},
-                    {"encoder_id", info_.encoder_id},
-                    {"state_pool", info_.state_pool},
-                    {"grid", info_.grid},
-                    {"state_tokens", info_.state_tokens()},
-                    {"state_dim", info_.state_dim},
-                    {"metric_waypoint_spacing", info_.metric_waypoint_spacing},
-                    {"frame_rate_hz", info_.frame_rate_hz},
-                    {"trajectories", config::Json::array()}};
+  config::Json j = info_json(info_);
+  j["trajectories"] = config::Json::array();
   for (const auto& t : trajectories_) j["trajectories"].push_back({{"name", t.name}, {"frames", t.frames}, {"file", t.file}});
   const fs::path final_path = fs::path(dir_) / kIndexName;
   const fs::path tmp = fs::path(dir_) / (std::string(kIndexName) + ".tmp");

@@ -10,7 +10,8 @@
 //                          yaw in radians, in any fixed world frame), metadata relnwm.format.
 //
 //   FeatureCacheWriter w(dir, info);
-//   w.add("run_0001", states, poses);         // writes run_0001.safetensors at once
+//   if (!w.resume("run_0001", n))              // after an interruption: keep what is complete
+//     w.add("run_0001", states, poses);       // writes run_0001.safetensors at once
 //   w.finish();                               // writes cache.json (atomically) last
 //   auto cache = FeatureCache::open(dir);     // validates everything, memory-maps the files
 //   cache.read_states(i, first, count, out);  // frames [first, first+count) as floats
@@ -57,6 +58,11 @@ class FeatureCacheWriter {
   FeatureCacheWriter(std::string dir, FeatureCacheInfo info);
   /// states [frames, M, Ds] row-major, poses [frames]; at least one frame. Writes the file now.
   void add(const std::string& name, std::span<const float> states, std::span<const Pose2> poses);
+  /// Resuming an interrupted run: when <dir>/<name>.safetensors is a complete trajectory file of
+  /// this cache's info (encoder, pooling, sizes, units — stored in every file) with `frames` frames,
+  /// lists it as if add() had written it and returns true; otherwise returns false (add() then
+  /// replaces the file). Files are written atomically, so a file is either complete or absent.
+  bool resume(const std::string& name, int frames);
   /// Writes cache.json. Until then the directory is not a valid cache.
   void finish();
 

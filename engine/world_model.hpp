@@ -46,10 +46,10 @@ struct WorldModelConfig {
   int grid = 14;         // encoder patch grid side at 224² (DINOv3 ViT-S/16: 14)
   int state_pool = 2;    // average-pool factor of the grid; M = (grid / state_pool)²
   int state_dim = 384;   // Ds
-  int dim = 256;         // D
+  int dim = 128;         // D; the defaults of D, depth and heads: docs/design/world-model.md §Size
   int tokens = 8;        // K
-  int depth = 4;
-  int heads = 8;
+  int depth = 2;
+  int heads = 4;
   int mlp_ratio = 4;
   int frequencies = 16;  // F
   int action_dim = 192;  // Dz, three equal parts (x, y, θ)

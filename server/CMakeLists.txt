@@ -3,9 +3,11 @@ add_library(relnwm_server
   cli/args.cpp
   cli/dispatch.cpp
   cli/cmd_bench.cpp
+  cli/cmd_dataset.cpp
   cli/cmd_encode.cpp
   cli/cmd_model.cpp
-  cli/cmd_plan.cpp)
+  cli/cmd_plan.cpp
+  cli/progress.cpp)
 target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot PRIVATE OpenMP::OpenMP_CXX)
 add_executable(relnwm main.cpp)
 target_link_libraries(relnwm PRIVATE relnwm_server)

@@ -33,6 +33,7 @@ constexpr relnwm::cli::Command kCommands[] = {
     {"encoder", "manage encoder weights (init)", relnwm::cli::cmd_encoder},
     {"model", "manage world-model weights (init)", relnwm::cli::cmd_model},
     {"plan", "plan actions from context images to a goal image", relnwm::cli::cmd_plan},
+    {"dataset", "datasets: encode a GNM-layout dataset into a feature cache", relnwm::cli::cmd_dataset},
     {"train", "train the world model on a feature cache (runs relnwm-train)", cmd_train},
     {"bench", "benchmarks that print figures (encoder, planner)", relnwm::cli::cmd_bench},
 };

@@ -48,8 +48,8 @@ relnwm_gtest(official_weights_tests
 
 # The command line, exercised by running the real binary.
 relnwm_gtest(cli_tests
-  SOURCES server/cli_test.cpp
-  LIBS relnwm_engine)
+  SOURCES server/cli_test.cpp server/cmd_dataset_test.cpp
+  LIBS relnwm_robot relnwm_engine)
 add_dependencies(cli_tests relnwm)
 
 if(RELNWM_WITH_TRAINER)

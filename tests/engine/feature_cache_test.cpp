@@ -92,6 +92,36 @@ TEST(FeatureCache, RoundTrip) {
   EXPECT_EQ(f.find("poses")->dtype, DType::F32);
 }
 
+// An interrupted run resumes: complete files of the same info are kept, anything else is redone.
+TEST(FeatureCache, ResumeKeepsCompleteFilesOnly) {
+  TempDir d;
+  const std::string dir = d.file("cache");
+  const Written w = write_cache(dir);
+  std::filesystem::remove(dir + "/cache.json");  // as if the run had stopped before finish()
+  {
+    std::ofstream(dir + "/traj_2.safetensors", std::ios::trunc) << "partial";  // damaged
+    FeatureCacheWriter r(dir, small_info());
+    EXPECT_TRUE(r.resume("traj_0", 5));
+    EXPECT_FALSE(r.resume("traj_1", 7));   // a different frame count than the file holds
+    EXPECT_FALSE(r.resume("traj_2", 7));   // damaged
+    EXPECT_FALSE(r.resume("traj_9", 3));   // absent
+    EXPECT_THROW(r.resume("traj_0", 5), Error);  // listed twice
+    r.add("traj_1", w.states[1], w.poses[1]);
+    r.add("traj_2", w.states[2], w.poses[2]);
+    r.finish();
+  }
+  const auto c = FeatureCache::open(dir);
+  ASSERT_EQ(c.trajectories().size(), 3u);
+  std::vector<float> s0(5 * c.frame_size());
+  c.read_states(0, 0, 5, s0);
+  EXPECT_EQ(s0[7], f16_to_f32(f32_to_f16(w.states[0][7])));
+  // a cache of other states (another encoder) never adopts these files
+  FeatureCacheInfo other = small_info();
+  other.encoder_id = "another_encoder";
+  FeatureCacheWriter r2(dir, other);
+  EXPECT_FALSE(r2.resume("traj_0", 5));
+}
+
 TEST(FeatureCache, WriterRefusesBadInput) {
   TempDir d;
   FeatureCacheWriter w(d.file("c"), small_info());

@@ -10,7 +10,7 @@ namespace {
 
 TEST(WorldModelRolloutAlloc, ObserveAndRolloutAllocateNothing) {
   for (auto block : {HistoryBlock::cross_attention, HistoryBlock::cnn}) {
-    WorldModelConfig c;  // the default sizes (M = 49, D = 256), fewer blocks for speed
+    WorldModelConfig c;  // the default sizes (M = 49), fewer blocks for speed
     c.depth = 1;
     c.history_block = block;
     const WorldModel model(c, init_world_model_weights(c, 1, false));
