@@ -112,7 +112,10 @@ TEST(WorldModelConfig, ErrorsNameTheField) {
 // ---- manifest and init ---------------------------------------------------------------------------
 
 TEST(WorldModelManifest, ListsTheTrainersModulePathsWithTheirShapes) {
-  const WorldModelConfig c;  // spec defaults
+  WorldModelConfig c;  // the spec's starting sizes (D 256, depth 4), which spell out every shape
+  c.dim = 256;
+  c.depth = 4;
+  c.heads = 8;
   std::map<std::string, std::vector<std::int64_t>> m;
   for (const auto& t : world_model_manifest(c)) EXPECT_TRUE(m.emplace(t.name, t.shape).second) << t.name;
   using S = std::vector<std::int64_t>;

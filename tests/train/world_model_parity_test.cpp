@@ -39,8 +39,8 @@ struct Variant {
   HistoryBlock block;
 };
 
-// The spec's default (film, cross-attention, state_pool 2 → M = 49, D = 256, depth 4) and the
-// two ablations.
+// The default (film, cross-attention, state_pool 2 → M = 49, D = 128, depth 2) and the two
+// ablations.
 WorldModelConfig config_of(const Variant& v) {
   WorldModelConfig c;
   c.action_fusion = v.fusion;
@@ -210,7 +210,10 @@ INSTANTIATE_TEST_SUITE_P(Variants, WorldModelTorchParity,
 
 // The name/shape check catches a module that is not the config's model.
 TEST(WorldModelTorchManifestParity, CatchesWrongModules) {
-  WorldModelConfig film;
+  WorldModelConfig film;  // the spec's starting sizes, which the messages below spell out
+  film.dim = 256;
+  film.depth = 4;
+  film.heads = 8;
   WorldModelConfig concat = film;
   concat.action_fusion = ActionFusion::concat;
   WorldModelConfig cnn = film;
@@ -267,7 +270,7 @@ TEST(WorldModelTorchInitParity, SpecZeroInit) {
   // the same seed gives the same model
   torch::manual_seed(1);
   WorldModelTorch again(c);
-  EXPECT_EQ(to_engine_weights(again).blocks[2].qkv.weight, to_engine_weights(model).blocks[2].qkv.weight);
+  EXPECT_EQ(to_engine_weights(again).blocks.back().qkv.weight, to_engine_weights(model).blocks.back().qkv.weight);
   RELNWM_EXPECT_THROW_MESSAGE(model.forward(in.history.select(1, 0), in.actions.select(1, 0)), Error,
                               "expected [B, T=4, M=49, Ds=384]");
 }
