@@ -2,3 +2,7 @@
 add_library(relnwm_robot
   image_io.cpp)
 target_link_libraries(relnwm_robot PUBLIC relnwm_core PRIVATE opencv_core opencv_imgproc opencv_imgcodecs)
+
+if(RELNWM_WITH_SIM)
+  add_subdirectory(sim)
+endif()

@@ -74,4 +74,19 @@ std::vector<std::uint8_t> encode_jpeg(const RgbImage& image, int quality) {
   return out;
 }
 
+void write_png(const std::string& path, int width, int height, std::span<const std::uint8_t> rgb) {
+  if (width < 1 || height < 1 || rgb.size() != static_cast<std::size_t>(width) * height * 3)
+    throw Error(path + ": write_png: malformed image");
+  const cv::Mat m(height, width, CV_8UC3, const_cast<std::uint8_t*>(rgb.data()));
+  cv::Mat bgr;
+  cv::cvtColor(m, bgr, cv::COLOR_RGB2BGR);
+  bool ok = false;
+  try {
+    ok = cv::imwrite(path, bgr);
+  } catch (const cv::Exception& e) {
+    throw Error(path + ": cannot write PNG: " + e.msg);
+  }
+  if (!ok) throw Error(path + ": cannot write PNG");
+}
+
 }  // namespace relnwm::robot

@@ -5,8 +5,14 @@ add_library(relnwm_server
   cli/cmd_bench.cpp
   cli/cmd_encode.cpp
   cli/cmd_model.cpp
-  cli/cmd_plan.cpp)
+  cli/cmd_plan.cpp
+  cli/cmd_sim.cpp)
 target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot PRIVATE OpenMP::OpenMP_CXX)
+# Without the simulator, `relnwm sim` and `relnwm bench sim` say so.
+if(TARGET relnwm_sim)
+  target_link_libraries(relnwm_server PUBLIC relnwm_sim)
+  target_compile_definitions(relnwm_server PRIVATE RELNWM_WITH_SIM=1)
+endif()
 add_executable(relnwm main.cpp)
 target_link_libraries(relnwm PRIVATE relnwm_server)
 set_target_properties(relnwm PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR})

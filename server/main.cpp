@@ -34,7 +34,8 @@ constexpr relnwm::cli::Command kCommands[] = {
     {"model", "manage world-model weights (init)", relnwm::cli::cmd_model},
     {"plan", "plan actions from context images to a goal image", relnwm::cli::cmd_plan},
     {"train", "train the world model on a feature cache (runs relnwm-train)", cmd_train},
-    {"bench", "benchmarks that print figures (encoder, planner)", relnwm::cli::cmd_bench},
+    {"sim", "look at the simulator's procedural worlds (snapshot)", relnwm::cli::cmd_sim},
+    {"bench", "benchmarks that print figures (encoder, planner, sim)", relnwm::cli::cmd_bench},
 };
 
 }  // namespace

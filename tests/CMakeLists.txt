@@ -2,15 +2,17 @@ find_package(GTest REQUIRED)
 include(GoogleTest)
 
 # One executable per module keeps link time down on two cores; one test file per source file.
+# PREFIX names the tests "<prefix>Suite.Test" so that `ctest -R <prefix>` selects a whole executable.
 function(relnwm_gtest name)
-  cmake_parse_arguments(T "" "" "SOURCES;LIBS" ${ARGN})
+  cmake_parse_arguments(T "" "PREFIX" "SOURCES;LIBS" ${ARGN})
   add_executable(${name} ${T_SOURCES})
   target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest_main GTest::gmock)
   target_compile_definitions(${name} PRIVATE RELNWM_TEST_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures"
                                              RELNWM_BINARY="$<TARGET_FILE:relnwm>")
   # ctest runs two tests at once on two cores: OpenMP workers that spin while they wait would
   # steal the other test's core (docs/design/encoder.md), so they sleep instead.
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 120 PROPERTIES TIMEOUT 600 ENVIRONMENT OMP_WAIT_POLICY=passive)
+  gtest_discover_tests(${name} TEST_PREFIX "${T_PREFIX}" DISCOVERY_TIMEOUT 120
+                       PROPERTIES TIMEOUT 600 ENVIRONMENT OMP_WAIT_POLICY=passive)
 endfunction()
 
 relnwm_gtest(engine_tests
@@ -41,16 +43,25 @@ relnwm_gtest(robot_tests
   SOURCES robot/image_io_test.cpp
   LIBS relnwm_robot relnwm_engine opencv_core opencv_imgcodecs)
 
+if(RELNWM_WITH_SIM)
+  relnwm_gtest(sim_tests PREFIX sim.
+    SOURCES robot/sim/occupancy_test.cpp robot/sim/simulator_test.cpp robot/sim/world_test.cpp
+    LIBS relnwm_sim relnwm_robot relnwm_core)
+endif()
+
 # The official weights' reference values; skipped unless the weights and image are provided.
 relnwm_gtest(official_weights_tests
   SOURCES engine/vit_encoder_official_test.cpp
   LIBS relnwm_robot relnwm_engine)
 
 # The command line, exercised by running the real binary.
-relnwm_gtest(cli_tests
+relnwm_gtest(cli_tests PREFIX cli.
   SOURCES server/cli_test.cpp
   LIBS relnwm_engine)
 add_dependencies(cli_tests relnwm)
+if(RELNWM_WITH_SIM)
+  target_compile_definitions(cli_tests PRIVATE RELNWM_WITH_SIM=1)  # sim snapshot, bench sim
+endif()
 
 if(RELNWM_WITH_TRAINER)
   # An independent libtorch implementation of the encoder and the preprocessing, for parity tests

@@ -5,8 +5,9 @@ set -u
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 bad=0
-check() {  # folder, forbidden regex, reason
+check() {  # folder, forbidden regex, reason[, allowed regex: exceptions to the forbidden one]
   hits=$(grep -rnE "^\s*#\s*include\s*[<\"]($2)" "$1" --include='*.hpp' --include='*.cpp' 2>/dev/null)
+  [ -n "${4:-}" ] && hits=$(printf '%s\n' "$hits" | grep -vE "#\s*include\s*[<\"]($4)[>\"]")
   if [ -n "$hits" ]; then
     echo "layering: $3:"
     echo "$hits"
@@ -14,7 +15,10 @@ check() {  # folder, forbidden regex, reason
   fi
 }
 check engine 'robot/|server/|opencv|boost|dds/|mujoco' "engine/ must stay pure computation"
-check robot 'server/|engine/(train/|[a-z_]+\.hpp)' "robot/ may use engine/core only, never server/"
-check engine/core 'engine/[a-z_]+\.hpp' "engine/core must not include the rest of engine"
+# engine/rng.hpp is the one exception: header-only and dependency-free, it is the portable
+# generator the simulator's worlds need to be the same on every machine.
+check robot 'server/|engine/(train/|[a-z0-9_]+\.hpp)' "robot/ may use engine/core (and engine/rng.hpp) only, never server/" \
+  'engine/rng\.hpp'
+check engine/core 'engine/[a-z0-9_]+\.hpp' "engine/core must not include the rest of engine"
 [ $bad -eq 0 ] && echo "layering: ok"
 exit $bad

@@ -25,6 +25,10 @@
 
 #include "server/cli/dispatch.hpp"
 
+#if RELNWM_WITH_SIM
+#include "robot/sim/simulator.hpp"
+#endif
+
 #ifndef RELNWM_ARCH
 #define RELNWM_ARCH "unknown"
 #endif
@@ -43,6 +47,15 @@ double median_ms(int warmup, int runs, const std::function<void()>& f) {
     f();
     x = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
   }
+  std::sort(t.begin(), t.end());
+  return runs % 2 ? t[runs / 2] : 0.5 * (t[runs / 2 - 1] + t[runs / 2]);
+}
+
+// The median of what f returns (a time it measured itself, leaving its own set-up out).
+double median_of(int warmup, int runs, const std::function<double()>& f) {
+  for (int i = 0; i < warmup; ++i) f();
+  std::vector<double> t(runs);
+  for (auto& x : t) x = f();
   std::sort(t.begin(), t.end());
   return runs % 2 ? t[runs / 2] : 0.5 * (t[runs / 2 - 1] + t[runs / 2]);
 }
@@ -101,7 +114,7 @@ config::Json run_json(const std::string& cmd) {
 
 int bench_encoder(const ParsedArgs& a) {
   const int runs = a.has("runs") ? static_cast<int>(a.get_int("runs", 1, 100000)) : 20;
-  const int size = static_cast<int>(a.get_int("size", 16, 4096));
+  const int size = a.has("size") ? static_cast<int>(a.get_int("size", 16, 4096)) : 224;
   namespace fs = std::filesystem;
   const TempDir tmp("relnwm-bench-encoder");
   std::string weights;
@@ -318,22 +331,85 @@ int bench_planner(const ParsedArgs& a) {
   return 0;
 }
 
+// relnwm bench sim: world generation, model load, chest-camera frames (render only, median over
+// frames at changing poses as the robot drives) and physics steps.
+int bench_sim(const ParsedArgs& a) {
+#if RELNWM_WITH_SIM
+  namespace sim = robot::sim;
+  const int frames = a.has("runs") ? static_cast<int>(a.get_int("runs", 1, 100000)) : 100;
+  const auto seed = static_cast<std::uint64_t>(a.get_int("seed", 0, 1ll << 62));
+  sim::SimConfig cfg;
+  if (auto path = a.maybe("config")) cfg = config::from_json<sim::SimConfig>(config::load_file(*path), "");
+  if (a.has("size")) cfg.camera.width = cfg.camera.height_px = static_cast<int>(a.get_int("size", 8, 4096));
+  if (a.has("samples")) cfg.camera.samples = static_cast<int>(a.get_int("samples", 0, 16));
+  auto t0 = Clock::now();
+  const sim::World world = sim::generate_world(cfg.world, seed);
+  const double gen_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  engine::Rng rng(seed, 1);
+  const auto start = world.grid.sample_free_pose(rng, cfg.start_clearance);
+  t0 = Clock::now();
+  sim::Simulator s(cfg, world, start);
+  const double load_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  std::printf("relnwm bench sim: %d cores, world seed %llu (%s, %zu rooms, %zu obstacles, %.1f x %.1f m), "
+              "camera %dx%d, %d MSAA samples\n",
+              default_threads(), static_cast<unsigned long long>(seed), std::string(config::enum_name(world.family)).c_str(),
+              world.rooms.size(), world.obstacles.size(), world.bounds.width(), world.bounds.depth(), cfg.camera.width,
+              cfg.camera.height_px, cfg.camera.samples);
+  std::printf("world generation %.1f ms, model compile + GL context %.1f ms\n", gen_ms, load_ms);
+
+  // frames as the robot drives (a slow turn, so every frame differs), render only
+  const sim::Command drive{0.5, 0.0, 0.4};
+  const double frame_ms = median_of(5, frames, [&] {
+    s.step(0.05, drive);
+    const auto t = Clock::now();
+    s.render();
+    return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
+  });
+  std::vector<sim::Pose2> poses;
+  for (int i = 0; i < 16; ++i) poses.push_back(world.grid.sample_free_pose(rng, cfg.start_clearance));
+  int k = 0;
+  const double at_ms = median_of(2, std::min(frames, 50), [&] {
+    const auto t = Clock::now();
+    s.render_at(poses[k++ % poses.size()]);
+    return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
+  });
+  const double step_ms = median_of(10, 200, [&] {
+    const auto t = Clock::now();
+    s.step(cfg.timestep, drive);
+    return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
+  });
+  std::printf("render: %.2f ms per frame (%.1f frames/s), render_at a sampled pose %.2f ms; median of %d frames after 5\n",
+              frame_ms, 1000 / frame_ms, at_ms, frames);
+  std::printf("physics: %.3f ms per %.3f s step (%.0fx real time), %d collisions so far\n", step_ms, cfg.timestep,
+              cfg.timestep * 1000 / step_ms, s.collisions());
+  std::printf("bench sim frame_ms=%.2f fps=%.1f step_ms=%.3f\n", frame_ms, 1000 / frame_ms, step_ms);
+  return 0;
+#else
+  (void)a;
+  throw Error("this build has no simulator (install libmujoco-dev libosmesa6-dev and reconfigure with -DRELNWM_WITH_SIM=ON)");
+#endif
+}
+
 }  // namespace
 
 int cmd_bench(std::span<const std::string> argv) {
-  ArgParser p("bench encoder|planner [--weights W] [--model M] [--runs N]",
+  ArgParser p("bench encoder|planner|sim [--weights W] [--model M] [--runs N]",
               "Benchmarks that print figures, ending with one summary line.\n"
               "encoder: a 224x224 frame at batch 1 and 8 with 1 and 2 threads, the GEMM ceiling of this build,\n"
               "and the libtorch reference on the same input.\n"
               "planner: one full CEM plan at the robot setting (120 samples x 3 iterations x 8 steps) with the\n"
               "batched rollouts, its FLOP rate against the GEMM ceiling, peak RSS, and the same rollouts through\n"
               "the libtorch world model (when built with the trainer). Random weights of the default model\n"
-              "unless --model; --dim, --depth and --state-pool change the random model's size.");
-  p.positionals("encoder|planner", "what to benchmark", 1, 1)
+              "unless --model; --dim, --depth and --state-pool change the random model's size.\n"
+              "sim: the simulator's chest-camera frame (render only) and physics step, on the world of --seed.");
+  p.positionals("encoder|planner|sim", "what to benchmark", 1, 1)
       .option("weights", "W", "encoder: weights (default: random ViT-S/16 weights, seed 0)")
       .option("model", "M", "planner: world model (default: random weights of the default config, seed 0)")
-      .option("runs", "N", "timed runs per case, the median is reported (default: encoder 20, planner 10)")
-      .option("size", "S", "encoder: input size S x S", "224")
+      .option("runs", "N", "timed runs per case, the median is reported (default: encoder 20, planner 10, sim 100)")
+      .option("size", "S", "encoder: input size S x S (default 224); sim: camera S x S (default: the config's)")
+      .option("seed", "S", "sim: world seed", "1")
+      .option("config", "FILE", "sim: simulator configuration as JSON")
+      .option("samples", "N", "sim: multisample anti-aliasing samples (default: the config's)")
       .option("threads", "N", "planner: threads", std::to_string(default_threads()))
       .option("dim", "D", "planner: model width of the random model")
       .option("depth", "N", "planner: token blocks of the random model")
@@ -347,7 +423,8 @@ int cmd_bench(std::span<const std::string> argv) {
   }
   if (a.positionals()[0] == "encoder") return bench_encoder(a);
   if (a.positionals()[0] == "planner") return bench_planner(a);
-  throw UsageError("unknown benchmark '" + a.positionals()[0] + "' (expected encoder or planner)");
+  if (a.positionals()[0] == "sim") return bench_sim(a);
+  throw UsageError("unknown benchmark '" + a.positionals()[0] + "' (expected encoder, planner or sim)");
 }
 
 }  // namespace relnwm::cli

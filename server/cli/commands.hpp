@@ -12,6 +12,7 @@ int cmd_encoder(std::span<const std::string> args);
 int cmd_bench(std::span<const std::string> args);
 int cmd_model(std::span<const std::string> args);
 int cmd_plan(std::span<const std::string> args);
+int cmd_sim(std::span<const std::string> args);
 // relnwm-train only (libtorch):
 int cmd_train(std::span<const std::string> args);
 int cmd_bench_rollouts(std::span<const std::string> args);

@@ -71,5 +71,18 @@ TEST(ImageIo, BadBytesAreClearErrors) {
   RELNWM_EXPECT_THROW_MESSAGE(load_image("/nonexistent/x.png"), Error, "/nonexistent/x.png: cannot open");
 }
 
+TEST(ImageIo, PngWritesRgbLosslessly) {
+  test::TempDir dir;
+  std::vector<std::uint8_t> rgb(3 * 2 * 3);
+  for (std::size_t i = 0; i < rgb.size(); ++i) rgb[i] = static_cast<std::uint8_t>(i * 13);
+  write_png(dir.file("x.png"), 3, 2, rgb);
+  const auto back = load_image(dir.file("x.png"));
+  ASSERT_EQ(back.width, 3);
+  ASSERT_EQ(back.height, 2);
+  for (std::size_t i = 0; i < rgb.size(); ++i) EXPECT_NEAR(back.data[i] * 255.0f, rgb[i], 1e-3) << i;
+  RELNWM_EXPECT_THROW_MESSAGE(write_png(dir.file("bad.png"), 4, 2, rgb), Error, "bad.png: write_png: malformed");
+  RELNWM_EXPECT_THROW_MESSAGE(write_png("/nonexistent/x.png", 3, 2, rgb), Error, "/nonexistent/x.png");
+}
+
 }  // namespace
 }  // namespace relnwm::robot

@@ -51,7 +51,7 @@ TEST(Cli, ExitCodesAndHelp) {
   const auto unknown = run("frobnicate");
   EXPECT_EQ(unknown.code, 2);
   EXPECT_NE(unknown.err.find("unknown command 'frobnicate'"), std::string::npos);
-  for (const char* cmd : {"encode", "encoder", "bench"}) {
+  for (const char* cmd : {"encode", "encoder", "bench", "sim"}) {
     const auto r = run(std::string(cmd) + " --help");
     EXPECT_EQ(r.code, 0) << cmd;
     EXPECT_NE(r.out.find("usage: relnwm " + std::string(cmd)), std::string::npos) << r.out;
@@ -260,6 +260,45 @@ TEST(Cli, BenchPlannerPrintsTheSummaryLine) {
     EXPECT_NE(line.find(key), std::string::npos) << line;
   EXPECT_EQ(std::count(line.begin(), line.end(), '\n'), 1) << line;  // the last line
 }
+
+#if RELNWM_WITH_SIM
+TEST(Cli, SimSnapshotWritesViewsAndMap) {
+  test::TempDir dir;
+  const auto r = run("sim snapshot --seed 3 --views 2 --family corridor --out " + dir.file("snap"));
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("world seed 3: corridor"), std::string::npos) << r.out;
+  for (const char* f : {"view_0.png", "view_1.png", "map.png"}) {
+    const std::string png = slurp(dir.file("snap/") + f);
+    ASSERT_GT(png.size(), 100u) << f;
+    EXPECT_EQ(png.substr(1, 3), "PNG") << f;
+  }
+  EXPECT_FALSE(std::filesystem::exists(dir.file("snap/view_2.png")));
+  std::ofstream(dir.file("typo.json")) << R"({"camera": {"fov": 90}})";
+  const auto bad = run("sim snapshot --out " + dir.file("snap") + " --config " + dir.file("typo.json"));
+  EXPECT_EQ(bad.code, 1);
+  EXPECT_NE(bad.err.find("camera.fov: unknown key"), std::string::npos) << bad.err;
+  EXPECT_EQ(run("sim explode").code, 2);
+}
+
+TEST(Cli, BenchSimPrintsTheSummaryLine) {
+  const auto r = run("bench sim --runs 20 --seed 2");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto at = r.out.find("bench sim frame_ms=");
+  ASSERT_NE(at, std::string::npos) << r.out;
+  const std::string line = r.out.substr(at);
+  EXPECT_NE(line.find(" fps="), std::string::npos) << line;
+  EXPECT_NE(line.find(" step_ms="), std::string::npos) << line;
+  EXPECT_EQ(std::count(line.begin(), line.end(), '\n'), 1) << line;  // the last line
+}
+#else
+TEST(Cli, SimSaysTheBuildHasNoSimulator) {
+  for (const char* args : {"sim snapshot", "bench sim"}) {
+    const auto r = run(args);
+    EXPECT_EQ(r.code, 1) << args;
+    EXPECT_NE(r.err.find("this build has no simulator"), std::string::npos) << r.err;
+  }
+}
+#endif
 
 }  // namespace
 }  // namespace relnwm
