@@ -140,10 +140,16 @@ struct Simulator::Impl {
   bool touching = false;
 
   ~Impl() {
-    if (gl && OSMesaGetCurrentContext() != gl) make_current();
-    if (gl_ready) mjr_freeContext(&con);
+    // mjr_freeContext deletes GL objects: this context must be current (no throwing here)
+    const bool current = gl && (OSMesaGetCurrentContext() == gl ||
+                                OSMesaMakeCurrent(gl, window.data(), GL_UNSIGNED_BYTE, cfg.camera.width,
+                                                  cfg.camera.height_px));
+    if (gl_ready && current) mjr_freeContext(&con);
     if (scene_ready) mjv_freeScene(&scn);
-    if (gl) OSMesaDestroyContext(gl);
+    if (gl) {
+      if (OSMesaGetCurrentContext() == gl) OSMesaMakeCurrent(nullptr, nullptr, 0, 0, 0);
+      OSMesaDestroyContext(gl);
+    }
     if (scratch) mj_deleteData(scratch);
     if (d) mj_deleteData(d);
     if (m) mj_deleteModel(m);

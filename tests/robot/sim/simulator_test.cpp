@@ -98,9 +98,13 @@ TEST(Simulator, RenderingIsDeterministicAndFollowsThePose) {
   // render_at leaves the robot where it was
   EXPECT_EQ(a.pose().yaw, b.pose().yaw);
   EXPECT_EQ(a.render().rgb, fa.rgb);
-  // another seed, another place
-  Simulator c(cfg, 12);
-  EXPECT_NE(c.render().rgb, fa.rgb);
+  // another seed, another place; its GL context going away leaves the others working
+  {
+    Simulator c(cfg, 12);
+    EXPECT_NE(c.render().rgb, fa.rgb);
+  }
+  EXPECT_EQ(a.render().rgb, fa.rgb);
+  EXPECT_EQ(b.render().rgb, fa.rgb);
 }
 
 TEST(Simulator, VelocitiesAreClampedAndAccelerationsLimited) {
