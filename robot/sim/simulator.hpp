@@ -38,7 +38,7 @@ struct RobotConfig {
 
   template <class V>
   void visit(V& v) {
-    v("radius", radius, "collider cylinder radius (m)");
+    v("radius", radius, "collider (capsule) radius (m)");
     v("body_height", body_height, "collider height (m)");
     v("mass", mass, "kg");
     v("max_forward_mps", max_forward_mps, "forward speed limit (m/s)");

@@ -53,7 +53,7 @@ struct WorldConfig {
     v("min_door_width", min_door_width, "metres");
     v("max_door_width", max_door_width, "metres");
     v("max_furniture_per_room", max_furniture_per_room, "furniture items per room: 1..this (open: islands)");
-    v("landmarks_per_room", landmarks_per_room, "wall posters per room (corridors get one per 4 m of wall)");
+    v("landmarks_per_room", landmarks_per_room, "wall posters per room (the open hall: 4x; a corridor: one per 4 m of wall)");
     v("grid_resolution", grid_resolution, "occupancy grid cell size (m)");
     v("texture_size", texture_size, "side of the procedural textures (texels): small keeps rendering fast");
   }
