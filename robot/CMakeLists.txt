@@ -4,3 +4,7 @@ add_library(relnwm_robot
   dataset/pickle_reader.cpp
   image_io.cpp)
 target_link_libraries(relnwm_robot PUBLIC relnwm_core PRIVATE opencv_core opencv_imgproc opencv_imgcodecs)
+
+if(RELNWM_WITH_SIM)
+  add_subdirectory(sim)
+endif()
