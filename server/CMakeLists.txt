@@ -8,7 +8,8 @@ add_library(relnwm_server
   cli/cmd_model.cpp
   cli/cmd_plan.cpp
   cli/cmd_sim.cpp
-  cli/progress.cpp)
+  cli/progress.cpp
+  navigator.cpp)
 target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot PRIVATE OpenMP::OpenMP_CXX)
 # Without the simulator, `relnwm sim` and `relnwm bench sim` say so.
 if(TARGET relnwm_sim)

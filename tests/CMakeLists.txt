@@ -54,6 +54,11 @@ relnwm_gtest(official_weights_tests
   SOURCES engine/vit_encoder_official_test.cpp
   LIBS relnwm_robot relnwm_engine)
 
+# The application's parts below the command line.
+relnwm_gtest(server_tests
+  SOURCES server/navigator_test.cpp
+  LIBS relnwm_server relnwm_robot relnwm_engine)
+
 # The command line, exercised by running the real binary.
 relnwm_gtest(cli_tests PREFIX cli.
   SOURCES server/cli_test.cpp server/cmd_dataset_test.cpp

@@ -1,0 +1,170 @@
+// The navigator: the sense → plan → act loop and its state machine (ARCHITECTURE.md, spec §7).
+// It owns the history ring (T encoded frames at the model's frame rate), the goal state, the
+// planner and its warm start, arrival detection and the watchdogs. Time is passed in, never read,
+// so the same code runs on the robot (wall-clock seconds) and in `relnwm eval navigate` (simulated
+// seconds that stop while the planner thinks).
+//
+//   Navigator nav(config, encoder, model);
+//   nav.set_goal(photo);  nav.start(now);
+//   loop: nav.on_frame(image, stamp); nav.on_odometry(pose, stamp);
+//         MotionCommand c = nav.tick(now);   // follow waypoints (odometry frame), stop, or nothing
+//
+// Not thread-safe: one thread (the navigator's) calls everything; others post to it.
+#pragma once
+
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "engine/cem_planner.hpp"
+#include "engine/se2.hpp"
+#include "engine/vit_encoder.hpp"
+#include "engine/world_model.hpp"
+#include "engine/world_model_rollout.hpp"
+#include "robot/image_io.hpp"
+
+namespace relnwm::server {
+
+enum class NavMode { idle, navigating, paused, arrived, stopped, fault };
+constexpr std::array<std::pair<NavMode, std::string_view>, 6> enum_table(NavMode) {
+  return {{{NavMode::idle, "idle"},
+           {NavMode::navigating, "navigating"},
+           {NavMode::paused, "paused"},
+           {NavMode::arrived, "arrived"},
+           {NavMode::stopped, "stopped"},
+           {NavMode::fault, "fault"}}};
+}
+
+struct NavigatorConfig {
+  engine::PlannerConfig planner;
+  int execute_steps = 2;            // steps of a plan executed before the next plan
+  double arrival_energy = 0.05;     // 1 − cos(current, goal) at or below which the goal is reached
+  double camera_timeout_s = 1.0;    // navigating: no frame for this long stops the robot
+  double odometry_timeout_s = 0.5;  // navigating: no odometry for this long stops the robot
+  double plan_timeout_s = 3.0;      // navigating: no new plan for this long stops the robot
+  int image_size = 224;             // encoder input side
+  int threads = 0;                  // encoder and rollouts; 0 = every core
+
+  template <class V>
+  void visit(V& v) {
+    v("planner", planner, "CEM planner (spec §7)");
+    v("execute_steps", execute_steps, "steps of each plan executed before the next plan");
+    v("arrival_energy", arrival_energy, "1 - cos(current observation, goal) at or below which the goal counts as reached");
+    v("camera_timeout_s", camera_timeout_s, "while navigating, no camera frame for this long stops the robot (s)");
+    v("odometry_timeout_s", odometry_timeout_s, "while navigating, no odometry for this long stops the robot (s)");
+    v("plan_timeout_s", plan_timeout_s, "while navigating, no new plan for this long stops the robot (s)");
+    v("image_size", image_size, "encoder input size (pixels, a multiple of the patch size)");
+    v("threads", threads, "threads of the encoder and the rollouts (0: every core)");
+  }
+  void validate() const;
+};
+
+/// A pose the robot should reach at time t (seconds, the navigator's clock), odometry frame.
+struct Waypoint {
+  double t = 0;
+  engine::Pose2 pose;
+};
+
+/// What the motion layer should do after a tick.
+struct MotionCommand {
+  enum class Kind { none, follow, stop };
+  Kind kind = Kind::none;
+  std::vector<Waypoint> waypoints;  // follow
+  std::string reason;               // stop
+};
+
+/// The latest plan with what the UI draws, in the robot frame at plan time and in odometry.
+struct PlanRecord {
+  engine::Plan plan;
+  engine::Pose2 origin;             // T_odom_robot at plan time
+  std::vector<Waypoint> waypoints;  // the executed part, odometry frame
+  double stamp = 0;                 // the newest context frame's stamp
+  double encode_ms = 0;             // the newest frame's encoding
+  int index = 0;                    // plans since start
+};
+
+/// A snapshot of the navigator for the API.
+struct NavigatorStatus {
+  NavMode mode = NavMode::idle;
+  bool estop = false;
+  std::string reason;  // why the mode was entered (stop, fault, arrival)
+  std::optional<engine::Pose2> pose;
+  double pose_stamp = 0;
+  double frame_stamp = 0;
+  bool has_goal = false;
+  std::optional<float> goal_energy;  // 1 − cos(newest history frame, goal)
+  int history_frames = 0;
+  int plans = 0;
+  double last_plan_ms = 0;
+  double last_encode_ms = 0;
+};
+
+class Navigator {
+ public:
+  /// `encoder` and `model` must outlive the navigator. Throws relnwm::Error when they do not fit
+  /// together or the config is invalid.
+  Navigator(NavigatorConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model);
+  ~Navigator();
+
+  // ---- operator commands (relnwm::Error when refused, with the reason) ----
+  /// Encodes the goal photo. While navigating, the new goal takes over at the next plan.
+  void set_goal(const robot::RgbImage& image);
+  void clear_goal();
+  /// idle/paused/arrived/stopped/fault → navigating. Needs a goal and no latched e-stop.
+  void start(double now);
+  void pause();
+  void resume(double now);
+  void stop(const std::string& reason = "operator stop");
+  /// Always allowed: stops now and latches until release_estop().
+  void estop();
+  void release_estop();
+
+  // ---- sensors ----
+  void on_frame(const robot::RgbImage& frame, double stamp);
+  void on_odometry(const engine::Pose2& pose, double stamp);
+
+  /// One pass of the loop at time `now`: watchdogs, history (encodes a frame when one is due),
+  /// arrival, and a new plan when one is due. Returns a stop once after the robot must stop.
+  MotionCommand tick(double now);
+
+  NavigatorStatus status() const;
+  std::shared_ptr<const PlanRecord> last_plan() const { return last_plan_; }
+  const NavigatorConfig& config() const { return config_; }
+  /// 1 − mean_i cos(a_i, b_i) over the tokens of two states [M, Ds].
+  static float energy(std::span<const float> a, std::span<const float> b, int tokens, int dim);
+
+ private:
+  struct History;
+  void enter(NavMode mode, const std::string& reason);
+  bool encode_due(double now) const;
+  void encode_latest();
+  MotionCommand plan(double now);
+
+  NavigatorConfig config_;
+  const engine::VitEncoder& encoder_;
+  const engine::WorldModel& model_;
+  engine::VitWorkspace ws_;
+  engine::WorldModelRollout rollout_;
+  engine::CemPlanner planner_;
+  std::unique_ptr<History> history_;
+  std::vector<float> pixels_, goal_;
+  bool has_goal_ = false;
+  NavMode mode_ = NavMode::idle;
+  bool estop_ = false;
+  bool motion_ = false;  // the motion layer follows our waypoints: leaving navigating must stop it
+  std::string reason_;
+  std::optional<robot::RgbImage> frame_;
+  double frame_stamp_ = -1e300;
+  bool frame_new_ = false;
+  std::optional<engine::Pose2> pose_;
+  double pose_stamp_ = -1e300;
+  double started_ = 0, last_plan_time_ = 0;
+  bool planned_since_start_ = false;
+  int plans_ = 0;
+  double last_plan_ms_ = 0, last_encode_ms_ = 0;
+  std::optional<float> goal_energy_;
+  std::shared_ptr<const PlanRecord> last_plan_;
+};
+
+}  // namespace relnwm::server

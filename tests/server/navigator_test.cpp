@@ -1,0 +1,210 @@
+// The navigator's state machine, history, planning, arrival and watchdogs (server/navigator.cpp),
+// on a small random encoder and world model (not trained: only the mechanics are under test).
+#include "server/navigator.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "engine/core/error.hpp"
+#include "robot/image_io.hpp"
+#include "tests/test_util.hpp"
+
+namespace relnwm::server {
+namespace {
+
+using engine::Pose2;
+
+engine::VitConfig small_vit() {
+  engine::VitConfig c;
+  c.embed_dim = 32;
+  c.num_heads = 2;
+  c.ffn_dim = 64;
+  c.depth = 2;
+  return c;
+}
+
+engine::WorldModelConfig small_model() {
+  engine::WorldModelConfig c;
+  c.state_dim = 32;  // the encoder's width; grid 14, state_pool 2 -> M = 49
+  c.dim = 32;
+  c.heads = 2;
+  c.depth = 1;
+  c.tokens = 4;
+  c.tl_hidden = 16;
+  c.action_dim = 24;
+  c.frequencies = 4;
+  c.metric_waypoint_spacing = 0.2;
+  return c;
+}
+
+NavigatorConfig small_nav() {
+  NavigatorConfig c;
+  c.planner.samples = 12;
+  c.planner.iterations = 2;
+  c.planner.elites = 3;
+  c.arrival_energy = 1e-6;  // random features of different images are close: arrive only on purpose
+  c.threads = 1;
+  return c;
+}
+
+// A 64x48 image whose content depends on `k`.
+robot::RgbImage image(int k) {
+  robot::RgbImage im{64, 48, {}};
+  for (int y = 0; y < im.height; ++y)
+    for (int x = 0; x < im.width; ++x) {
+      im.data.push_back(0.5f + 0.5f * std::sin(0.2f * x + 0.7f * k));
+      im.data.push_back(0.5f + 0.5f * std::cos(0.15f * y - 0.3f * k));
+      im.data.push_back(static_cast<float>((x + y + 5 * k) % 17) / 16.0f);
+    }
+  return im;
+}
+
+struct Fixture {
+  engine::VitEncoder encoder{small_vit(), engine::init_vit_weights(small_vit(), 1)};
+  engine::WorldModel model;
+  Navigator nav;
+  double now = 0;
+  explicit Fixture(engine::WorldModelWeights w = engine::init_world_model_weights(small_model(), 2, false),
+                   NavigatorConfig c = small_nav())
+      : model(small_model(), std::move(w)), nav(c, encoder, model) {}
+  // one camera period: a frame and a pose at `now`, then a tick
+  MotionCommand step(int k, const Pose2& pose = {}) {
+    nav.on_frame(image(k), now);
+    nav.on_odometry(pose, now);
+    auto c = nav.tick(now);
+    now += 0.25;
+    return c;
+  }
+};
+
+TEST(Navigator, PlansOnceTheHistoryIsFullAndStopsWhenPaused) {
+  Fixture f;
+  EXPECT_THROW(f.nav.start(0), Error);  // no goal
+  f.nav.set_goal(image(40));
+  f.nav.start(f.now);
+  EXPECT_EQ(f.nav.status().mode, NavMode::navigating);
+  const Pose2 pose{1.0, 2.0, 1.5707963};
+  for (int k = 0; k < 3; ++k) EXPECT_EQ(f.step(k, pose).kind, MotionCommand::Kind::none) << k;  // T = 4 frames needed
+  const double stamp = f.now;
+  const auto c = f.step(3, pose);
+  ASSERT_EQ(c.kind, MotionCommand::Kind::follow);
+  ASSERT_EQ(c.waypoints.size(), 2u);  // execute_steps
+  const auto plan = f.nav.last_plan();
+  ASSERT_TRUE(plan);
+  for (int k = 0; k < 2; ++k) {  // the plan's trajectory, moved to the odometry frame
+    const Pose2 want = engine::compose(pose, plan->plan.best_trajectory[k]);
+    EXPECT_NEAR(c.waypoints[k].pose.x, want.x, 1e-9);
+    EXPECT_NEAR(c.waypoints[k].pose.y, want.y, 1e-9);
+    EXPECT_NEAR(c.waypoints[k].t, stamp + 0.25 * (k + 1), 1e-9);
+  }
+  EXPECT_EQ(f.nav.status().history_frames, 4);
+  EXPECT_TRUE(f.nav.status().goal_energy.has_value());
+  // the next plan comes after execute_steps new frames
+  EXPECT_EQ(f.step(4, pose).kind, MotionCommand::Kind::none);
+  EXPECT_EQ(f.step(5, pose).kind, MotionCommand::Kind::follow);
+  EXPECT_EQ(f.nav.status().plans, 2);
+  f.nav.pause();
+  EXPECT_EQ(f.step(6, pose).kind, MotionCommand::Kind::stop);  // once
+  EXPECT_EQ(f.step(7, pose).kind, MotionCommand::Kind::none);
+  EXPECT_THROW(f.nav.pause(), Error);
+  f.nav.resume(f.now);
+  EXPECT_EQ(f.step(8, pose).kind, MotionCommand::Kind::follow);  // the ring is still full
+  f.nav.stop();
+  const auto s = f.step(9, pose);
+  EXPECT_EQ(s.kind, MotionCommand::Kind::stop);
+  EXPECT_EQ(s.reason, "operator stop");
+  EXPECT_EQ(f.nav.status().mode, NavMode::stopped);
+}
+
+TEST(Navigator, EstopLatchesUntilReleased) {
+  Fixture f;
+  f.nav.set_goal(image(40));
+  f.nav.start(f.now);
+  for (int k = 0; k < 4; ++k) f.step(k);
+  f.nav.estop();
+  EXPECT_EQ(f.step(4).kind, MotionCommand::Kind::stop);
+  EXPECT_TRUE(f.nav.status().estop);
+  EXPECT_EQ(f.nav.status().reason, "e-stop");
+  EXPECT_THROW(f.nav.start(f.now), Error);
+  EXPECT_EQ(f.step(5).kind, MotionCommand::Kind::none);
+  f.nav.release_estop();
+  f.nav.start(f.now);
+  EXPECT_EQ(f.step(6).kind, MotionCommand::Kind::follow);
+}
+
+TEST(Navigator, WatchdogsStopTheRobotAndSayWhy) {
+  {  // the camera goes silent
+    Fixture f;
+    f.nav.set_goal(image(40));
+    f.nav.start(f.now);
+    for (int k = 0; k < 4; ++k) f.step(k);
+    f.nav.on_odometry({}, f.now + 2.0);
+    const auto c = f.nav.tick(f.now + 2.0);
+    EXPECT_EQ(c.kind, MotionCommand::Kind::stop);
+    EXPECT_EQ(f.nav.status().mode, NavMode::fault);
+    EXPECT_NE(c.reason.find("stale camera"), std::string::npos) << c.reason;
+  }
+  {  // odometry goes silent
+    Fixture f;
+    f.nav.set_goal(image(40));
+    f.nav.start(f.now);
+    for (int k = 0; k < 4; ++k) f.step(k);
+    f.nav.on_frame(image(9), f.now + 0.8);
+    const auto c = f.nav.tick(f.now + 0.8);
+    EXPECT_EQ(c.kind, MotionCommand::Kind::stop);
+    EXPECT_NE(f.nav.status().reason.find("stale odometry"), std::string::npos) << f.nav.status().reason;
+  }
+  {  // frames arrive but never four in a row one period apart: no plan
+    Fixture f;
+    f.nav.set_goal(image(40));
+    f.nav.start(0);
+    for (double t = 0; t < 4.0; t += 0.75) {  // gaps > 2.5 periods restart the ring
+      f.nav.on_frame(image(1), t);
+      f.nav.on_odometry({}, t);
+      f.nav.tick(t);
+    }
+    EXPECT_EQ(f.nav.status().mode, NavMode::fault);
+    EXPECT_NE(f.nav.status().reason.find("no new plan"), std::string::npos) << f.nav.status().reason;
+  }
+}
+
+TEST(Navigator, ArrivesWhenTheViewMatchesTheGoal) {
+  Fixture f;
+  f.nav.set_goal(image(5));
+  f.nav.start(f.now);
+  for (int k = 0; k < 5; ++k) EXPECT_EQ(f.step(k).kind, k == 3 ? MotionCommand::Kind::follow : MotionCommand::Kind::none);
+  EXPECT_EQ(f.step(5).kind, MotionCommand::Kind::stop);  // the newest frame is the goal photo
+  EXPECT_EQ(f.nav.status().mode, NavMode::arrived);
+  EXPECT_NEAR(*f.nav.status().goal_energy, 0.0f, 1e-6f);
+  EXPECT_NE(f.nav.status().reason.find("goal reached"), std::string::npos);
+}
+
+TEST(Navigator, NonFiniteModelOutputIsAFaultWithoutWaypoints) {
+  auto w = engine::init_world_model_weights(small_model(), 2, false);
+  w.head_out.weight[0] = std::nanf("");
+  Fixture f(std::move(w));
+  f.nav.set_goal(image(40));
+  f.nav.start(f.now);
+  for (int k = 0; k < 3; ++k) f.step(k);
+  const auto c = f.step(3);
+  EXPECT_EQ(c.kind, MotionCommand::Kind::none);  // never a waypoint; nothing was moving yet
+  EXPECT_EQ(f.nav.status().mode, NavMode::fault);
+  EXPECT_NE(f.nav.status().reason.find("planning failed"), std::string::npos) << f.nav.status().reason;
+  EXPECT_FALSE(f.nav.last_plan());
+}
+
+TEST(Navigator, RefusesAModelThatDoesNotFitTheEncoder) {
+  const engine::VitEncoder enc{small_vit(), engine::init_vit_weights(small_vit(), 1)};
+  auto mc = small_model();
+  mc.state_dim = 48;
+  const engine::WorldModel model(mc, engine::init_world_model_weights(mc, 2));
+  EXPECT_THROW(Navigator(small_nav(), enc, model), Error);
+  NavigatorConfig bad = small_nav();
+  bad.execute_steps = 99;
+  const engine::WorldModel ok(small_model(), engine::init_world_model_weights(small_model(), 2));
+  EXPECT_THROW(Navigator(bad, enc, ok), Error);
+}
+
+}  // namespace
+}  // namespace relnwm::server
