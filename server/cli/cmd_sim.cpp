@@ -12,6 +12,7 @@
 #if RELNWM_WITH_SIM
 #include "engine/rng.hpp"
 #include "robot/image_io.hpp"
+#include "robot/sim/map_image.hpp"
 #include "robot/sim/simulator.hpp"
 #endif
 
@@ -22,41 +23,8 @@ namespace {
 
 namespace sim = robot::sim;
 
-constexpr std::uint8_t kPoseColours[][3] = {{220, 40, 40}, {30, 160, 40}, {40, 80, 230}, {240, 150, 0},
+constexpr sim::Rgb kPoseColours[] = {{220, 40, 40}, {30, 160, 40}, {40, 80, 230}, {240, 150, 0},
                                             {170, 40, 200}, {0, 170, 190}, {120, 80, 30}, {90, 90, 90}};
-
-// The grid, north up, `scale` pixels per cell: free white, occupied dark, outside grey; the poses
-// as discs of the robot's radius with a heading line, in kPoseColours order.
-std::vector<std::uint8_t> draw_map(const sim::OccupancyGrid& g, const std::vector<sim::Pose2>& poses, double radius,
-                                   int scale, int& width, int& height) {
-  width = g.width() * scale;
-  height = g.height() * scale;
-  std::vector<std::uint8_t> img(static_cast<std::size_t>(width) * height * 3);
-  auto put = [&](int px, int py, const std::uint8_t* c) {
-    if (px < 0 || py < 0 || px >= width || py >= height) return;
-    std::uint8_t* p = &img[(static_cast<std::size_t>(py) * width + px) * 3];
-    p[0] = c[0], p[1] = c[1], p[2] = c[2];
-  };
-  const std::uint8_t shades[3][3] = {{250, 250, 250}, {40, 40, 40}, {170, 170, 170}};
-  for (int py = 0; py < height; ++py)
-    for (int px = 0; px < width; ++px) put(px, py, shades[g.at(px / scale, g.height() - 1 - py / scale)]);
-  const double ppm = scale / g.resolution();  // pixels per metre
-  auto to_px = [&](double x, double y) {
-    return std::pair<double, double>((x - g.x0()) * ppm, height - (y - g.y0()) * ppm);
-  };
-  for (std::size_t i = 0; i < poses.size(); ++i) {
-    const auto* c = kPoseColours[i % std::size(kPoseColours)];
-    const auto [cx, cy] = to_px(poses[i].x, poses[i].y);
-    const double r = radius * ppm;
-    for (int dy = -static_cast<int>(r); dy <= r; ++dy)
-      for (int dx = -static_cast<int>(r); dx <= r; ++dx)
-        if (dx * dx + dy * dy <= r * r) put(static_cast<int>(cx) + dx, static_cast<int>(cy) + dy, c);
-    for (double s = 0; s < 3 * r; s += 0.5)  // heading: image y grows southwards
-      for (int w = -1; w <= 1; ++w)
-        put(static_cast<int>(cx + s * std::cos(poses[i].yaw)) + w, static_cast<int>(cy - s * std::sin(poses[i].yaw)), c);
-  }
-  return img;
-}
 
 int snapshot(const ParsedArgs& a) {
   const auto seed = static_cast<std::uint64_t>(a.get_int("seed", 0, std::numeric_limits<long long>::max()));
@@ -85,10 +53,10 @@ int snapshot(const ParsedArgs& a) {
     std::printf("%s: pose x %.2f y %.2f yaw %.2f (map colour %d,%d,%d)\n", file.c_str(), p.x, p.y, p.yaw,
                 kPoseColours[i][0], kPoseColours[i][1], kPoseColours[i][2]);
   }
-  int mw = 0, mh = 0;
-  const auto map = draw_map(w.grid, poses, cfg.robot.radius, 2, mw, mh);
+  sim::MapImage map(w.grid, 2);
+  for (std::size_t i = 0; i < poses.size(); ++i) map.pose(poses[i], cfg.robot.radius, kPoseColours[i % std::size(kPoseColours)]);
   const auto file = (out / "map.png").string();
-  robot::write_png(file, mw, mh, map);
+  robot::write_png(file, map.width(), map.height(), map.rgb());
   std::printf("%s: occupancy grid %dx%d cells of %.2f m, north up\n", file.c_str(), w.grid.width(), w.grid.height(),
               w.grid.resolution());
   return 0;
