@@ -56,8 +56,12 @@ relnwm_gtest(official_weights_tests
   LIBS relnwm_robot relnwm_engine)
 
 # The application's parts below the command line.
+set(_server_test_sources server/navigator_test.cpp)
+if(TARGET relnwm_sim)
+  list(APPEND _server_test_sources server/navigate_eval_test.cpp)
+endif()
 relnwm_gtest(server_tests
-  SOURCES server/navigator_test.cpp
+  SOURCES ${_server_test_sources}
   LIBS relnwm_server relnwm_robot relnwm_engine)
 
 # The command line, exercised by running the real binary.

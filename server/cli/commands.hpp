@@ -14,6 +14,7 @@ int cmd_model(std::span<const std::string> args);
 int cmd_plan(std::span<const std::string> args);
 int cmd_dataset(std::span<const std::string> args);
 int cmd_sim(std::span<const std::string> args);
+int eval_navigate(std::span<const std::string> args);  // relnwm eval navigate
 // relnwm-train only (libtorch):
 int cmd_train(std::span<const std::string> args);
 int cmd_bench_rollouts(std::span<const std::string> args);

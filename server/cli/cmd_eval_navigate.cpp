@@ -1,0 +1,86 @@
+// relnwm eval navigate: closed-loop image-goal navigation in simulated worlds never used for
+// training (server/eval/navigate_eval.hpp), through the navigator the server runs.
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <limits>
+
+#include "engine/core/config.hpp"
+#include "engine/safetensors.hpp"
+#include "engine/vit_encoder.hpp"
+#include "engine/world_model.hpp"
+#include "server/cli/args.hpp"
+#include "server/cli/commands.hpp"
+#include "server/cli/progress.hpp"
+
+#if RELNWM_WITH_SIM
+#include "server/eval/navigate_eval.hpp"
+#endif
+
+namespace relnwm::cli {
+
+int eval_navigate(std::span<const std::string> argv) {
+  ArgParser p("eval navigate --seed S --episodes N --json FILE --model M [--weights E] [--config FILE]",
+              "Image-goal episodes in procedural worlds of seeds training never used: a start pose, a goal photo\n"
+              "rendered 2-5 m of free path away, the navigator plans and walks until it declares arrival or the step\n"
+              "limit. Writes FILE (summary + one record per episode), FILE.md and a top-down PNG per episode beside it.");
+  p.option("seed", "S", "evaluation seed (episode i uses the world of a hash of S and i)", "1000")
+      .option("episodes", "N", "episodes", "20")
+      .option("json", "FILE", "results as JSON")
+      .option("model", "M", "world model (.safetensors)")
+      .option("weights", "E", "encoder weights (default: the deterministic random ViT-S/16 of seed 0, as the demo)")
+      .option("config", "FILE", "evaluation config as JSON (fields below)")
+      .option("threads", "N", "threads", std::to_string(default_threads()))
+      .flag("no-progress", "plain log lines even on a terminal");
+#if RELNWM_WITH_SIM
+  p.epilog("config fields (--config):\n" + config::describe<server::NavigateEvalConfig>(""));
+#endif
+  const ParsedArgs a = p.parse(argv);
+  if (a.help()) {
+    std::fputs(p.help_text().c_str(), stdout);
+    return 0;
+  }
+#if !RELNWM_WITH_SIM
+  throw Error("this build has no simulator (install libmujoco-dev libosmesa6-dev and reconfigure)");
+#else
+  const auto seed = static_cast<std::uint64_t>(a.get_int("seed", 0, std::numeric_limits<long long>::max()));
+  const int episodes = static_cast<int>(a.get_int("episodes", 1, 100000));
+  const std::string json_path = a.get("json"), model_path = a.get("model");
+  server::NavigateEvalConfig cfg;
+  if (auto path = a.maybe("config")) cfg = config::from_json<server::NavigateEvalConfig>(config::load_file(*path), "");
+  cfg.navigator.threads = static_cast<int>(a.get_int("threads", 1, 256));
+  cfg.validate();
+  const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(model_path));
+  const engine::WorldModel model(mc, mw);
+  const engine::VitEncoder encoder = a.has("weights")
+                                         ? engine::VitEncoder::load(a.get("weights"))
+                                         : engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0));
+  std::printf("eval navigate: %d episodes, seed %llu, model %s (D %d, depth %d), encoder %s\n", episodes,
+              static_cast<unsigned long long>(seed), model_path.c_str(), mc.dim, mc.depth,
+              a.has("weights") ? a.get("weights").c_str() : "random ViT-S/16 seed 0");
+  std::fflush(stdout);
+
+  const std::filesystem::path json_file(json_path);
+  if (json_file.has_parent_path()) std::filesystem::create_directories(json_file.parent_path());
+  const std::string stem = (json_file.parent_path() / json_file.stem()).string();
+  std::vector<server::EpisodeResult> results;
+  Progress progress("eval navigate", episodes, "episodes", a.has("no-progress") ? 0 : -1);
+  for (int i = 0; i < episodes; ++i) {
+    results.push_back(server::run_episode(cfg, encoder, model, server::episode_seed(seed, i), i));
+    server::write_episode_png(stem + "_episode_" + std::to_string(i) + ".png", cfg, results.back());
+    const auto s = server::summarize(results);
+    char detail[96];
+    std::snprintf(detail, sizeof detail, "success=%.0f%% spl=%.2f", 100 * s.success_rate, s.spl);
+    progress.update(i + 1, detail);
+  }
+  const auto summary = server::summarize(results);
+  const std::string md = server::navigate_markdown(summary, results);
+  std::ofstream(json_path) << server::navigate_json(cfg, summary, results).dump(2) << "\n";
+  std::ofstream(stem + ".md") << "# relnwm eval navigate\n\nseed " << seed << ", model " << model_path << "\n\n" << md;
+  progress.finish("success rate " + std::to_string(summary.success_rate) + ", SPL " + std::to_string(summary.spl));
+  std::printf("%s\nwrote %s, %s.md and %s_episode_<i>.png\n", md.c_str(), json_path.c_str(), stem.c_str(), stem.c_str());
+  return 0;
+#endif
+}
+
+}  // namespace relnwm::cli

@@ -1,0 +1,197 @@
+#include "server/eval/navigate_eval.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <limits>
+
+#include "engine/core/error.hpp"
+#include "engine/rng.hpp"
+#include "robot/image_io.hpp"
+#include "robot/sim/map_image.hpp"
+
+namespace relnwm::server {
+
+namespace sim = robot::sim;
+
+void NavigateEvalConfig::validate() const {
+  sim.validate();
+  navigator.validate();
+  if (!(min_goal_path_m > 0 && max_goal_path_m >= min_goal_path_m))
+    throw Error("min_goal_path_m, max_goal_path_m: need 0 < min <= max");
+  if (!(success_radius_m > 0)) throw Error("success_radius_m: must be > 0");
+  if (max_steps < 1) throw Error("max_steps: must be >= 1");
+  if (!(goal_clearance_m >= 0)) throw Error("goal_clearance_m: must be >= 0");
+}
+
+std::uint64_t episode_seed(std::uint64_t seed, int episode) {
+  engine::Rng r(seed ^ engine::Rng::stream_of("relnwm-eval-navigate"), static_cast<std::uint64_t>(episode) + 1);
+  return r.next_u64();
+}
+
+sim::Command follow_waypoints(const sim::Pose2& pose, const std::vector<Waypoint>& waypoints, double now) {
+  for (const auto& w : waypoints) {
+    const double dt = w.t - now;
+    if (dt <= 1e-6) continue;  // already due: aim at the next one
+    const engine::Pose2 d = engine::between({pose.x, pose.y, pose.yaw}, w.pose);
+    return {d.x / dt, d.y / dt, d.theta / dt};
+  }
+  return {};  // nothing left to follow: stand still
+}
+
+namespace {
+
+double distance(const sim::Pose2& a, const sim::Pose2& b) { return std::hypot(a.x - b.x, a.y - b.y); }
+
+}  // namespace
+
+EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEncoder& encoder,
+                          const engine::WorldModel& model, std::uint64_t world_seed, int index) {
+  sim::Simulator s(config.sim, world_seed);
+  const auto& grid = s.world().grid;
+  const double radius = config.sim.robot.radius;
+  EpisodeResult r;
+  r.index = index;
+  r.world_seed = world_seed;
+  r.family = std::string(config::enum_name(s.world().family));
+  r.start = s.pose();
+  engine::Rng rng(world_seed, engine::Rng::stream_of("goal"));
+  bool found = false;
+  for (int attempt = 0; attempt < 1000 && !found; ++attempt) {
+    const sim::Pose2 g = grid.sample_free_pose(rng, std::max(config.goal_clearance_m, radius));
+    const double d = grid.geodesic_distance(r.start.x, r.start.y, g.x, g.y, radius);
+    if (d >= config.min_goal_path_m && d <= config.max_goal_path_m) {
+      r.goal = g;
+      r.shortest_path_m = d;
+      found = true;
+    }
+  }
+  if (!found)
+    throw Error("world " + std::to_string(world_seed) + ": no goal " + std::to_string(config.min_goal_path_m) + "–" +
+                std::to_string(config.max_goal_path_m) + " m of free path from the start");
+
+  Navigator nav(config.navigator, encoder, model);
+  nav.set_goal(sim::to_rgb_image(s.render_at(r.goal)));
+  const double period = nav.config().planner.step_seconds;
+  double now = 0, plan_ms = 0;
+  nav.start(now);
+  std::vector<Waypoint> waypoints;
+  r.path.push_back(r.start);
+  r.end_reason = "step limit";
+  for (r.steps = 0; r.steps < config.max_steps; ++r.steps) {
+    const sim::Pose2 p = s.pose();
+    nav.on_frame(sim::to_rgb_image(s.render()), now);
+    nav.on_odometry({p.x, p.y, p.yaw}, now);
+    const int plans_before = nav.status().plans;
+    const MotionCommand c = nav.tick(now);  // simulated time stands still while it plans
+    if (nav.status().plans > plans_before) plan_ms += nav.status().last_plan_ms;
+    if (c.kind == MotionCommand::Kind::follow) waypoints = c.waypoints;
+    if (c.kind == MotionCommand::Kind::stop) waypoints.clear();
+    const NavMode mode = nav.status().mode;
+    if (mode != NavMode::navigating) {
+      r.arrived = mode == NavMode::arrived;
+      r.end_reason = nav.status().reason;
+      break;
+    }
+    s.step(period, follow_waypoints(p, waypoints, now));
+    now += period;
+    r.path_m += distance(p, s.pose());
+    r.path.push_back(s.pose());
+  }
+  r.final_pose = s.pose();
+  r.final_distance_m = distance(r.final_pose, r.goal);
+  r.success = r.arrived && r.final_distance_m <= config.success_radius_m;
+  r.spl = r.success ? r.shortest_path_m / std::max(r.path_m, r.shortest_path_m) : 0.0;
+  r.collisions = s.collisions();
+  r.plans = nav.status().plans;
+  r.mean_plan_ms = r.plans ? plan_ms / r.plans : 0.0;
+  return r;
+}
+
+NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
+  NavigateSummary s;
+  s.episodes = static_cast<int>(episodes.size());
+  if (episodes.empty()) return s;
+  int plans = 0;
+  double plan_ms = 0;
+  for (const auto& e : episodes) {
+    s.success_rate += e.success;
+    s.spl += e.spl;
+    s.collisions += e.collisions;
+    s.mean_final_distance_m += e.final_distance_m;
+    plans += e.plans;
+    plan_ms += e.mean_plan_ms * e.plans;
+  }
+  s.success_rate /= s.episodes;
+  s.spl /= s.episodes;
+  s.mean_final_distance_m /= s.episodes;
+  s.mean_plan_ms = plans ? plan_ms / plans : 0.0;
+  return s;
+}
+
+config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSummary& summary,
+                           const std::vector<EpisodeResult>& episodes) {
+  auto pose = [](const sim::Pose2& p) { return config::Json{{"x", p.x}, {"y", p.y}, {"yaw", p.yaw}}; };
+  config::Json j = {{"success_rate", summary.success_rate},
+                    {"spl", summary.spl},
+                    {"collisions", summary.collisions},
+                    {"mean_plan_ms", summary.mean_plan_ms},
+                    {"mean_final_distance_m", summary.mean_final_distance_m},
+                    {"episodes", summary.episodes},
+                    {"config", config::to_json(config)},
+                    {"records", config::Json::array()}};
+  for (const auto& e : episodes) {
+    config::Json path = config::Json::array();
+    for (const auto& p : e.path) path.push_back({p.x, p.y, p.yaw});
+    j["records"].push_back({{"index", e.index},
+                            {"world_seed", e.world_seed},
+                            {"family", e.family},
+                            {"start", pose(e.start)},
+                            {"goal", pose(e.goal)},
+                            {"final", pose(e.final_pose)},
+                            {"shortest_path_m", e.shortest_path_m},
+                            {"path_m", e.path_m},
+                            {"final_distance_m", e.final_distance_m},
+                            {"arrived", e.arrived},
+                            {"success", e.success},
+                            {"spl", e.spl},
+                            {"steps", e.steps},
+                            {"collisions", e.collisions},
+                            {"plans", e.plans},
+                            {"mean_plan_ms", e.mean_plan_ms},
+                            {"end_reason", e.end_reason},
+                            {"path", std::move(path)}});
+  }
+  return j;
+}
+
+std::string navigate_markdown(const NavigateSummary& s, const std::vector<EpisodeResult>& episodes) {
+  std::string md;
+  char buf[512];
+  std::snprintf(buf, sizeof buf,
+                "| episodes | success rate | SPL | collisions | mean plan ms | mean final distance (m) |\n"
+                "|---|---|---|---|---|---|\n| %d | %.1f %% | %.3f | %d | %.0f | %.2f |\n\n",
+                s.episodes, 100 * s.success_rate, s.spl, s.collisions, s.mean_plan_ms, s.mean_final_distance_m);
+  md += buf;
+  md += "| # | world | shortest path (m) | path (m) | final distance (m) | arrived | success | SPL | steps | collisions | end |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n";
+  for (const auto& e : episodes) {
+    std::snprintf(buf, sizeof buf, "| %d | %s | %.2f | %.2f | %.2f | %s | %s | %.3f | %d | %d | %s |\n", e.index,
+                  e.family.c_str(), e.shortest_path_m, e.path_m, e.final_distance_m, e.arrived ? "yes" : "no",
+                  e.success ? "yes" : "no", e.spl, e.steps, e.collisions, e.end_reason.c_str());
+    md += buf;
+  }
+  return md;
+}
+
+void write_episode_png(const std::string& path, const NavigateEvalConfig& config, const EpisodeResult& e) {
+  const sim::World world = sim::generate_world(config.sim.world, e.world_seed);
+  sim::MapImage img(world.grid, 2);
+  img.path(e.path, {40, 80, 230});
+  img.pose(e.start, config.sim.robot.radius, {30, 160, 40});
+  img.pose(e.goal, config.sim.robot.radius, {220, 40, 40});
+  img.pose(e.final_pose, 0.6 * config.sim.robot.radius, {40, 80, 230});
+  robot::write_png(path, img.width(), img.height(), img.rgb());
+}
+
+}  // namespace relnwm::server

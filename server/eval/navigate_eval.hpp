@@ -1,0 +1,94 @@
+// Closed-loop image-goal navigation in the simulator (issue 4 §4, spec §8): episodes in worlds of
+// seeds that training never saw, driven by the same Navigator the server runs. Simulated time
+// advances only in sim.step(), so the planner's speed does not change the outcome; its time is
+// measured and reported.
+//
+//   NavigateEvalConfig cfg;                         // sim, navigator, goal distances, step limit
+//   EpisodeResult r = run_episode(cfg, encoder, model, episode_seed(seed, i), i);
+//   NavigateSummary s = summarize(results);
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "engine/core/config.hpp"
+#include "robot/sim/simulator.hpp"
+#include "server/navigator.hpp"
+
+namespace relnwm::server {
+
+struct NavigateEvalConfig {
+  robot::sim::SimConfig sim;
+  NavigatorConfig navigator;
+  double min_goal_path_m = 2.0;  // the goal's shortest free path from the start
+  double max_goal_path_m = 5.0;
+  double success_radius_m = 1.0;  // declared arrival within this distance of the goal counts
+  int max_steps = 240;            // camera periods (0.25 s) before the episode fails
+  double goal_clearance_m = 0.4;  // goal poses keep this far from obstacles
+
+  template <class V>
+  void visit(V& v) {
+    v("sim", sim, "the simulator (worlds, robot, camera)");
+    v("navigator", navigator, "the navigator, as the server runs it");
+    v("min_goal_path_m", min_goal_path_m, "shortest collision-free path from start to goal, lower bound (m)");
+    v("max_goal_path_m", max_goal_path_m, "... upper bound (m)");
+    v("success_radius_m", success_radius_m, "declared arrival within this distance of the goal is a success (m)");
+    v("max_steps", max_steps, "camera periods (0.25 s of simulated time) before an episode fails");
+    v("goal_clearance_m", goal_clearance_m, "goal poses keep at least this distance to obstacles (m)");
+  }
+  void validate() const;
+};
+
+struct EpisodeResult {
+  int index = 0;
+  std::uint64_t world_seed = 0;
+  std::string family;
+  robot::sim::Pose2 start, goal, final_pose;
+  double shortest_path_m = 0;  // geodesic on the occupancy grid, robot radius inflated
+  double path_m = 0;           // executed
+  double final_distance_m = 0;
+  bool arrived = false;        // the navigator declared arrival
+  bool success = false;        // arrived within success_radius_m
+  double spl = 0;
+  int steps = 0;
+  int collisions = 0;
+  int plans = 0;
+  double mean_plan_ms = 0;
+  std::string end_reason;  // the navigator's reason, or "step limit"
+  std::vector<robot::sim::Pose2> path;  // poses every 0.25 s
+};
+
+struct NavigateSummary {
+  int episodes = 0;
+  double success_rate = 0;
+  double spl = 0;
+  int collisions = 0;
+  double mean_plan_ms = 0;
+  double mean_final_distance_m = 0;
+};
+
+/// The world seed of episode i of an evaluation seeded with `seed`: a hash disjoint in practice
+/// from the dataset generator's (different stream tag), so evaluation worlds are unseen.
+std::uint64_t episode_seed(std::uint64_t seed, int episode);
+
+/// Runs one episode in the world of `world_seed`. Throws relnwm::Error when the world has no goal
+/// at the requested distance.
+EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEncoder& encoder,
+                          const engine::WorldModel& model, std::uint64_t world_seed, int index);
+
+NavigateSummary summarize(const std::vector<EpisodeResult>& episodes);
+
+/// JSON of the summary, the config and one record per episode.
+config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSummary& summary,
+                           const std::vector<EpisodeResult>& episodes);
+/// The Markdown summary table.
+std::string navigate_markdown(const NavigateSummary& summary, const std::vector<EpisodeResult>& episodes);
+/// A top-down PNG of one episode: the world, the executed path, the start (green) and the goal (red).
+void write_episode_png(const std::string& path, const NavigateEvalConfig& config, const EpisodeResult& episode);
+
+/// The motion layer of the simulated robot: follows the navigator's timed waypoints with the
+/// velocity that reaches the next one on time (clamped to the robot's limits by the simulator).
+robot::sim::Command follow_waypoints(const robot::sim::Pose2& pose, const std::vector<Waypoint>& waypoints, double now);
+
+}  // namespace relnwm::server

@@ -1,0 +1,77 @@
+// Closed-loop episodes (server/eval/navigate_eval.cpp) on a small random encoder and world model:
+// the mechanics (goal distance, stepping, records, pictures), not navigation skill.
+#include "server/eval/navigate_eval.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+
+#include "robot/image_io.hpp"
+#include "tests/test_util.hpp"
+
+namespace relnwm::server {
+namespace {
+
+TEST(FollowWaypoints, ReachesTheNextWaypointOnTime) {
+  const std::vector<Waypoint> w = {{0.25, {0.1, 0.05, 0.1}}, {0.5, {0.2, 0.1, 0.2}}};
+  const auto c = follow_waypoints({0, 0, 0}, w, 0.0);
+  EXPECT_NEAR(c.vx, 0.4, 1e-9);
+  EXPECT_NEAR(c.vy, 0.2, 1e-9);
+  EXPECT_NEAR(c.wz, 0.4, 1e-9);
+  // the first is due: aim at the second, in the robot's frame (facing +y)
+  const auto d = follow_waypoints({0.1, 0.05, 1.5707963267948966}, w, 0.25);
+  EXPECT_NEAR(d.vx, 0.2, 1e-6);   // +y in the world is forward
+  EXPECT_NEAR(d.vy, -0.4, 1e-6);  // +x in the world is to the right
+  EXPECT_NEAR(d.wz, (0.2 - 1.5707963267948966) / 0.25, 1e-6);  // the simulator clamps it
+  const auto none = follow_waypoints({0, 0, 0}, w, 0.6);
+  EXPECT_EQ(none.vx, 0.0);
+  EXPECT_EQ(none.wz, 0.0);
+}
+
+TEST(NavigateEval, RunsAnEpisodeAndRecordsIt) {
+  engine::VitConfig vc;
+  vc.embed_dim = 32, vc.num_heads = 2, vc.ffn_dim = 64, vc.depth = 2;
+  const engine::VitEncoder enc(vc, engine::init_vit_weights(vc, 1));
+  engine::WorldModelConfig mc;
+  mc.state_dim = 32, mc.dim = 32, mc.heads = 2, mc.depth = 1, mc.tokens = 4, mc.tl_hidden = 16;
+  mc.action_dim = 24, mc.frequencies = 4, mc.metric_waypoint_spacing = 0.2;
+  const engine::WorldModel model(mc, engine::init_world_model_weights(mc, 2, false));
+  NavigateEvalConfig cfg;
+  cfg.max_steps = 10;
+  cfg.navigator.planner.samples = 12;
+  cfg.navigator.planner.iterations = 1;
+  cfg.navigator.planner.elites = 3;
+  cfg.navigator.arrival_energy = 0;  // never arrives: the episode runs to the step limit
+  cfg.navigator.threads = 1;
+  const auto r = run_episode(cfg, enc, model, episode_seed(7, 0), 0);
+  EXPECT_GE(r.shortest_path_m, 2.0);
+  EXPECT_LE(r.shortest_path_m, 5.0);
+  EXPECT_EQ(r.steps, 10);
+  EXPECT_EQ(r.path.size(), 11u);
+  EXPECT_FALSE(r.arrived);
+  EXPECT_FALSE(r.success);
+  EXPECT_EQ(r.spl, 0.0);
+  EXPECT_EQ(r.end_reason, "step limit");
+  EXPECT_GE(r.plans, 3);  // from the 4th frame on, every 2 steps
+  EXPECT_GT(r.path_m, 0.0);  // it moved
+  EXPECT_LE(r.path_m, 10 * 0.25 * 0.8 + 1e-6);  // within the speed limit
+  // the same seed, the same episode
+  const auto again = run_episode(cfg, enc, model, episode_seed(7, 0), 0);
+  EXPECT_EQ(again.final_pose.x, r.final_pose.x);
+  EXPECT_NE(episode_seed(7, 0), episode_seed(7, 1));
+
+  const auto s = summarize({r});
+  const auto j = navigate_json(cfg, s, {r});
+  for (const char* key : {"success_rate", "spl", "collisions", "mean_plan_ms", "records", "config"})
+    EXPECT_TRUE(j.contains(key)) << key;
+  EXPECT_EQ(j["records"][0]["path"].size(), 11u);
+  EXPECT_NE(navigate_markdown(s, {r}).find("| 1 | 0.0 % |"), std::string::npos);
+  test::TempDir dir;
+  write_episode_png(dir.file("e.png"), cfg, r);
+  const auto img = robot::load_image(dir.file("e.png"));
+  EXPECT_GT(img.width, 50);
+}
+
+}  // namespace
+}  // namespace relnwm::server
