@@ -174,9 +174,10 @@ inline Vec vfmadd(Vec a, Vec b, Vec c) { return _mm256_fmadd_ps(a, b, c); }
 #endif
 constexpr int kVecs = kNr / kLanes;
 
-// C[rows, kNr] (stride ldc) += Xp[kc][kMr]ᵀ · Wp[kc][kNr]; rows <= kMr, Xp zero-padded.
+// C[rows, kNr] (stride ldc) += Xp[kc][kMr]ᵀ · Wp[kc][kNr]; rows <= kMr, Xp zero-padded. With
+// `init` (kNr values) C is not read: C = init + the product (the first k block writes the bias).
 void micro_kernel(int kc, const float* __restrict wp, const float* __restrict xp, float* __restrict c, int ldc,
-                  int rows) {
+                  int rows, const float* __restrict init = nullptr) {
   Vec acc[kMr][kVecs];
 #pragma GCC unroll 16
   for (int i = 0; i < kMr; ++i)
@@ -199,7 +200,7 @@ void micro_kernel(int kc, const float* __restrict wp, const float* __restrict xp
 #pragma GCC unroll 4
     for (int v = 0; v < kVecs; ++v) {
       float* dst = c + static_cast<std::ptrdiff_t>(i) * ldc + v * kLanes;
-      vstoreu(dst, acc[i][v] + vloadu(dst));
+      vstoreu(dst, acc[i][v] + (init ? vloadu(init + v * kLanes) : vloadu(dst)));
     }
 }
 #endif
@@ -215,6 +216,8 @@ PackedLinear::PackedLinear(std::span<const float> weight, std::span<const float>
 #if defined(RELNWM_MICRO_KERNEL)
   // panel j holds features [j·kNr, (j+1)·kNr) as [k][kNr], zero beyond n
   const int panels = round_up(n, kNr) / kNr;
+  bias_panels_.assign(static_cast<std::size_t>(panels) * kNr, 0.0f);
+  std::copy(bias.begin(), bias.end(), bias_panels_.begin());
   w_.assign(static_cast<std::size_t>(panels) * k * kNr, 0.0f);
   for (int j = 0; j < panels; ++j)
     for (int f = 0; f < kNr && j * kNr + f < n; ++f) {
@@ -262,15 +265,6 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
   const int n_threads = (panels + per_thread - 1) / per_thread;
   auto run = [&](int t) {
     const int p0 = t * per_thread, p1 = std::min(panels, p0 + per_thread);
-    const int f0 = p0 * kNr, f1 = std::min(n_, p1 * kNr);
-    // C starts as the bias (or as it is, when accumulating)
-    for (int i = 0; i < m && !accumulate; ++i) {
-      float* row = y + static_cast<std::ptrdiff_t>(i) * ldy;
-      if (bias_.empty())
-        std::fill(row + f0, row + f1, 0.0f);
-      else
-        std::copy(bias_.begin() + f0, bias_.begin() + f1, row + f0);
-    }
     float* xp = scratch[t].block_b_.data();
     RELNWM_DEMAND(scratch[t].block_b_.size() >= static_cast<std::size_t>(std::min(round_up(m, kMr), kMc)) *
                                                     std::min(k_, kKc));
@@ -291,20 +285,26 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
             }
           }
         }
+        // the first k block starts C from the bias (zero without one) unless accumulating
+        const bool first = k0 == 0 && !accumulate;
         for (int j = p0; j < p1; ++j) {
           const float* wp = w_.data() + (static_cast<std::size_t>(j) * k_ + k0) * kNr;
+          const float* init = first ? bias_panels_.data() + static_cast<std::size_t>(j) * kNr : nullptr;
           const bool full = (j + 1) * kNr <= n_;
           for (int tile = 0; tile < tiles; ++tile) {
             const int r0 = m0 + tile * kMr, rows = std::min(kMr, m - r0);
             float* c = y + static_cast<std::ptrdiff_t>(r0) * ldy + j * kNr;
             if (full) {
-              micro_kernel(kc, wp, xp + static_cast<std::size_t>(tile) * kc * kMr, c, ldy, rows);
+              micro_kernel(kc, wp, xp + static_cast<std::size_t>(tile) * kc * kMr, c, ldy, rows, init);
             } else {
-              // a ragged last panel: compute into a full tile, add the valid columns
+              // a ragged last panel: compute into a full tile, write or add the valid columns
               alignas(64) float tmp[kMr * kNr] = {};
-              micro_kernel(kc, wp, xp + static_cast<std::size_t>(tile) * kc * kMr, tmp, kNr, rows);
+              micro_kernel(kc, wp, xp + static_cast<std::size_t>(tile) * kc * kMr, tmp, kNr, rows, init);
               for (int i = 0; i < rows; ++i)
-                for (int f = 0; f < n_ - j * kNr; ++f) c[static_cast<std::ptrdiff_t>(i) * ldy + f] += tmp[i * kNr + f];
+                for (int f = 0; f < n_ - j * kNr; ++f) {
+                  float& dst = c[static_cast<std::ptrdiff_t>(i) * ldy + f];
+                  dst = first ? tmp[i * kNr + f] : dst + tmp[i * kNr + f];
+                }
             }
           }
         }

@@ -64,6 +64,7 @@ class PackedLinear {
   int n_ = 0, k_ = 0;
   AlignedFloats w_;  // packed panels, or row-major [n, k] without a micro-kernel
   std::vector<float> bias_;
+  std::vector<float> bias_panels_;  // the bias padded with zeros to whole panels (micro-kernel)
 };
 
 /// Reserves `scratch` (one per thread) for linear(m, n, k, ..., scratch).
