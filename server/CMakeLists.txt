@@ -5,10 +5,13 @@ add_library(relnwm_server
   cli/cmd_bench.cpp
   cli/cmd_dataset.cpp
   cli/cmd_encode.cpp
+  cli/cmd_eval.cpp
+  cli/cmd_eval_trajectory.cpp
   cli/cmd_model.cpp
   cli/cmd_plan.cpp
   cli/cmd_sim.cpp
-  cli/progress.cpp)
+  cli/progress.cpp
+  eval/trajectory_eval.cpp)
 target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot PRIVATE OpenMP::OpenMP_CXX)
 # Without the simulator, `relnwm sim` and `relnwm bench sim` say so.
 if(TARGET relnwm_sim)

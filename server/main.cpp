@@ -35,6 +35,7 @@ constexpr relnwm::cli::Command kCommands[] = {
     {"plan", "plan actions from context images to a goal image", relnwm::cli::cmd_plan},
     {"dataset", "datasets: encode a GNM-layout dataset into a feature cache", relnwm::cli::cmd_dataset},
     {"train", "train the world model on a feature cache (runs relnwm-train)", cmd_train},
+    {"eval", "evaluations: trajectory (offline NWM planning, ATE / RPE)", relnwm::cli::cmd_eval},
     {"sim", "look at the simulator's procedural worlds (snapshot)", relnwm::cli::cmd_sim},
     {"bench", "benchmarks that print figures (encoder, planner, sim)", relnwm::cli::cmd_bench},
 };

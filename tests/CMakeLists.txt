@@ -40,7 +40,7 @@ relnwm_gtest(engine_alloc_tests
   LIBS relnwm_engine)
 
 relnwm_gtest(robot_tests
-  SOURCES robot/gnm_dataset_test.cpp robot/image_io_test.cpp robot/pickle_reader_test.cpp
+  SOURCES robot/gnm_dataset_test.cpp robot/image_io_test.cpp robot/pickle_reader_test.cpp robot/plot_test.cpp
   LIBS relnwm_robot relnwm_engine opencv_core opencv_imgcodecs)
 
 if(RELNWM_WITH_SIM)
@@ -56,8 +56,8 @@ relnwm_gtest(official_weights_tests
 
 # The command line, exercised by running the real binary.
 relnwm_gtest(cli_tests PREFIX cli.
-  SOURCES server/cli_test.cpp server/cmd_dataset_test.cpp
-  LIBS relnwm_robot relnwm_engine)
+  SOURCES server/cli_test.cpp server/cmd_dataset_test.cpp server/cmd_eval_test.cpp server/trajectory_eval_test.cpp
+  LIBS relnwm_server relnwm_robot relnwm_engine)
 add_dependencies(cli_tests relnwm)
 if(RELNWM_WITH_SIM)
   target_compile_definitions(cli_tests PRIVATE RELNWM_WITH_SIM=1)  # sim snapshot, bench sim

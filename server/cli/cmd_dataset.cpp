@@ -16,8 +16,6 @@
 
 namespace relnwm::cli {
 
-namespace {
-
 // The id a cache and the models trained on it carry: what the weights file says it is, else the
 // architecture (the official HF file has no relnwm metadata).
 std::string encoder_id_of(const std::string& weights) {
@@ -25,6 +23,8 @@ std::string encoder_id_of(const std::string& weights) {
   const auto it = f.metadata().find("relnwm.encoder_id");
   return it != f.metadata().end() ? it->second : "dinov3_vits16";
 }
+
+namespace {
 
 int dataset_encode(std::span<const std::string> argv) {
   ArgParser p("dataset encode --data DIR --weights W --out CACHE [--split NAME] [--pool P]",

@@ -14,11 +14,18 @@ int cmd_model(std::span<const std::string> args);
 int cmd_plan(std::span<const std::string> args);
 int cmd_dataset(std::span<const std::string> args);
 int cmd_sim(std::span<const std::string> args);
+int cmd_eval(std::span<const std::string> args);
+// The actions of `relnwm eval` (server/cli/cmd_eval.cpp holds their table):
+int eval_trajectory(std::span<const std::string> args);
 // relnwm-train only (libtorch):
 int cmd_train(std::span<const std::string> args);
 int cmd_bench_rollouts(std::span<const std::string> args);
 
 /// Threads to use by default: the machine's cores.
 int default_threads();
+
+/// The encoder identifier a weights file carries (`relnwm.encoder_id`, as `encoder init` writes it),
+/// else "dinov3_vits16" (the official files carry no relnwm metadata). Caches and models record it.
+std::string encoder_id_of(const std::string& weights);
 
 }  // namespace relnwm::cli
