@@ -52,6 +52,10 @@ int eval_navigate(std::span<const std::string> argv) {
   cfg.validate();
   const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(model_path));
   const engine::WorldModel model(mc, mw);
+  const std::string encoder_id = a.has("weights") ? encoder_id_of(a.get("weights")) : "dinov3_vits16_random_seed0";
+  if (encoder_id != mc.encoder_id)
+    throw Error(model_path + ": the model was made for encoder '" + mc.encoder_id + "' but the encoder is '" + encoder_id +
+                "'" + (a.has("weights") ? "" : " (the default; pass --weights)"));
   const engine::VitEncoder encoder = a.has("weights")
                                          ? engine::VitEncoder::load(a.get("weights"))
                                          : engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0));

@@ -1,0 +1,51 @@
+// relnwm eval navigate as a real process: a small random encoder and world model (no skill), two
+// short episodes; the outputs, their fields, and the refusals.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "robot/image_io.hpp"
+#include "tests/server/cli_util.hpp"
+#include "tests/test_util.hpp"
+
+namespace relnwm {
+namespace {
+
+TEST(CliEvalNavigate, WritesSummaryRecordsAndPictures) {
+#if !RELNWM_WITH_SIM
+  GTEST_SKIP() << "this build has no simulator";
+#endif
+  test::TempDir dir;
+  const std::string weights = small_weights(dir), model = dir.file("model.safetensors");
+  std::ofstream(dir.file("model.json"))
+      << R"({"state_dim": 32, "dim": 32, "tokens": 4, "depth": 1, "heads": 2, "frequencies": 4, "action_dim": 12,
+            "tl_hidden": 16, "metric_waypoint_spacing": 0.2, "encoder_id": "dinov3_vits16_random_seed1"})";
+  ASSERT_EQ(run("model init --seed 3 --out " + model + " --config " + dir.file("model.json")).code, 0);
+  std::ofstream(dir.file("eval.json")) << R"({"max_steps": 8, "navigator": {"arrival_energy": 0,
+      "planner": {"samples": 12, "iterations": 1, "elites": 3}}})";
+  const std::string out = dir.file("res/nav.json");
+  auto r = run("eval navigate --seed 5 --episodes 2 --json " + out + " --model " + model + " --weights " + weights +
+               " --config " + dir.file("eval.json") + " --threads 1 --no-progress");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(slurp(out));
+  EXPECT_EQ(j["episodes"], 2);
+  for (const char* key : {"success_rate", "spl", "collisions", "mean_plan_ms"}) EXPECT_TRUE(j[key].is_number()) << key;
+  ASSERT_EQ(j["records"].size(), 2u);
+  EXPECT_EQ(j["records"][1]["steps"], 8);
+  EXPECT_EQ(j["records"][1]["end_reason"], "step limit");
+  EXPECT_GE(j["records"][0]["shortest_path_m"].get<double>(), 2.0);
+  EXPECT_GT(j["mean_plan_ms"].get<double>(), 0.0);
+  EXPECT_NE(slurp(dir.file("res/nav.md")).find("success rate"), std::string::npos);
+  EXPECT_GT(robot::load_image(dir.file("res/nav_episode_1.png")).width, 50);
+  EXPECT_NE(r.out.find("| 2 | 0.0 % |"), std::string::npos) << r.out;
+  // a model made for another encoder is refused, naming both
+  r = run("eval navigate --episodes 1 --json " + dir.file("x.json") + " --model " + model);
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("dinov3_vits16_random_seed0"), std::string::npos) << r.err;
+  EXPECT_EQ(run("eval navigate --episodes 1 --model " + model).code, 2);  // no --json
+}
+
+}  // namespace
+}  // namespace relnwm
