@@ -12,6 +12,7 @@ endforeach()
 set_target_properties(mujoco::mujoco PROPERTIES INTERFACE_INCLUDE_DIRECTORIES "${_mujoco_existing}")
 
 add_library(relnwm_sim
+  explorer.cpp
   occupancy.cpp
   simulator.cpp
   world.cpp)

@@ -153,6 +153,20 @@ Pose2 OccupancyGrid::sample_free_pose(engine::Rng& rng, double clearance) const 
 }
 
 double OccupancyGrid::geodesic_distance(double ax, double ay, double bx, double by, double radius) const {
+  return search(ax, ay, bx, by, radius, nullptr);
+}
+
+std::vector<Point> OccupancyGrid::geodesic_path(double ax, double ay, double bx, double by, double radius) const {
+  std::vector<std::uint32_t> cells;
+  std::vector<Point> path;
+  if (std::isinf(search(ax, ay, bx, by, radius, &cells))) return path;
+  path.reserve(cells.size());
+  for (const auto c : cells) path.push_back({centre_x(static_cast<int>(c % width_)), centre_y(static_cast<int>(c / width_))});
+  return path;
+}
+
+double OccupancyGrid::search(double ax, double ay, double bx, double by, double radius,
+                             std::vector<std::uint32_t>* path) const {
   RELNWM_DEMAND(!clearance_.empty());
   const int sx = cell_x(ax), sy = cell_y(ay), gx = cell_x(bx), gy = cell_y(by);
   if (!in_bounds(sx, sy) || !in_bounds(gx, gy)) return kInf;
@@ -170,6 +184,7 @@ double OccupancyGrid::geodesic_distance(double ax, double ay, double bx, double 
                           {-1, 1, s2}, {-1, -1, s2}, {2, 1, s5},  {2, -1, s5},  {-2, 1, s5},  {-2, -1, s5},
                           {1, 2, s5},  {-1, 2, s5},  {1, -2, s5}, {-1, -2, s5}};
   std::vector<double> dist(cells_.size(), kInf);
+  std::vector<std::uint32_t> parent(path ? cells_.size() : 0);
   using Item = std::pair<double, std::uint32_t>;
   std::priority_queue<Item, std::vector<Item>, std::greater<>> heap;
   const std::size_t start = index(sx, sy), goal = index(gx, gy);
@@ -179,7 +194,15 @@ double OccupancyGrid::geodesic_distance(double ax, double ay, double bx, double 
     const auto [du, u] = heap.top();
     heap.pop();
     if (du > dist[u]) continue;
-    if (u == goal) return du * res_;
+    if (u == goal) {
+      if (path) {
+        path->clear();
+        for (std::uint32_t c = u; c != start; c = parent[c]) path->push_back(c);
+        path->push_back(static_cast<std::uint32_t>(start));
+        std::reverse(path->begin(), path->end());
+      }
+      return du * res_;
+    }
     const int ux = static_cast<int>(u % width_), uy = static_cast<int>(u / width_);
     for (const auto& m : moves) {
       const int vx = ux + m.dx, vy = uy + m.dy;
@@ -198,6 +221,7 @@ double OccupancyGrid::geodesic_distance(double ax, double ay, double bx, double 
       const double dv = du + m.cost;
       if (dv < dist[vi]) {
         dist[vi] = dv;
+        if (path) parent[vi] = u;
         heap.emplace(dv, static_cast<std::uint32_t>(vi));
       }
     }

@@ -8,6 +8,7 @@
 //   engine::Rng rng(seed);
 //   Pose2 start = g.sample_free_pose(rng, 0.35);
 //   double d = g.geodesic_distance(start, goal, 0.25);   // +inf when unreachable
+//   auto path = g.geodesic_path(start.x, start.y, goal.x, goal.y, 0.25);  // empty when unreachable
 //
 // Cell (ix, iy) covers [x0 + ix·res, x0 + (ix+1)·res) × [y0 + iy·res, ...); row iy = 0 is the
 // south edge (smallest y).
@@ -23,6 +24,11 @@ namespace relnwm::robot::sim {
 /// A planar pose in the world frame: metres, yaw in radians counter-clockwise from +x.
 struct Pose2 {
   double x = 0, y = 0, yaw = 0;
+};
+
+/// A point in the world frame, metres.
+struct Point {
+  double x = 0, y = 0;
 };
 
 /// An axis-aligned rectangle [x0, x1] × [y0, y1], metres.
@@ -78,8 +84,15 @@ class OccupancyGrid {
   /// any-angle path), between the cells holding a and b. +inf when either end is not free or b is
   /// unreachable.
   double geodesic_distance(double ax, double ay, double bx, double by, double radius) const;
+  /// The path geodesic_distance measures: the centres of the cells it passes, from a's cell to b's
+  /// (consecutive points one (1,0), (1,1) or (2,1) move apart; the polyline's length is the
+  /// geodesic distance). Empty when either end is not free or b is unreachable.
+  std::vector<Point> geodesic_path(double ax, double ay, double bx, double by, double radius) const;
 
  private:
+  // Dijkstra from a's cell to b's; the length in metres (+inf when unreachable) and, when `path`
+  // is given, the cells from a to b.
+  double search(double ax, double ay, double bx, double by, double radius, std::vector<std::uint32_t>* path) const;
   std::size_t index(int ix, int iy) const { return static_cast<std::size_t>(iy) * width_ + ix; }
 
   double x0_ = 0, y0_ = 0, res_ = 0.05;

@@ -1,8 +1,10 @@
-// relnwm dataset encode, run as a real process on a small GNM-layout dataset written here.
+// relnwm dataset encode, run as a real process on a small GNM-layout dataset written here, and
+// relnwm dataset generate (the simulator's recorder) when the build has the simulator.
 #include <gtest/gtest.h>
 
 #include <cmath>
 #include <filesystem>
+#include <nlohmann/json.hpp>
 
 #include "engine/feature_cache.hpp"
 #include "engine/safetensors.hpp"
@@ -97,6 +99,72 @@ TEST(CliDataset, EncodeErrorsNameTheCulprit) {
   EXPECT_NE(r.err.find("a/1.jpg"), std::string::npos) << r.err;
   EXPECT_EQ(run("dataset frobnicate").code, 2);
   EXPECT_EQ(run("dataset encode --data " + data).code, 2);  // missing --weights / --out
+}
+
+TEST(CliDataset, GenerateRecordsWorldsInTheGnmLayoutAndResumes) {
+  test::TempDir dir;
+  const std::string out = dir.file("sim");
+  const std::string cmd = "dataset generate --worlds 2 --seed 3 --trajectories-per-world 1 --frames 12 --no-progress --out " + out;
+#if !RELNWM_WITH_SIM
+  const auto none = run(cmd);
+  EXPECT_EQ(none.code, 1);
+  EXPECT_NE(none.err.find("no simulator"), std::string::npos) << none.err;
+  GTEST_SKIP() << "this build has no simulator";
+#else
+  auto r = run(cmd);
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("collisions 0 "), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("dtheta"), std::string::npos) << r.out;
+  const auto ds = robot::GnmDataset::open(out);
+  EXPECT_EQ(ds.info().name, "relnwm-sim");
+  EXPECT_DOUBLE_EQ(ds.info().metric_waypoint_spacing, 0.2);
+  EXPECT_DOUBLE_EQ(ds.info().frame_rate_hz, 4.0);
+  EXPECT_EQ(ds.trajectories(), (std::vector<std::string>{"w0000_t00", "w0001_t00"}));
+  EXPECT_EQ(ds.split("train"), std::vector<std::string>{"w0000_t00"});
+  EXPECT_EQ(ds.split("test"), std::vector<std::string>{"w0001_t00"});
+  const auto report = nlohmann::json::parse(slurp(out + "/relnwm_generate.json"));
+  ASSERT_EQ(report["worlds"].size(), 2u);
+  std::vector<std::vector<robot::GnmPose>> recorded;
+  for (const auto& name : ds.trajectories()) {
+    const auto t = ds.trajectory(name);
+    ASSERT_EQ(t.frames, 12) << name;
+    const auto img = robot::load_image(t.frame_path(11));
+    EXPECT_EQ(img.width, 224);
+    const std::string pkl = slurp(t.dir + "/traj_data.pkl");
+    const auto poses = robot::decode_traj_data(std::span(reinterpret_cast<const std::uint8_t*>(pkl.data()), pkl.size()), name);
+    ASSERT_EQ(poses.size(), t.poses.size());
+    for (std::size_t i = 0; i < poses.size(); ++i) EXPECT_EQ(poses[i], t.poses[i]) << name << " " << i;
+    // the first pose is the sampled start the report names
+    const auto& start = report["worlds"][name == "w0000_t00" ? 0 : 1]["trajectories"][0]["start"];
+    EXPECT_NEAR(t.poses[0].x, start[0].get<double>(), 1e-6);
+    EXPECT_NEAR(t.poses[0].y, start[1].get<double>(), 1e-6);
+    // consecutive poses are at most the speed limits x 0.25 s apart, in the robot's frame (the base
+    // tracks its command with a little overshoot)
+    bool moved = false;
+    for (std::size_t i = 1; i < t.poses.size(); ++i) {
+      const auto &a = t.poses[i - 1], &b = t.poses[i];
+      const double c = std::cos(a.yaw), s = std::sin(a.yaw), wx = b.x - a.x, wy = b.y - a.y;
+      const double dx = c * wx + s * wy, dy = -s * wx + c * wy, dt = std::remainder(b.yaw - a.yaw, 2 * 3.14159265358979);
+      EXPECT_LE(dx, 0.8 * 0.25 * 1.02 + 1e-3) << name << " " << i;
+      EXPECT_GE(dx, -0.3 * 0.25 * 1.02 - 1e-3) << name << " " << i;
+      EXPECT_LE(std::abs(dy), 0.3 * 0.25 * 1.02 + 1e-3) << name << " " << i;
+      EXPECT_LE(std::abs(dt), 1.0 * 0.25 * 1.02 + 1e-3) << name << " " << i;
+      moved = moved || std::hypot(wx, wy) > 0.02;
+    }
+    EXPECT_TRUE(moved) << name;
+    recorded.push_back(t.poses);
+  }
+  // interrupted: one trajectory incomplete. The rerun keeps the other and records the same again
+  std::filesystem::remove(out + "/w0001_t00/traj_data.pkl");
+  r = run(cmd);
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.err.find("2 trajectories (1 kept from an earlier run, 12 frames recorded)"), std::string::npos) << r.err;
+  EXPECT_EQ(robot::GnmDataset::open(out).trajectory("w0001_t00").poses, recorded[1]);
+  // another seed into the same folder is refused
+  r = run("dataset generate --worlds 2 --seed 4 --trajectories-per-world 1 --frames 12 --no-progress --out " + out);
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("another seed or configuration"), std::string::npos) << r.err;
+#endif
 }
 
 }  // namespace

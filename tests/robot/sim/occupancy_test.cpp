@@ -84,6 +84,36 @@ TEST(Occupancy, GeodesicGoesAroundWallsAndRespectsTheRadius) {
   EXPECT_DOUBLE_EQ(g.geodesic_distance(3.0, 1.0, 3.0, 1.0, 0.25), 0.0);
 }
 
+TEST(Occupancy, GeodesicPathIsFreeConnectedAndAsLongAsTheDistance) {
+  auto g = room(10, 6);
+  g.fill_rect({4.9, 0, 5.1, 4.5});
+  g.fill_disc(7.5, 3.0, 0.5);
+  g.finalize();
+  const double r = 0.3;
+  const auto path = g.geodesic_path(3.0, 1.0, 8.5, 1.2, r);
+  ASSERT_GE(path.size(), 2u);
+  EXPECT_NEAR(path.front().x, g.centre_x(g.cell_x(3.0)), 1e-9);
+  EXPECT_NEAR(path.front().y, g.centre_y(g.cell_y(1.0)), 1e-9);
+  EXPECT_NEAR(path.back().x, g.centre_x(g.cell_x(8.5)), 1e-9);
+  EXPECT_NEAR(path.back().y, g.centre_y(g.cell_y(1.2)), 1e-9);
+  double length = 0, highest = 0;
+  for (std::size_t i = 0; i < path.size(); ++i) {
+    EXPECT_GE(g.clearance(path[i].x, path[i].y), r) << i;
+    highest = std::max(highest, path[i].y);
+    if (i == 0) continue;
+    const double step = std::hypot(path[i].x - path[i - 1].x, path[i].y - path[i - 1].y);
+    EXPECT_LE(step, std::sqrt(5.0) * g.resolution() + 1e-9) << i;  // one (1,0), (1,1) or (2,1) move
+    EXPECT_GT(step, 0.0) << i;
+    length += step;
+  }
+  EXPECT_NEAR(length, g.geodesic_distance(3.0, 1.0, 8.5, 1.2, r), 1e-9);
+  EXPECT_GT(highest, 4.5 + r);  // round the partition's end
+  // unreachable or blocked ends: empty; the same cell: one point
+  EXPECT_TRUE(g.geodesic_path(3.0, 1.0, 7.0, 1.0, 0.8).empty());
+  EXPECT_TRUE(g.geodesic_path(5.0, 1.0, 7.0, 1.0, 0.25).empty());
+  EXPECT_EQ(g.geodesic_path(3.0, 1.0, 3.01, 1.01, 0.25).size(), 1u);
+}
+
 TEST(Occupancy, ClosedRoomsAreUnreachable) {
   auto g = room(10, 6);
   g.fill_rect({4.9, 0, 5.1, 6});
