@@ -49,6 +49,7 @@ int dataset_encode(std::span<const std::string> argv) {
       .option("out", "CACHE", "feature cache directory to write")
       .option("split", "NAME", "only the trajectories of data_splits/<name>/NAME (default: all)")
       .option("spacing", "M", "metric_waypoint_spacing in metres, for a dataset without relnwm_dataset.json")
+      .option("splits", "DIR", "the data_splits directory (default: DIR/data_splits; GNM keeps it elsewhere)")
       .option("pool", "P", "average-pool the patch grid by P x P (the world model's state_pool)", "2")
       .option("size", "S", "resize frames to S x S", "224")
       .option("batch", "B", "frames per forward pass", "8")
@@ -62,6 +63,7 @@ int dataset_encode(std::span<const std::string> argv) {
   const std::string data = a.get("data"), weights = a.get("weights"), out = a.get("out");  // usage first
   robot::GnmOpenOptions open;
   if (a.has("spacing")) open.metric_waypoint_spacing = a.get_double("spacing");
+  if (a.has("splits")) open.splits_dir = a.get("splits");
   const auto ds = robot::GnmDataset::open(data, open);
   const auto names = a.has("split") ? ds.split(a.get("split")) : ds.trajectories();
   if (names.empty()) throw Error(data + ": no trajectories to encode");

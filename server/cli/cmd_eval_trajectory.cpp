@@ -180,6 +180,7 @@ int eval_trajectory(std::span<const std::string> argv) {
       .option("plots", "N", "panels in the PNG grid (spread evenly over the samples; 0: no PNG)", "16")
       .option("baseline-split", "NAME", "split whose mean step length drives the straight-ahead baseline", "train")
       .option("spacing", "M", "metric_waypoint_spacing in metres, for a dataset without relnwm_dataset.json")
+      .option("splits", "DIR", "the data_splits directory (default: DIR/data_splits; GNM keeps it elsewhere)")
       .option("batch", "B", "frames per encoder pass", "8")
       .option("threads", "N", "threads", std::to_string(default_threads()))
       .flag("no-progress", "plain log lines even on a terminal");
@@ -204,6 +205,7 @@ int eval_trajectory(std::span<const std::string> argv) {
   // the dataset, the model and where the states come from
   robot::GnmOpenOptions open;
   if (a.has("spacing")) open.metric_waypoint_spacing = a.get_double("spacing");
+  if (a.has("splits")) open.splits_dir = a.get("splits");
   const auto ds = robot::GnmDataset::open(data, open);
   const double spacing = ds.info().metric_waypoint_spacing;
   auto names = ds.split(split);

@@ -81,6 +81,12 @@ TEST(CliDataset, EncodeWritesTheFeatureCacheAndResumes) {
   const auto t = engine::FeatureCache::open(dir.file("test-cache"));
   ASSERT_EQ(t.trajectories().size(), 1u);
   EXPECT_EQ(t.trajectories()[0].name, "b");
+  // GNM keeps data_splits/ outside the dataset: --splits points at it
+  std::filesystem::rename(data + "/data_splits", dir.file("splits"));
+  r = run("dataset encode --data " + data + " --weights " + weights + " --out " + dir.file("train-cache") +
+          " --split train --splits " + dir.file("splits") + " --no-progress");
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_EQ(engine::FeatureCache::open(dir.file("train-cache")).trajectories()[0].name, "a");
 }
 
 TEST(CliDataset, EncodeErrorsNameTheCulprit) {

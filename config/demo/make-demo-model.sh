@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Reproduces the shipped demo world model (config/demo/): simulator data -> features of the
+# deterministic random-init ViT-S/16 (the official DINOv3 weights can be neither shipped nor
+# downloaded here) -> training -> evaluation. Every stage is resumable: run it again after an
+# interruption and finished work is kept.
+#
+#   config/demo/make-demo-model.sh WORK_DIR [STAGE...]     stages: data encode train eval (default: all)
+#
+# Needs a build with the simulator and the trainer (cmake --preset native && cmake --build --preset native).
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+root="$(cd "$here/../.." && pwd)"
+work="${1:?usage: make-demo-model.sh WORK_DIR [data|encode|train|eval ...]}"
+shift || true
+stages=("$@")
+[ ${#stages[@]} -eq 0 ] && stages=(data encode train eval)
+bin="${RELNWM_BIN:-$root/build-native}"
+relnwm="$bin/relnwm"
+[ -x "$relnwm" ] || { echo "make-demo-model: $relnwm not built (cmake --preset native && cmake --build --preset native)" >&2; exit 1; }
+mkdir -p "$work"
+weights="$work/dinov3-vits16-random-seed0.safetensors"
+[ -f "$weights" ] || "$relnwm" encoder init --seed 0 --out "$weights"
+
+for stage in "${stages[@]}"; do
+  case "$stage" in
+    data)   "$relnwm" dataset generate --worlds 60 --seed 0 --out "$work/sim-data" --no-progress ;;
+    encode) "$relnwm" dataset encode --data "$work/sim-data" --weights "$weights" --out "$work/sim-cache" --no-progress ;;
+    train)  resume=()
+            [ -f "$work/model.ckpt" ] && resume=(--resume "$work/model.ckpt")
+            "$relnwm" train --data "$work/sim-cache" --out "$work/model.safetensors" --config "$here/model.json" \
+              --train-config "$here/train.json" --no-progress "${resume[@]}" ;;
+    eval)   "$relnwm" eval navigate --seed 1000 --episodes 50 --model "$work/model.safetensors" --weights "$weights" \
+              --config "$here/eval-navigate.json" --json "$work/eval/navigate.json" --no-progress ;;
+    *) echo "make-demo-model: unknown stage '$stage' (data, encode, train, eval)" >&2; exit 2 ;;
+  esac
+done
