@@ -24,7 +24,9 @@ weights="$work/dinov3-vits16-random-seed0.safetensors"
 for stage in "${stages[@]}"; do
   case "$stage" in
     data)   "$relnwm" dataset generate --worlds 60 --seed 0 --out "$work/sim-data" --no-progress ;;
-    encode) "$relnwm" dataset encode --data "$work/sim-data" --weights "$weights" --out "$work/sim-cache" --no-progress ;;
+    encode) # training sees the train split's worlds only; the test split's worlds stay unseen for eval trajectory
+            "$relnwm" dataset encode --data "$work/sim-data" --split train --weights "$weights" --out "$work/sim-cache" --no-progress
+            "$relnwm" dataset encode --data "$work/sim-data" --split test --weights "$weights" --out "$work/sim-test-cache" --no-progress ;;
     train)  resume=()
             [ -f "$work/model.ckpt" ] && resume=(--resume "$work/model.ckpt")
             "$relnwm" train --data "$work/sim-cache" --out "$work/model.safetensors" --config "$here/model.json" \
