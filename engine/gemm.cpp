@@ -3,6 +3,8 @@
 #include <omp.h>
 
 #include <algorithm>
+#include <cstdint>
+#include <cstring>
 
 #include "engine/core/error.hpp"
 
@@ -205,12 +207,60 @@ void micro_kernel(int kc, const float* __restrict wp, const float* __restrict xp
 }
 #endif
 
+#if defined(RELNWM_MICRO_KERNEL) && defined(__AVX512F__) && defined(__AVX512BF16__)
+#define RELNWM_BF16_KERNEL 1
+// Round to nearest even, as vcvtneps2bf16 does (no NaNs reach here: weights are checked finite
+// and an activation NaN stays a NaN through the truncation's exponent bits).
+inline std::uint16_t to_bf16(float f) {
+  std::uint32_t u;
+  std::memcpy(&u, &f, sizeof u);
+  u += 0x7FFFu + ((u >> 16) & 1u);
+  return static_cast<std::uint16_t>(u >> 16);
+}
+
+// The same tile with vdpbf16ps: each step consumes a pair of k. Wp holds [pairs][kNr][2] bf16,
+// Xp [pairs][kMr] pairs of bf16 (the even k in the low half); products are exact in fp32 and
+// accumulate in fp32.
+void micro_kernel_bf16(int pairs, const std::uint16_t* __restrict wp, const std::uint32_t* __restrict xp,
+                       float* __restrict c, int ldc, int rows, const float* __restrict init) {
+  __m512 acc[kMr][2];
+#pragma GCC unroll 16
+  for (int i = 0; i < kMr; ++i) acc[i][0] = acc[i][1] = _mm512_setzero_ps();
+  for (int p = 0; p < pairs; ++p) {
+    const __m512bh w0 = (__m512bh)_mm512_load_si512(wp), w1 = (__m512bh)_mm512_load_si512(wp + 32);
+#pragma GCC unroll 16
+    for (int i = 0; i < kMr; ++i) {
+      const __m512bh b = (__m512bh)_mm512_set1_epi32(static_cast<int>(xp[i]));
+      acc[i][0] = _mm512_dpbf16_ps(acc[i][0], w0, b);
+      acc[i][1] = _mm512_dpbf16_ps(acc[i][1], w1, b);
+    }
+    wp += 2 * kNr;
+    xp += kMr;
+  }
+  for (int i = 0; i < rows; ++i)
+    for (int v = 0; v < 2; ++v) {
+      float* dst = c + static_cast<std::ptrdiff_t>(i) * ldc + v * kLanes;
+      vstoreu(dst, acc[i][v] + (init ? vloadu(init + v * kLanes) : vloadu(dst)));
+    }
+}
+#endif
+
 int round_up(int v, int to) { return (v + to - 1) / to * to; }
 
 }  // namespace
 
-PackedLinear::PackedLinear(std::span<const float> weight, std::span<const float> bias, int n, int k)
-    : n_(n), k_(k), bias_(bias.begin(), bias.end()) {
+bool PackedLinear::bf16_supported() {
+#if defined(RELNWM_BF16_KERNEL)
+  return true;
+#else
+  return false;
+#endif
+}
+
+PackedLinear::PackedLinear(std::span<const float> weight, std::span<const float> bias, int n, int k, bool bf16)
+    : n_(n), k_(k), bf16_(bf16), bias_(bias.begin(), bias.end()) {
+  if (bf16 && !bf16_supported())
+    throw Error("bf16 products need AVX512-BF16: build with RELNWM_NATIVE=ON on a CPU that has it");
   RELNWM_DEMAND(n > 0 && k > 0 && weight.size() == static_cast<std::size_t>(n) * k);
   RELNWM_DEMAND(bias.empty() || bias.size() == static_cast<std::size_t>(n));
 #if defined(RELNWM_MICRO_KERNEL)
@@ -225,6 +275,17 @@ PackedLinear::PackedLinear(std::span<const float> weight, std::span<const float>
       float* dst = w_.data() + static_cast<std::size_t>(j) * k * kNr + f;
       for (int p = 0; p < k; ++p) dst[static_cast<std::size_t>(p) * kNr] = src[p];
     }
+#if defined(RELNWM_BF16_KERNEL)
+  if (bf16_) {  // panel j as [k/2 pairs][kNr][2], k padded to even with zeros
+    const int pairs = (k + 1) / 2;
+    wb_.assign(static_cast<std::size_t>(panels) * pairs * kNr * 2, 0);
+    for (int j = 0; j < panels; ++j)
+      for (int f = 0; f < kNr && j * kNr + f < n; ++f)
+        for (int q = 0; q < k; ++q)
+          wb_[((static_cast<std::size_t>(j) * pairs + q / 2) * kNr + f) * 2 + q % 2] =
+              to_bf16(weight[static_cast<std::size_t>(j * kNr + f) * k + q]);
+  }
+#endif
 #else
   w_.assign(weight.begin(), weight.end());
 #endif
@@ -255,6 +316,48 @@ void PackedLinear::reserve(int m, int n, int k, std::span<GemmScratch> scratch) 
 #endif
 }
 
+#if defined(RELNWM_BF16_KERNEL)
+void PackedLinear::run_bf16_block(int m, int m0, int mc, int k0, int kc, const float* x, int ldx, float* y, int ldy,
+                                  int p0, int p1, bool accumulate, float* scratch) const {
+  const int tiles = (mc + kMr - 1) / kMr, pairs = (kc + 1) / 2, all_pairs = (k_ + 1) / 2;
+  auto* xp = reinterpret_cast<std::uint32_t*>(scratch);  // [tiles][pairs][kMr]: half the fp32 tile's bytes
+  for (int tile = 0; tile < tiles; ++tile) {
+    std::uint32_t* dst = xp + static_cast<std::size_t>(tile) * pairs * kMr;
+    for (int i = 0; i < kMr; ++i) {
+      const int r = m0 + tile * kMr + i;
+      const float* src = r < m0 + mc ? x + static_cast<std::ptrdiff_t>(r) * ldx + k0 : nullptr;
+      for (int q = 0; q < pairs; ++q) {
+        const std::uint32_t lo = src ? to_bf16(src[2 * q]) : 0;
+        const std::uint32_t hi = src && 2 * q + 1 < kc ? to_bf16(src[2 * q + 1]) : 0;
+        dst[q * kMr + i] = lo | (hi << 16);
+      }
+    }
+  }
+  const bool first = k0 == 0 && !accumulate;
+  for (int j = p0; j < p1; ++j) {
+    const std::uint16_t* wp = wb_.data() + (static_cast<std::size_t>(j) * all_pairs + k0 / 2) * kNr * 2;
+    const float* init = first ? bias_panels_.data() + static_cast<std::size_t>(j) * kNr : nullptr;
+    const bool full = (j + 1) * kNr <= n_;
+    for (int tile = 0; tile < tiles; ++tile) {
+      const int r0 = m0 + tile * kMr, rows = std::min(kMr, m - r0);
+      float* c = y + static_cast<std::ptrdiff_t>(r0) * ldy + j * kNr;
+      const std::uint32_t* xt = xp + static_cast<std::size_t>(tile) * pairs * kMr;
+      if (full) {
+        micro_kernel_bf16(pairs, wp, xt, c, ldy, rows, init);
+      } else {
+        alignas(64) float tmp[kMr * kNr] = {};
+        micro_kernel_bf16(pairs, wp, xt, tmp, kNr, rows, init);
+        for (int i = 0; i < rows; ++i)
+          for (int f = 0; f < n_ - j * kNr; ++f) {
+            float& d = c[static_cast<std::ptrdiff_t>(i) * ldy + f];
+            d = first ? tmp[i * kNr + f] : d + tmp[i * kNr + f];
+          }
+      }
+    }
+  }
+}
+#endif
+
 void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, std::span<GemmScratch> scratch,
                            bool accumulate) const {
   const int threads = static_cast<int>(scratch.size());
@@ -273,6 +376,12 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
       for (int k0 = 0; k0 < k_; k0 += kKc) {
         const int kc = std::min(kKc, k_ - k0);
         // pack X[m0 .. m0+mc, k0 .. k0+kc] as tiles of [kc][kMr], zero-padded
+#if defined(RELNWM_BF16_KERNEL)
+        if (bf16_) {
+          run_bf16_block(m, m0, mc, k0, kc, x, ldx, y, ldy, p0, p1, accumulate, xp);
+          continue;
+        }
+#endif
         for (int tile = 0; tile < tiles; ++tile) {
           float* dst = xp + static_cast<std::size_t>(tile) * kc * kMr;
           for (int i = 0; i < kMr; ++i) {

@@ -5,6 +5,7 @@
 
 #include <Eigen/Core>
 #include <cstddef>
+#include <cstdint>
 #include <span>
 #include <vector>
 
@@ -45,8 +46,13 @@ void gemm_nn(int m, int n, int k, const float* a, int lda, const float* b, int l
 class PackedLinear {
  public:
   PackedLinear() = default;
-  /// `bias` is empty or has n values.
-  PackedLinear(std::span<const float> weight, std::span<const float> bias, int n, int k);
+  /// `bias` is empty or has n values. With `bf16` the products round the weights and the inputs to
+  /// bfloat16 and accumulate in fp32 (AVX512-BF16 dot products: twice the FMA rate; relative error
+  /// ~3e-3 per product instead of ~1e-7); throws relnwm::Error where the build has no such kernel.
+  PackedLinear(std::span<const float> weight, std::span<const float> bias, int n, int k, bool bf16 = false);
+  /// Whether this build has the bf16 kernel (a native build on an AVX512-BF16 CPU).
+  static bool bf16_supported();
+  bool bf16() const { return bf16_; }
 
   int n() const { return n_; }
   int k() const { return k_; }
@@ -61,7 +67,11 @@ class PackedLinear {
                bool accumulate = false) const;
 
  private:
+  void run_bf16_block(int m, int m0, int mc, int k0, int kc, const float* x, int ldx, float* y, int ldy, int p0, int p1,
+                      bool accumulate, float* scratch) const;
   int n_ = 0, k_ = 0;
+  bool bf16_ = false;
+  std::vector<std::uint16_t, Eigen::aligned_allocator<std::uint16_t>> wb_;  // bf16 panels
   AlignedFloats w_;  // packed panels, or row-major [n, k] without a micro-kernel
   std::vector<float> bias_;
   std::vector<float> bias_panels_;  // the bias padded with zeros to whole panels (micro-kernel)

@@ -13,16 +13,16 @@ namespace {
 
 using Idx = std::ptrdiff_t;
 
-PackedLinear pack(const WorldModelWeights::Linear& l, int out, int in, bool with_bias = true) {
-  return PackedLinear(l.weight, with_bias ? std::span<const float>(l.bias) : std::span<const float>(), out, in);
+PackedLinear pack(const WorldModelWeights::Linear& l, int out, int in, bool with_bias, bool bf16) {
+  return PackedLinear(l.weight, with_bias ? std::span<const float>(l.bias) : std::span<const float>(), out, in, bf16);
 }
 
 // The [out, in] matrix of one tap (dy, dx) of a PyTorch conv weight [out, in, 3, 3].
-PackedLinear conv_tap(const WorldModelWeights::Linear& l, int out, int in, int dy, int dx) {
+PackedLinear conv_tap(const WorldModelWeights::Linear& l, int out, int in, int dy, int dx, bool bf16) {
   std::vector<float> w(static_cast<std::size_t>(out) * in);
   for (int o = 0; o < out; ++o)
     for (int c = 0; c < in; ++c) w[static_cast<std::size_t>(o) * in + c] = l.weight[((static_cast<std::size_t>(o) * in + c) * 3 + dy) * 3 + dx];
-  return PackedLinear(w, {}, out, in);
+  return PackedLinear(w, {}, out, in, bf16);
 }
 
 void silu_inplace(float* x, std::size_t n) {
@@ -95,32 +95,34 @@ WorldModelRollout::WorldModelRollout(const WorldModel& model, const RolloutOptio
   const int hh = c.tl_hidden, r = c.hidden(), dz = c.action_dim, p = c.action_part(), f2 = 2 * c.frequencies;
   const int bc = opt_.chunk, hd = c.head_dim();
   const bool cross = c.history_block == HistoryBlock::cross_attention;
+  const bool bf = opt_.bf16;
 
   // pack every Linear layer once
-  in_proj_ = pack(w.input_proj, d, ds);
-  for (int i = 0; i < 3; ++i) act_[i] = {pack(w.action[i].fc0, p, f2), pack(w.action[i].fc2, p, p)};
-  tl_fc2_ = pack(w.tl_mlp.fc2, k, hh);
-  tf_fc2_ = pack(w.tf_mlp.fc2, k, hh);
+  in_proj_ = pack(w.input_proj, d, ds, true, bf);
+  for (int i = 0; i < 3; ++i) act_[i] = {pack(w.action[i].fc0, p, f2, true, bf), pack(w.action[i].fc2, p, p, true, bf)};
+  tl_fc2_ = pack(w.tl_mlp.fc2, k, hh, true, bf);
+  tf_fc2_ = pack(w.tf_mlp.fc2, k, hh, true, bf);
   if (c.action_fusion == ActionFusion::film)
-    film_ = pack(w.film, 2 * d, dz);
+    film_ = pack(w.film, 2 * d, dz, true, bf);
   else
-    concat_ = pack(w.concat, d, d + dz);
+    concat_ = pack(w.concat, d, d + dz, true, bf);
   for (const auto& b : w.blocks)
-    blocks_.push_back({pack(b.qkv, 3 * d, d), pack(b.proj, d, d), {pack(b.mlp.fc0, r, d), pack(b.mlp.fc2, d, r)}});
+    blocks_.push_back({pack(b.qkv, 3 * d, d, true, bf), pack(b.proj, d, d, true, bf),
+                       {pack(b.mlp.fc0, r, d, true, bf), pack(b.mlp.fc2, d, r, true, bf)}});
   if (cross) {
-    q_proj_ = pack(w.q_proj, d, d);
-    k_nobias_ = pack(w.k_proj, d, d, false);
-    v_nobias_ = pack(w.v_proj, d, d, false);
-    o_proj_ = pack(w.o_proj, d, d);
+    q_proj_ = pack(w.q_proj, d, d, true, bf);
+    k_nobias_ = pack(w.k_proj, d, d, false, bf);
+    v_nobias_ = pack(w.v_proj, d, d, false, bf);
+    o_proj_ = pack(w.o_proj, d, d, true, bf);
   } else {
     for (int dy = 0; dy < 3; ++dy)
       for (int dx = 0; dx < 3; ++dx) {
-        conv1_.push_back(conv_tap(w.conv1, d, t * d, dy, dx));
-        conv2_.push_back(conv_tap(w.conv2, d, d, dy, dx));
+        conv1_.push_back(conv_tap(w.conv1, d, t * d, dy, dx, bf));
+        conv2_.push_back(conv_tap(w.conv2, d, d, dy, dx, bf));
       }
   }
-  head_ = {pack(w.head_mlp.fc0, r, d), pack(w.head_mlp.fc2, d, r)};
-  head_out_ = pack(w.head_out, ds, d, false);
+  head_ = {pack(w.head_mlp.fc0, r, d, true, bf), pack(w.head_mlp.fc2, d, r, true, bf)};
+  head_out_ = pack(w.head_out, ds, d, false, bf);
   {  // X_{k+1} − X̄ = (X_k − X̄_k) + h·Wᵀ + c with W = C·W_in·W_out, c = C·W_in·b_out, C the centring
     std::vector<double> wd(static_cast<std::size_t>(d) * d, 0.0), cd(d, 0.0);
     for (int o = 0; o < d; ++o) {
@@ -143,7 +145,7 @@ WorldModelRollout::WorldModelRollout(const WorldModel& model, const RolloutOptio
     for (double v : cd) mean += v;
     mean /= d;
     for (int o = 0; o < d; ++o) cc[o] = static_cast<float>(cd[o] - mean);
-    x_next_ = PackedLinear(wc, {}, d, d);
+    x_next_ = PackedLinear(wc, {}, d, d, bf);
     x_next_bias_ = cc;
   }
 
@@ -186,7 +188,7 @@ WorldModelRollout::WorldModelRollout(const WorldModel& model, const RolloutOptio
     fold_linear(w.k_proj, 2 * hh, k_c_);
     fold_linear(w.v_proj, 2 * hh + d, v_c_);
   }
-  u_proj_ = PackedLinear(fold, {}, u_cols_, d);
+  u_proj_ = PackedLinear(fold, {}, u_cols_, d, bf);
   pos_c_.assign(static_cast<std::size_t>(t) * m * d, 0.0f);
   for (int tau = 0; tau < t; ++tau)
     for (int i = 0; i < m; ++i) {

@@ -81,12 +81,12 @@ double gemm_gflops(int m, int n, int k, int threads, int runs) {
 
 // The rollout's way: every thread runs its own m x n x k products (a chunk of candidates each);
 // the aggregate rate of `threads` threads doing 50 products each.
-double gemm_gflops_per_chunk(int m, int n, int k, int threads, int runs) {
+double gemm_gflops_per_chunk(int m, int n, int k, int threads, int runs, bool bf16) {
   const auto x = random_values(static_cast<std::size_t>(m) * k, 1), w = random_values(static_cast<std::size_t>(n) * k, 2);
   std::vector<std::vector<float>> y(threads, std::vector<float>(static_cast<std::size_t>(m) * n));
   std::vector<std::vector<engine::GemmScratch>> s(threads, std::vector<engine::GemmScratch>(1));
   for (auto& one : s) engine::PackedLinear::reserve(m, n, k, one);
-  const engine::PackedLinear lin(w, {}, n, k);
+  const engine::PackedLinear lin(w, {}, n, k, bf16);
   constexpr int kRepeats = 50;
   const double ms = median_ms(3, runs, [&] {
 #pragma omp parallel for num_threads(threads) schedule(static, 1)
@@ -286,11 +286,12 @@ int bench_planner(const ParsedArgs& a) {
 
   // the GEMM ceiling: the rollout's largest product shape (head MLP over a chunk's rows), run as
   // the rollout runs it (one chunk per thread), same build
-  const engine::RolloutOptions ro{.max_candidates = samples, .horizon = horizon, .threads = threads};
+  const bool bf16 = a.has("bf16");
+  const engine::RolloutOptions ro{.max_candidates = samples, .horizon = horizon, .threads = threads, .bf16 = bf16};
   const int gm = std::min(ro.chunk, samples) * m;
-  const double ceiling = gemm_gflops_per_chunk(gm, cfg.hidden(), cfg.dim, threads, std::max(runs, 5));
-  std::printf("gemm ceiling %dx%dx%d per thread, %d thread%s: %.1f GFLOPS\n", gm, cfg.hidden(), cfg.dim, threads,
-              threads > 1 ? "s" : "", ceiling);
+  const double ceiling = gemm_gflops_per_chunk(gm, cfg.hidden(), cfg.dim, threads, std::max(runs, 5), bf16);
+  std::printf("gemm ceiling %dx%dx%d per thread, %d thread%s, %s: %.1f GFLOPS\n", gm, cfg.hidden(), cfg.dim, threads,
+              threads > 1 ? "s" : "", bf16 ? "bf16" : "fp32", ceiling);
 
   const auto history = random_values(static_cast<std::size_t>(t) * m * ds, 11);
   const auto goal = random_values(static_cast<std::size_t>(m) * ds, 12);
@@ -442,6 +443,7 @@ int cmd_bench(std::span<const std::string> argv) {
       .option("dim", "D", "planner: model width of the random model")
       .option("depth", "N", "planner: token blocks of the random model")
       .option("heads", "N", "planner: attention heads of the random model")
+      .flag("bf16", "planner: rollout products in bfloat16 (AVX512-BF16, native build)")
       .option("mlp-ratio", "R", "planner: MLP width / D of the random model")
       .option("state-pool", "P", "planner: state_pool of the random model (1 or 2)")
       .option("torch-reference", "PATH", "encoder: the relnwm-torch-reference executable (default: next to relnwm)")

@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include "engine/core/error.hpp"
 #include "tests/test_util.hpp"
 
 namespace relnwm::engine {
@@ -115,6 +116,39 @@ TEST_P(PackedLinearShapes, MatchesNaiveForEveryThreadCount) {
 INSTANTIATE_TEST_SUITE_P(Shapes, PackedLinearShapes,
                          ::testing::Values(Shape{1, 1, 1}, Shape{5, 7, 3}, Shape{201, 1152, 384}, Shape{13, 40, 600},
                                            Shape{400, 33, 257}, Shape{1608, 64, 1536}));
+
+// bf16 inputs and weights, fp32 accumulation: within the rounding of two bf16 factors (2^-8
+// relative each) of the exact product, on the same ragged shapes; accumulate works the same way.
+TEST_P(PackedLinearShapes, Bf16IsWithinBf16Rounding) {
+  if (!PackedLinear::bf16_supported()) {
+    EXPECT_THROW(PackedLinear(std::vector<float>(4, 1.0f), {}, 2, 2, true), Error);
+    GTEST_SKIP() << "this build has no AVX512-BF16 kernel";
+  }
+  const auto [m, n, k] = GetParam();
+  const int ldx = k + 4, ldy = n + 3;
+  const auto x = random_normal(static_cast<std::size_t>(m) * ldx, 10), w = random_normal(static_cast<std::size_t>(n) * k, 11),
+             bias = random_normal(n, 12);
+  const PackedLinear lin(w, bias, n, k, true);
+  EXPECT_TRUE(lin.bf16());
+  // |error| <= Σ |x||w| · 2·2^-8: bounded by the absolute products' sum
+  std::vector<float> ax(x.size()), aw(w.size());
+  for (std::size_t i = 0; i < x.size(); ++i) ax[i] = std::abs(x[i]);
+  for (std::size_t i = 0; i < w.size(); ++i) aw[i] = std::abs(w[i]);
+  const auto ref = naive(m, n, k, x, ldx, w, k, true), bound = naive(m, n, k, ax, ldx, aw, k, true);
+  for (int threads : {1, 2}) {
+    std::vector<GemmScratch> s(threads);
+    PackedLinear::reserve(m, n, k, s);
+    std::vector<float> y(static_cast<std::size_t>(m) * ldy, 7.0f);
+    lin.forward(m, x.data(), ldx, y.data(), ldy, s);
+    for (int i = 0; i < m; ++i) {
+      for (int j = 0; j < n; ++j)
+        ASSERT_NEAR(y[i * ldy + j], ref[i * n + j] + bias[j], 2.0 * 0x1p-8 * bound[i * n + j] + 1e-5) << i << "," << j;
+      for (int j = n; j < ldy; ++j) ASSERT_EQ(y[i * ldy + j], 7.0f);
+    }
+    lin.forward(m, x.data(), ldx, y.data(), ldy, s, /*accumulate=*/true);  // y += x·wᵀ
+    for (int j = 0; j < n; ++j) ASSERT_NEAR(y[j], 2 * ref[j] + bias[j], 4.0 * 0x1p-8 * bound[j] + 1e-5) << j;
+  }
+}
 
 TEST(PackedLinear, NoBiasMeansZero) {
   const auto x = random_normal(3 * 5, 13), w = random_normal(4 * 5, 14);

@@ -94,6 +94,31 @@ TEST_P(RolloutVariants, CachedEqualsNaive) {
   }
 }
 
+// bf16 products: the same rollouts within bf16 rounding (checked, not equal), energies close.
+TEST_P(RolloutVariants, Bf16StaysCloseToNaive) {
+  if (!PackedLinear::bf16_supported()) GTEST_SKIP() << "this build has no AVX512-BF16 kernel";
+  const auto c = small_config(GetParam().fusion, GetParam().block);
+  const WorldModel model(c, init_world_model_weights(c, 3, /*zero_init_as_spec=*/false));
+  const int m = c.state_tokens(), ds = c.state_dim, b_count = 3, horizon = 8;
+  const auto history = test::random_normal(static_cast<std::size_t>(c.history) * m * ds, 4);
+  const auto goal = test::random_normal(static_cast<std::size_t>(m) * ds, 5);
+  WorldModelRollout r(model, {.max_candidates = b_count, .horizon = horizon, .chunk = 2, .threads = 2, .bf16 = true});
+  r.observe(history);
+  const auto actions = test::random_normal(static_cast<std::size_t>(b_count) * horizon * 3, 14, 0.6f);
+  std::vector<float> energies(static_cast<std::size_t>(b_count) * horizon);
+  r.rollout(actions, b_count, horizon, goal, energies);
+  for (int b = 0; b < b_count; ++b) {
+    const auto naive = model.rollout_naive(
+        history, std::span<const float>(actions).subspan(static_cast<std::size_t>(b) * horizon * 3, horizon * 3));
+    const std::span<const float> last(naive.data() + static_cast<std::size_t>(horizon - 1) * m * ds,
+                                      static_cast<std::size_t>(m) * ds);
+    const double err = relative_error(r.final_state(b), last);
+    EXPECT_LT(err, 3e-2) << "candidate " << b;
+    EXPECT_GT(err, 0.0) << "candidate " << b;  // really bf16
+    EXPECT_NEAR(energies[static_cast<std::size_t>(b) * horizon + horizon - 1], energy(last, goal, m, ds), 1e-2);
+  }
+}
+
 INSTANTIATE_TEST_SUITE_P(Switches, RolloutVariants,
                          ::testing::Values(Variant{ActionFusion::film, HistoryBlock::cross_attention},
                                            Variant{ActionFusion::concat, HistoryBlock::cross_attention},
