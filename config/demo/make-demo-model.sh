@@ -4,13 +4,14 @@
 # downloaded here) -> training -> evaluation. Every stage is resumable: run it again after an
 # interruption and finished work is kept.
 #
-#   config/demo/make-demo-model.sh WORK_DIR [STAGE...]     stages: data encode train eval (default: all)
+#   config/demo/make-demo-model.sh WORK_DIR [STAGE...]     stages: data encode train eval ablation
+#                                                           (default: data encode train eval)
 #
 # Needs a build with the simulator and the trainer (cmake --preset native && cmake --build --preset native).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
-work="${1:?usage: make-demo-model.sh WORK_DIR [data|encode|train|eval ...]}"
+work="${1:?usage: make-demo-model.sh WORK_DIR [data|encode|train|eval|ablation ...]}"
 shift || true
 stages=("$@")
 [ ${#stages[@]} -eq 0 ] && stages=(data encode train eval)
@@ -33,6 +34,22 @@ for stage in "${stages[@]}"; do
               --train-config "$here/train.json" --no-progress "${resume[@]}" ;;
     eval)   "$relnwm" eval navigate --seed 1000 --episodes 50 --model "$work/model.safetensors" --weights "$weights" \
               --config "$here/eval-navigate.json" --json "$work/eval/navigate.json" --no-progress ;;
-    *) echo "make-demo-model: unknown stage '$stage' (data, encode, train, eval)" >&2; exit 2 ;;
+    ablation)  # the paper's Table 3 on simulator data: the same recipe for the full model and both baselines
+            for variant in full concat cnn; do
+              cfg="$here/model.json"
+              [ "$variant" = concat ] && cfg="$here/model-concat.json"
+              [ "$variant" = cnn ] && cfg="$here/model-cnn.json"
+              out="$work/ablation/$variant.safetensors"
+              mkdir -p "$work/ablation"
+              if [ ! -f "$out" ]; then
+                resume=()
+                [ -f "$work/ablation/$variant.ckpt" ] && resume=(--resume "$work/ablation/$variant.ckpt")
+                "$relnwm" train --data "$work/sim-cache" --out "$out" --config "$cfg" \
+                  --train-config "$here/train-ablation.json" --no-progress "${resume[@]}"
+              fi
+              "$relnwm" eval trajectory --data "$work/sim-data" --split test --cache "$work/sim-test-cache" \
+                --model "$out" --out "$work/ablation/eval-$variant" --no-progress
+            done ;;
+    *) echo "make-demo-model: unknown stage '$stage' (data, encode, train, eval, ablation)" >&2; exit 2 ;;
   esac
 done
