@@ -11,6 +11,7 @@
 #include "engine/world_model.hpp"
 #include "server/cli/args.hpp"
 #include "server/cli/commands.hpp"
+#include "server/cli/dispatch.hpp"
 #include "server/cli/progress.hpp"
 
 #if RELNWM_WITH_SIM
@@ -20,14 +21,14 @@
 namespace relnwm::cli {
 
 int eval_navigate(std::span<const std::string> argv) {
-  ArgParser p("eval navigate --seed S --episodes N --json FILE --model M [--weights E] [--config FILE]",
+  ArgParser p("eval navigate --seed S --episodes N --json FILE [--model M] [--weights E] [--config FILE]",
               "Image-goal episodes in procedural worlds of seeds training never used: a start pose, a goal photo\n"
               "rendered 2-5 m of free path away, the navigator plans and walks until it declares arrival or the step\n"
               "limit. Writes FILE (summary + one record per episode), FILE.md and a top-down PNG per episode beside it.");
   p.option("seed", "S", "evaluation seed (episode i uses the world of a hash of S and i)", "1000")
       .option("episodes", "N", "episodes", "20")
       .option("json", "FILE", "results as JSON")
-      .option("model", "M", "world model (.safetensors)")
+      .option("model", "M", "world model (default: the shipped demo model, config/demo/model.safetensors)")
       .option("weights", "E", "encoder weights (default: the deterministic random ViT-S/16 of seed 0, as the demo)")
       .option("config", "FILE", "evaluation config as JSON (fields below)")
       .option("threads", "N", "threads", std::to_string(default_threads()))
@@ -45,7 +46,13 @@ int eval_navigate(std::span<const std::string> argv) {
 #else
   const auto seed = static_cast<std::uint64_t>(a.get_int("seed", 0, std::numeric_limits<long long>::max()));
   const int episodes = static_cast<int>(a.get_int("episodes", 1, 100000));
-  const std::string json_path = a.get("json"), model_path = a.get("model");
+  const std::string json_path = a.get("json");
+  // the shipped demo model by default (config/demo/, made by config/demo/make-demo-model.sh)
+  const std::string shipped = config_dir().empty() ? std::string() : config_dir() + "/demo/model.safetensors";
+  if (!a.has("model") && (shipped.empty() || !std::filesystem::exists(shipped)))
+    throw UsageError("no --model, and no shipped demo model at " + (shipped.empty() ? std::string("config/demo/model.safetensors") : shipped) +
+                     " (config/demo/make-demo-model.sh makes it)");
+  const std::string model_path = a.has("model") ? a.get("model") : shipped;
   server::NavigateEvalConfig cfg;
   if (auto path = a.maybe("config")) cfg = config::from_json<server::NavigateEvalConfig>(config::load_file(*path), "");
   cfg.navigator.threads = static_cast<int>(a.get_int("threads", 1, 256));

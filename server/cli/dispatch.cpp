@@ -1,6 +1,7 @@
 #include "server/cli/dispatch.hpp"
 
 #include <cstdio>
+#include <cstdlib>
 #include <exception>
 #include <filesystem>
 #include <vector>
@@ -25,6 +26,17 @@ std::string self_dir() {
   std::error_code ec;
   const auto p = std::filesystem::read_symlink("/proc/self/exe", ec);
   return ec ? std::string(".") : p.parent_path().string();
+}
+
+std::string config_dir() {
+  namespace fs = std::filesystem;
+  if (const char* env = std::getenv("RELNWM_CONFIG_DIR"); env && *env) return env;
+  const fs::path self = self_dir();
+  for (const fs::path& c : {self / "config", self.parent_path() / "config", self.parent_path() / "share" / "relnwm" / "config"}) {
+    std::error_code ec;
+    if (fs::is_directory(c, ec)) return c.string();
+  }
+  return {};
 }
 
 int dispatch(std::span<const Command> commands, int argc, char** argv, const char* program) {

@@ -19,4 +19,9 @@ int dispatch(std::span<const Command> commands, int argc, char** argv, const cha
 /// The directory of the running executable (where relnwm-train and relnwm-torch-reference live).
 std::string self_dir();
 
+/// The project's config/ directory: $RELNWM_CONFIG_DIR, else config/ beside or above the directory
+/// of the running executable (a build directory inside the checkout, or an install prefix's bin/).
+/// Empty when none exists.
+std::string config_dir();
+
 }  // namespace relnwm::cli

@@ -45,6 +45,12 @@ TEST(CliEvalNavigate, WritesSummaryRecordsAndPictures) {
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.err.find("dinov3_vits16_random_seed0"), std::string::npos) << r.err;
   EXPECT_EQ(run("eval navigate --episodes 1 --model " + model).code, 2);  // no --json
+  // without --model: the shipped demo model (config/demo/model.safetensors), or a usage error saying so
+  r = run("eval navigate --episodes 1 --json " + dir.file("y.json"));
+  if (!std::filesystem::exists(std::string(RELNWM_TEST_DATA_DIR) + "/../../config/demo/model.safetensors")) {
+    EXPECT_EQ(r.code, 2);
+    EXPECT_NE(r.err.find("config/demo/model.safetensors"), std::string::npos) << r.err;
+  }
 }
 
 }  // namespace
