@@ -137,7 +137,7 @@ void Navigator::set_goal(const robot::RgbImage& image) {
   goal_ = std::move(g);
   has_goal_ = true;
   planner_.reset();  // a warm start toward the old goal means nothing for the new one
-  planned_since_start_ = false;
+  fresh_goal_ = true;
   goal_energy_.reset();
   if (history_->count > 0) goal_energy_ = energy(history_->newest_state(), goal_, mc.state_tokens(), mc.state_dim);
 }
@@ -152,7 +152,10 @@ void Navigator::start(double now) {
   if (estop_) throw Error("cannot start: the e-stop is latched (release it first)");
   if (!has_goal_) throw Error("cannot start: no goal (upload a goal image first)");
   if (mode_ == NavMode::navigating) return;
-  if (mode_ != NavMode::paused) planner_.reset();
+  if (mode_ != NavMode::paused) {
+    planner_.reset();
+    fresh_goal_ = true;
+  }
   enter(NavMode::navigating, mode_ == NavMode::paused ? "resumed" : "started");
   started_ = now;
   planned_since_start_ = false;
@@ -258,7 +261,7 @@ MotionCommand Navigator::plan(double now) {
     enter(NavMode::fault, "no odometry: cannot place waypoints");
     return {};
   }
-  if (planned_since_start_) {  // the steps executed since the last plan move the warm start
+  if (planned_since_start_ && !fresh_goal_) {  // the steps executed since the last plan move the warm start
     const int steps = static_cast<int>(std::lround((history_->stamps[newest] - last_plan_->stamp) / period));
     planner_.executed(std::clamp(steps, 0, config_.planner.horizon));
   }
@@ -286,6 +289,7 @@ MotionCommand Navigator::plan(double now) {
   last_plan_ = rec;
   last_plan_time_ = now;
   planned_since_start_ = true;
+  fresh_goal_ = false;
   motion_ = true;
   return {MotionCommand::Kind::follow, rec->waypoints, {}};
 }

@@ -161,6 +161,7 @@ class Navigator {
   double pose_stamp_ = -1e300;
   double started_ = 0, last_plan_time_ = 0;
   bool planned_since_start_ = false;
+  bool fresh_goal_ = true;  // the planner was reset: the next plan starts cold, no warm-start shift
   int plans_ = 0;
   double last_plan_ms_ = 0, last_encode_ms_ = 0;
   std::optional<float> goal_energy_;

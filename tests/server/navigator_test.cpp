@@ -117,6 +117,20 @@ TEST(Navigator, PlansOnceTheHistoryIsFullAndStopsWhenPaused) {
   EXPECT_EQ(f.nav.status().mode, NavMode::stopped);
 }
 
+// A new goal while navigating takes over at the next plan; the watchdogs keep their clocks.
+TEST(Navigator, NewGoalWhileNavigatingKeepsPlanning) {
+  Fixture f;
+  f.nav.set_goal(image(40));
+  f.nav.start(f.now);
+  for (int k = 0; k < 20; ++k) f.step(k);  // 5 s of navigating
+  const int plans = f.nav.status().plans;
+  f.nav.set_goal(image(41));
+  EXPECT_EQ(f.step(20).kind, MotionCommand::Kind::none);
+  EXPECT_EQ(f.step(21).kind, MotionCommand::Kind::follow);
+  EXPECT_EQ(f.nav.status().mode, NavMode::navigating);
+  EXPECT_EQ(f.nav.status().plans, plans + 1);
+}
+
 TEST(Navigator, EstopLatchesUntilReleased) {
   Fixture f;
   f.nav.set_goal(image(40));
