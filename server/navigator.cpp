@@ -226,13 +226,15 @@ void Navigator::encode_latest() {
 }
 
 MotionCommand Navigator::tick(double now) {
-  if (mode_ == NavMode::navigating) {
-    if (now - frame_stamp_ > config_.camera_timeout_s)
-      enter(NavMode::fault, "stale camera: no frame for " + seconds(now - std::max(frame_stamp_, started_)));
-    else if (now - pose_stamp_ > config_.odometry_timeout_s)
-      enter(NavMode::fault, "stale odometry: no pose for " + seconds(now - std::max(pose_stamp_, started_)));
-    else if (now - (planned_since_start_ ? last_plan_time_ : started_) > config_.plan_timeout_s)
-      enter(NavMode::fault, "no new plan for " + seconds(now - (planned_since_start_ ? last_plan_time_ : started_)));
+  if (mode_ == NavMode::navigating) {  // each clock starts at the later of its last event and the start
+    const double camera = now - std::max(frame_stamp_, started_), odometry = now - std::max(pose_stamp_, started_);
+    const double plan = now - (planned_since_start_ ? last_plan_time_ : started_);
+    if (camera > config_.camera_timeout_s)
+      enter(NavMode::fault, "stale camera: no frame for " + seconds(camera));
+    else if (odometry > config_.odometry_timeout_s)
+      enter(NavMode::fault, "stale odometry: no pose for " + seconds(odometry));
+    else if (plan > config_.plan_timeout_s)
+      enter(NavMode::fault, "no new plan for " + seconds(plan));
   }
   if ((has_goal_ || mode_ == NavMode::navigating) && encode_due(now)) encode_latest();
   MotionCommand out;

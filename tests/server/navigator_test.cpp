@@ -148,6 +148,18 @@ TEST(Navigator, EstopLatchesUntilReleased) {
 }
 
 TEST(Navigator, WatchdogsStopTheRobotAndSayWhy) {
+  {  // no camera at all: a grace period of camera_timeout_s from the start, then a fault
+    Fixture f;
+    f.nav.set_goal(image(40));
+    f.nav.start(10.0);
+    f.nav.on_odometry({}, 10.5);
+    EXPECT_EQ(f.nav.tick(10.5).kind, MotionCommand::Kind::none);
+    EXPECT_EQ(f.nav.status().mode, NavMode::navigating);
+    f.nav.on_odometry({}, 11.2);
+    f.nav.tick(11.2);
+    EXPECT_EQ(f.nav.status().mode, NavMode::fault);
+    EXPECT_NE(f.nav.status().reason.find("stale camera: no frame for 1.20 s"), std::string::npos) << f.nav.status().reason;
+  }
   {  // the camera goes silent
     Fixture f;
     f.nav.set_goal(image(40));
