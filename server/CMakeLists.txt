@@ -17,7 +17,7 @@ add_library(relnwm_server
 target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot PRIVATE OpenMP::OpenMP_CXX)
 # Without the simulator, `relnwm sim` and `relnwm bench sim` say so.
 if(TARGET relnwm_sim)
-  target_sources(relnwm_server PRIVATE eval/navigate_eval.cpp)
+  target_sources(relnwm_server PRIVATE eval/navigate_eval.cpp navigator_service.cpp sim_robot.cpp)
   target_link_libraries(relnwm_server PUBLIC relnwm_sim)
   target_compile_definitions(relnwm_server PRIVATE RELNWM_WITH_SIM=1)
 endif()

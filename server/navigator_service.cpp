@@ -1,0 +1,128 @@
+#include "server/navigator_service.hpp"
+
+#include <exception>
+#include <vector>
+
+namespace relnwm::server {
+
+using Clock = std::chrono::steady_clock;
+
+NavigatorService::NavigatorService(NavigatorConfig config, const engine::VitEncoder& encoder,
+                                   const engine::WorldModel& model, SimRobot& robot, Clock::time_point epoch,
+                                   double tick_hz)
+    : nav_(std::move(config), encoder, model), robot_(robot), epoch_(epoch), tick_hz_(tick_hz) {
+  if (!(tick_hz_ > 0)) throw Error("navigator service: tick_hz must be > 0");
+  status_ = nav_.status();
+}
+
+NavigatorService::~NavigatorService() { stop(); }
+
+void NavigatorService::start() {
+  if (running_.exchange(true)) return;
+  thread_ = std::thread([this] { loop(); });
+}
+
+void NavigatorService::stop() {
+  if (!running_.exchange(false)) return;
+  robot_.halt();
+  if (thread_.joinable()) thread_.join();
+  std::lock_guard lock(mu_);  // nobody waits forever on a command that will never run
+  for (auto& [cmd, done] : queue_) done.set_exception(std::make_exception_ptr(Error("the navigator has stopped")));
+  queue_.clear();
+}
+
+void NavigatorService::call(const Command& command) {
+  std::future<void> f;
+  {
+    std::lock_guard lock(mu_);
+    if (!running_.load()) throw Error("the navigator is not running");
+    queue_.emplace_back(command, std::promise<void>());
+    f = queue_.back().second.get_future();
+  }
+  f.get();
+}
+
+void NavigatorService::estop() {
+  estop_pending_.store(true);  // a plan finishing now must not move the robot again
+  robot_.halt();               // now, even while a plan is being computed
+  std::lock_guard lock(mu_);
+  queue_.emplace_back(
+      [this](Navigator& n, double) {
+        n.estop();
+        estop_pending_.store(false);  // the navigator has latched it
+      },
+      std::promise<void>());
+}
+
+NavigatorStatus NavigatorService::status() const {
+  std::lock_guard lock(snap_mu_);
+  return status_;
+}
+
+std::shared_ptr<const PlanRecord> NavigatorService::last_plan() const {
+  std::lock_guard lock(snap_mu_);
+  return plan_;
+}
+
+void NavigatorService::set_listener(Listener listener) {
+  std::lock_guard lock(mu_);
+  listener_ = std::move(listener);
+}
+
+void NavigatorService::loop() {
+  const auto period = std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(1.0 / tick_hz_));
+  auto next = Clock::now();
+  double last_frame = -1, last_pose = -1;
+  while (running_.load()) {
+    if (const auto f = robot_.latest_frame(); f && f->stamp != last_frame) {
+      nav_.on_frame(f->image, f->stamp);
+      last_frame = f->stamp;
+    }
+    if (const auto p = robot_.latest_pose(); p && p->second != last_pose) {
+      nav_.on_odometry(p->first, p->second);
+      last_pose = p->second;
+    }
+    std::deque<std::pair<Command, std::promise<void>>> commands;
+    Listener listener;
+    {
+      std::lock_guard lock(mu_);
+      commands.swap(queue_);
+      listener = listener_;
+    }
+    std::vector<std::exception_ptr> results(commands.size());
+    for (std::size_t i = 0; i < commands.size(); ++i) {
+      try {
+        commands[i].first(nav_, seconds_since(epoch_));
+      } catch (...) {
+        results[i] = std::current_exception();
+      }
+    }
+    if (!commands.empty()) {  // a caller returning from call() sees the state its command made
+      std::lock_guard lock(snap_mu_);
+      status_ = nav_.status();
+    }
+    for (std::size_t i = 0; i < commands.size(); ++i)
+      results[i] ? commands[i].second.set_exception(results[i]) : commands[i].second.set_value();
+    const MotionCommand c = nav_.tick(seconds_since(epoch_));
+    if (c.kind == MotionCommand::Kind::follow && !estop_pending_.load()) robot_.follow(c.waypoints);
+    if (c.kind == MotionCommand::Kind::stop) robot_.halt();
+    if (nav_.status().mode != NavMode::navigating && c.kind != MotionCommand::Kind::stop) robot_.halt();
+    const NavigatorStatus s = nav_.status();
+    const auto plan = nav_.last_plan();
+    {
+      std::lock_guard lock(snap_mu_);
+      status_ = s;
+      plan_ = plan;
+    }
+    const bool changed = plan != notified_plan_ || s.mode != notified_.mode || s.reason != notified_.reason ||
+                         s.estop != notified_.estop;
+    if (changed && listener) listener(s, plan);
+    notified_ = s;
+    notified_plan_ = plan;
+    next += period;
+    if (next < Clock::now()) next = Clock::now();
+    std::this_thread::sleep_until(next);
+  }
+}
+
+}  // namespace relnwm::server

@@ -1,0 +1,71 @@
+// The navigator on its own thread (ARCHITECTURE.md: the navigator is the only writer of
+// navigation state). It pulls the newest camera frame and pose from the robot link, runs the
+// commands other threads posted, ticks the Navigator and hands its waypoints to the robot. Other
+// threads post commands and read snapshots; nothing they do waits for a plan.
+//
+//   NavigatorService svc(config, encoder, model, robot);
+//   svc.start();
+//   svc.call([](Navigator& n, double now) { n.start(now); });   // blocks until run; rethrows
+//   NavigatorStatus s = svc.status();                         // a copy, any thread
+#pragma once
+
+#include <atomic>
+#include <deque>
+#include <functional>
+#include <future>
+#include <mutex>
+#include <thread>
+
+#include "server/navigator.hpp"
+#include "server/sim_robot.hpp"
+
+namespace relnwm::server {
+
+class NavigatorService {
+ public:
+  using Command = std::function<void(Navigator&, double now)>;
+  /// Called on the navigator thread after every tick that produced a new plan or changed the
+  /// status (the streams' hook).
+  using Listener = std::function<void(const NavigatorStatus&, const std::shared_ptr<const PlanRecord>&)>;
+
+  NavigatorService(NavigatorConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model,
+                   SimRobot& robot, std::chrono::steady_clock::time_point epoch, double tick_hz = 20.0);
+  ~NavigatorService();
+  NavigatorService(const NavigatorService&) = delete;
+  NavigatorService& operator=(const NavigatorService&) = delete;
+
+  void start();
+  /// Stops the thread; the robot is halted first.
+  void stop();
+
+  /// Runs `command` on the navigator thread before its next tick and waits for it; an exception
+  /// it throws (relnwm::Error: a refused command) is rethrown here.
+  void call(const Command& command);
+  /// The e-stop: latches at once (without waiting for a plan in progress: the robot is halted
+  /// from this thread, the navigator latches at its next tick).
+  void estop();
+
+  NavigatorStatus status() const;
+  std::shared_ptr<const PlanRecord> last_plan() const;
+  void set_listener(Listener listener);
+
+ private:
+  void loop();
+  Navigator nav_;
+  SimRobot& robot_;
+  std::chrono::steady_clock::time_point epoch_;
+  double tick_hz_;
+  std::thread thread_;
+  std::atomic<bool> running_{false};
+  std::atomic<bool> estop_pending_{false};
+  std::mutex mu_;  // guards the queue and the listener
+  std::deque<std::pair<Command, std::promise<void>>> queue_;
+  Listener listener_;
+  NavigatorStatus notified_;  // the loop thread's last report to the listener
+  std::shared_ptr<const PlanRecord> notified_plan_;
+  mutable std::mutex snap_mu_;
+  NavigatorStatus status_;
+  std::shared_ptr<const PlanRecord> plan_;
+};
+
+}  // namespace relnwm::server

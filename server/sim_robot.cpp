@@ -1,0 +1,86 @@
+#include "server/sim_robot.hpp"
+
+#include <cmath>
+
+#include "server/eval/navigate_eval.hpp"
+
+namespace relnwm::server {
+
+namespace sim = robot::sim;
+using Clock = std::chrono::steady_clock;
+
+double seconds_since(Clock::time_point epoch) { return std::chrono::duration<double>(Clock::now() - epoch).count(); }
+
+SimRobot::SimRobot(const sim::SimConfig& config, std::uint64_t seed, SimRobotOptions options, Clock::time_point epoch)
+    : sim_(std::make_unique<sim::Simulator>(config, seed)), options_(options), epoch_(epoch) {
+  if (!(options_.camera_hz > 0 && options_.physics_hz >= options_.camera_hz))
+    throw Error("sim robot: need camera_hz > 0 and physics_hz >= camera_hz");
+  const auto p = sim_->pose();
+  pose_ = {{p.x, p.y, p.yaw}, 0.0};
+}
+
+SimRobot::~SimRobot() { stop(); }
+
+void SimRobot::start() {
+  if (running_.exchange(true)) return;
+  thread_ = std::thread([this] { loop(); });
+}
+
+void SimRobot::stop() {
+  if (!running_.exchange(false)) return;
+  if (thread_.joinable()) thread_.join();
+}
+
+std::shared_ptr<const StampedFrame> SimRobot::latest_frame() const {
+  std::lock_guard lock(mu_);
+  return frame_;
+}
+
+std::optional<std::pair<engine::Pose2, double>> SimRobot::latest_pose() const {
+  std::lock_guard lock(mu_);
+  return pose_;
+}
+
+void SimRobot::follow(std::vector<Waypoint> waypoints) {
+  std::lock_guard lock(mu_);
+  waypoints_ = std::move(waypoints);
+}
+
+void SimRobot::halt() {
+  std::lock_guard lock(mu_);
+  waypoints_.clear();
+}
+
+void SimRobot::loop() {
+  const double dt = 1.0 / options_.physics_hz, frame_period = 1.0 / options_.camera_hz;
+  double next_frame = seconds_since(epoch_);
+  auto next_step = Clock::now();
+  while (running_.load()) {
+    const double now = seconds_since(epoch_);
+    const sim::Pose2 p = sim_->pose();
+    std::vector<Waypoint> w;
+    {
+      std::lock_guard lock(mu_);
+      w = waypoints_;
+      pose_ = {{p.x, p.y, p.yaw}, now};
+    }
+    if (now >= next_frame) {  // render on this thread: it owns the OpenGL context
+      auto f = std::make_shared<StampedFrame>();
+      const sim::Frame frame = sim_->render();
+      f->image = sim::to_rgb_image(frame);
+      f->rgb8 = frame.rgb;
+      f->stamp = now;
+      next_frame += frame_period;
+      if (next_frame < now) next_frame = now + frame_period;  // fell behind: skip, do not burst
+      std::lock_guard lock(mu_);
+      frame_ = std::move(f);
+    }
+    sim_->step(dt, follow_waypoints(p, w, now));
+    collisions_.store(sim_->collisions());
+    next_step += std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(dt));
+    if (next_step < Clock::now()) next_step = Clock::now();  // real time, never catching up in a burst
+    std::this_thread::sleep_until(next_step);
+  }
+}
+
+}  // namespace relnwm::server

@@ -1,0 +1,87 @@
+// The navigator on its own thread against the embedded simulator in real time
+// (server/navigator_service.cpp, server/sim_robot.cpp): commands from another thread, plans that
+// move the robot, the e-stop that halts it at once and latches. Small random encoder and model.
+#include "server/navigator_service.hpp"
+
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <chrono>
+#include <cmath>
+
+#include "engine/core/error.hpp"
+
+namespace relnwm::server {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+// Polls `pred` every 10 ms for up to `seconds`.
+template <class Pred>
+bool eventually(Pred pred, double seconds) {
+  const auto until = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(seconds));
+  while (Clock::now() < until) {
+    if (pred()) return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  return pred();
+}
+
+TEST(NavigatorService, PlansMoveTheRobotAndTheEstopHaltsIt) {
+  engine::VitConfig vc;
+  vc.embed_dim = 32, vc.num_heads = 2, vc.ffn_dim = 64, vc.depth = 2;
+  const engine::VitEncoder enc(vc, engine::init_vit_weights(vc, 1));
+  engine::WorldModelConfig mc;
+  mc.state_dim = 32, mc.dim = 32, mc.heads = 2, mc.depth = 1, mc.tokens = 4, mc.tl_hidden = 16;
+  mc.action_dim = 24, mc.frequencies = 4, mc.metric_waypoint_spacing = 0.2;
+  auto w = engine::init_world_model_weights(mc, 2, false);
+  const engine::WorldModel model(mc, std::move(w));
+  NavigatorConfig nc;
+  nc.planner.samples = 12, nc.planner.iterations = 1, nc.planner.elites = 3;
+  nc.arrival_energy = 0;
+  nc.threads = 1;
+  const auto epoch = Clock::now();
+  robot::sim::SimConfig sc;
+  sc.camera.samples = 0;
+  SimRobot robot(sc, 3, {.camera_hz = 8.0}, epoch);
+  NavigatorService svc(nc, enc, model, robot, epoch);
+  std::atomic<int> plans_heard{0}, stops_heard{0};
+  svc.set_listener([&](const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& plan) {
+    if (plan) plans_heard = plan->index;
+    if (s.estop) ++stops_heard;
+  });
+  robot.start();
+  svc.start();
+  ASSERT_TRUE(eventually([&] { return robot.latest_frame() != nullptr; }, 5.0));
+  auto goal = robot.latest_frame()->image;  // not the current view (that would be arrival at once)
+  for (float& v : goal.data) v = 1.0f - v;
+  EXPECT_THROW(svc.call([](Navigator& n, double now) { n.start(now); }), Error);  // no goal yet: rethrown here
+  svc.call([&](Navigator& n, double) { n.set_goal(goal); });
+  svc.call([](Navigator& n, double now) { n.start(now); });
+  ASSERT_TRUE(eventually([&] { return svc.status().plans >= 2; }, 20.0))
+      << "mode " << config::enum_name(svc.status().mode) << ", reason " << svc.status().reason << ", history "
+      << svc.status().history_frames << ", plans " << svc.status().plans << ", frame " << svc.status().frame_stamp;
+  EXPECT_EQ(svc.status().mode, NavMode::navigating);
+  ASSERT_TRUE(svc.last_plan());
+  svc.estop();
+  ASSERT_TRUE(eventually([&] { return svc.status().estop; }, 5.0));
+  EXPECT_EQ(svc.status().mode, NavMode::stopped);
+  EXPECT_TRUE(eventually([&] { return stops_heard.load() > 0; }, 2.0));  // the streams hear of it
+  EXPECT_GE(plans_heard.load(), 2);
+  // halted: the pose settles (the base decelerates within its acceleration limit)
+  std::this_thread::sleep_for(std::chrono::milliseconds(1200));
+  const auto p0 = robot.latest_pose()->first;
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  const auto p1 = robot.latest_pose()->first;
+  EXPECT_LT(std::hypot(p1.x - p0.x, p1.y - p0.y), 1e-3);
+  EXPECT_THROW(svc.call([](Navigator& n, double now) { n.start(now); }), Error);  // latched
+  svc.call([](Navigator& n, double) { n.release_estop(); });
+  svc.call([](Navigator& n, double now) { n.start(now); });
+  EXPECT_EQ(svc.status().mode, NavMode::navigating);
+  svc.stop();
+  EXPECT_THROW(svc.call([](Navigator&, double) {}), Error);  // stopped: refused, never a hang
+  robot.stop();
+}
+
+}  // namespace
+}  // namespace relnwm::server
