@@ -3,6 +3,7 @@ add_library(relnwm_robot
   dataset/gnm_dataset.cpp
   dataset/pickle_reader.cpp
   image_io.cpp
+  image_probe.cpp
   plot.cpp)
 target_link_libraries(relnwm_robot PUBLIC relnwm_core PRIVATE opencv_core opencv_imgproc opencv_imgcodecs)
 
