@@ -1,5 +1,7 @@
 #include "robot/image_io.hpp"
 
+#include <algorithm>
+#include <cstring>
 #include <fstream>
 #include <iterator>
 #include <opencv2/imgcodecs.hpp>
@@ -72,6 +74,21 @@ std::vector<std::uint8_t> encode_jpeg(const RgbImage& image, int quality) {
   std::vector<std::uint8_t> out;
   if (!cv::imencode(".jpg", bgr, out, {cv::IMWRITE_JPEG_QUALITY, quality})) throw Error("encode_jpeg: encoder failed");
   return out;
+}
+
+std::vector<std::uint8_t> thumbnail_jpeg(const RgbImage& image, int max_side, int quality) {
+  if (image.width < 1 || image.height < 1 || max_side < 1 ||
+      image.data.size() != static_cast<std::size_t>(image.width) * image.height * 3)
+    throw Error("thumbnail_jpeg: malformed image or size");
+  const double scale = std::min(1.0, static_cast<double>(max_side) / std::max(image.width, image.height));
+  const cv::Mat f(image.height, image.width, CV_32FC3, const_cast<float*>(image.data.data()));
+  cv::Mat small;
+  cv::resize(f, small, cv::Size(std::max(1, static_cast<int>(image.width * scale + 0.5)),
+                                std::max(1, static_cast<int>(image.height * scale + 0.5))),
+             0, 0, cv::INTER_AREA);
+  RgbImage out{small.cols, small.rows, std::vector<float>(static_cast<std::size_t>(small.cols) * small.rows * 3)};
+  std::memcpy(out.data.data(), small.ptr<float>(), out.data.size() * sizeof(float));
+  return encode_jpeg(out, quality);
 }
 
 void write_png(const std::string& path, int width, int height, std::span<const std::uint8_t> rgb) {

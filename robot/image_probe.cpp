@@ -1,5 +1,7 @@
 #include "robot/image_probe.hpp"
 
+#include <algorithm>
+
 #include "engine/core/error.hpp"
 
 namespace relnwm::robot {
@@ -85,6 +87,17 @@ ImageHeader probe_image(std::span<const std::uint8_t> bytes, const std::string& 
     h = webp(r);
   else
     throw Error(source + ": not a JPEG, PNG or WebP image");
+  const std::size_t n = bytes.size();
+  if (h.format == "jpeg") {
+    std::size_t end = n;
+    while (end > 2 && bytes[end - 1] == 0) --end;  // some writers pad after EOI
+    h.complete = end >= 4 && bytes[end - 2] == 0xFF && bytes[end - 1] == 0xD9;
+  } else if (h.format == "png") {
+    static constexpr std::uint8_t kIend[] = {0, 0, 0, 0, 'I', 'E', 'N', 'D', 0xAE, 0x42, 0x60, 0x82};
+    h.complete = n >= 12 && std::equal(kIend, kIend + 12, bytes.end() - 12);
+  } else {
+    h.complete = static_cast<std::size_t>(r.le32(4)) + 8 <= n;
+  }
   if (h.width <= 0 || h.height <= 0)
     throw Error(source + ": " + h.format + " header gives a size of " + std::to_string(h.width) + "x" + std::to_string(h.height));
   return h;

@@ -17,6 +17,8 @@ struct ImageHeader {
   std::string format;  // "jpeg", "png", "webp"
   int width = 0;
   int height = 0;
+  bool complete = false;  // the file ends as the format ends (JPEG EOI, PNG IEND, WebP's RIFF size):
+                          // decoders fill a truncated image with grey instead of failing
   std::string mime() const { return "image/" + format; }
 };
 

@@ -13,6 +13,7 @@ add_library(relnwm_server
   cli/cmd_sim.cpp
   cli/progress.cpp
   eval/trajectory_eval.cpp
+  goal_store.cpp
   navigator.cpp)
 target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot PRIVATE OpenMP::OpenMP_CXX)
 # Without the simulator, `relnwm sim` and `relnwm bench sim` say so.

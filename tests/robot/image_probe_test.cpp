@@ -31,6 +31,9 @@ TEST(ImageProbe, ReadsTheSizeOfEveryAcceptedFormat) {
     EXPECT_EQ(h.format, format) << ext;
     EXPECT_EQ(h.width, 37) << ext;
     EXPECT_EQ(h.height, 21) << ext;
+    EXPECT_TRUE(h.complete) << ext;
+    const std::vector<std::uint8_t> cut(bytes.begin(), bytes.end() - 5);
+    EXPECT_FALSE(probe_image(cut, "cut" + ext).complete) << ext;
   }
   EXPECT_EQ(probe_image(encode(".png"), "x").mime(), "image/png");
 }

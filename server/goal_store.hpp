@@ -1,0 +1,79 @@
+// Goal photos the operator uploaded (issue 5 §2): each with an id, its image, a thumbnail and
+// where it came from. Uploads are checked before they are decoded (size of the body, pixels the
+// header claims) and decoded before they are kept, so a bad upload costs nothing and changes
+// nothing. Thread-safe: the HTTP threads add and list, the navigator reads.
+//
+//   GoalStore goals({.max_goals = 32});
+//   const Goal& g = goals.add(body, "upload");   // throws GoalRejected (status 400/413) naming the problem
+//   goals.get(g.id)->image                       // RgbImage for Navigator::set_goal
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <span>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "engine/core/error.hpp"
+#include "robot/image_io.hpp"
+
+namespace relnwm::server {
+
+struct GoalStoreConfig {
+  std::size_t max_body_bytes = 10u << 20;   // 10 MB → 413
+  std::int64_t max_pixels = 40'000'000;    // 40 MP → 400, checked from the header
+  int max_goals = 64;                       // the oldest is dropped beyond this
+  int thumbnail_side = 160;
+
+  template <class V>
+  void visit(V& v) {
+    v("max_body_bytes", max_body_bytes, "largest goal upload (bytes); larger is refused with 413");
+    v("max_pixels", max_pixels, "largest image (width x height, read from its header before decoding)");
+    v("max_goals", max_goals, "goals kept; the oldest is dropped beyond this");
+    v("thumbnail_side", thumbnail_side, "longer side of the goal thumbnails (pixels)");
+  }
+};
+
+/// A refused upload, with the HTTP status it maps to (400 or 413).
+class GoalRejected : public Error {
+ public:
+  GoalRejected(int status, const std::string& what) : Error(what), status_(status) {}
+  int status() const { return status_; }
+
+ private:
+  int status_;
+};
+
+struct Goal {
+  std::string id;      // "g1", "g2", ...: never reused
+  std::string source;  // "upload" or "camera"
+  std::string format;  // jpeg, png, webp, or "camera"
+  double created = 0;  // the caller's clock (seconds)
+  robot::RgbImage image;
+  std::vector<std::uint8_t> thumbnail;  // JPEG
+};
+
+class GoalStore {
+ public:
+  explicit GoalStore(GoalStoreConfig config = {}) : config_(config) {}
+  /// Checks, decodes and keeps an uploaded image (JPEG, PNG or WebP).
+  std::shared_ptr<const Goal> add(std::span<const std::uint8_t> bytes, double now);
+  /// Keeps a camera frame as a goal.
+  std::shared_ptr<const Goal> add_frame(const robot::RgbImage& frame, double now);
+  std::shared_ptr<const Goal> get(const std::string& id) const;
+  /// Oldest first.
+  std::vector<std::shared_ptr<const Goal>> list() const;
+  bool remove(const std::string& id);
+
+ private:
+  std::shared_ptr<const Goal> keep(Goal g);
+  GoalStoreConfig config_;
+  mutable std::mutex mu_;
+  std::vector<std::shared_ptr<const Goal>> goals_;
+  std::uint64_t next_id_ = 1;
+};
+
+}  // namespace relnwm::server
