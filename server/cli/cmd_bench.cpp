@@ -52,7 +52,7 @@ double median_ms(int warmup, int runs, const std::function<void()>& f) {
 }
 
 // The median of what f returns (a time it measured itself, leaving its own set-up out).
-double median_of(int warmup, int runs, const std::function<double()>& f) {
+[[maybe_unused]] double median_of(int warmup, int runs, const std::function<double()>& f) {  // bench sim only
   for (int i = 0; i < warmup; ++i) f();
   std::vector<double> t(runs);
   for (auto& x : t) x = f();
