@@ -125,15 +125,18 @@ void Navigator::enter(NavMode mode, const std::string& reason) {
   reason_ = reason;
 }
 
-void Navigator::set_goal(const robot::RgbImage& image) {
-  const auto& mc = model_.config();
+bool Navigator::encode(const robot::RgbImage& image, std::span<float> state) {
   const int size = config_.image_size, grid = size / encoder_.config().patch_size;
   engine::preprocess_rgb(image.data, image.height, image.width, pixels_, size, size);
   encoder_.forward(pixels_, 1, size, size, ws_);
+  engine::pool_patch_grid(ws_.patches(0), grid, grid, encoder_.config().embed_dim, model_.config().state_pool, state);
+  return std::all_of(state.begin(), state.end(), [](float v) { return std::isfinite(v); });
+}
+
+void Navigator::set_goal(const robot::RgbImage& image) {
+  const auto& mc = model_.config();
   std::vector<float> g(goal_.size());
-  engine::pool_patch_grid(ws_.patches(0), grid, grid, encoder_.config().embed_dim, mc.state_pool, g);
-  for (float v : g)
-    if (!std::isfinite(v)) throw Error("goal image: the encoder produced non-finite features");
+  if (!encode(image, g)) throw Error("goal image: the encoder produced non-finite features");
   goal_ = std::move(g);
   has_goal_ = true;
   planner_.reset();  // a warm start toward the old goal means nothing for the new one
@@ -209,18 +212,14 @@ void Navigator::encode_latest() {
   // the model assumes frames one period apart: after a gap the ring starts over
   if (history_->count > 0 && frame_stamp_ > history_->stamps[history_->newest()] + 2.5 * period) history_->clear();
   const auto t0 = Clock::now();
-  const int size = config_.image_size, grid = size / encoder_.config().patch_size;
-  engine::preprocess_rgb(frame_->data, frame_->height, frame_->width, pixels_, size, size);
-  encoder_.forward(pixels_, 1, size, size, ws_);
   std::vector<float> state(history_->state);
-  engine::pool_patch_grid(ws_.patches(0), grid, grid, encoder_.config().embed_dim, mc.state_pool, state);
+  const bool finite = encode(*frame_, state);
   last_encode_ms_ = ms_since(t0);
   frame_new_ = false;
-  for (float v : state)
-    if (!std::isfinite(v)) {
-      enter(NavMode::fault, "camera frame at t=" + seconds(frame_stamp_) + " gave non-finite features");
-      return;
-    }
+  if (!finite) {
+    enter(NavMode::fault, "camera frame at t=" + seconds(frame_stamp_) + " gave non-finite features");
+    return;
+  }
   history_->push(state, frame_stamp_, pose_.value_or(engine::Pose2{}));
   if (has_goal_) goal_energy_ = energy(state, goal_, mc.state_tokens(), mc.state_dim);
 }

@@ -139,6 +139,8 @@ class Navigator {
   void enter(NavMode mode, const std::string& reason);
   bool encode_due(double now) const;
   void encode_latest();
+  /// The image's state [M, Ds] (preprocess, encode, pool); false if any value is not finite.
+  bool encode(const robot::RgbImage& image, std::span<float> state);
   MotionCommand plan(double now);
 
   NavigatorConfig config_;
