@@ -42,6 +42,7 @@ find_package(nlohmann_json 3.10 REQUIRED)
 find_package(OpenMP REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 find_package(Threads REQUIRED)
+find_package(Boost 1.74 REQUIRED)  # header-only: Beast and Asio (server/http)
 
 # ---- optional components: ON when their dependency is found ---------------------------------
 find_package(Torch QUIET)

@@ -1,3 +1,15 @@
+# relnwm_http: the HTTP + WebSocket server core (Boost.Beast, header-only; Beast stays inside
+# server/http/server.cpp so that it compiles once). Depends on relnwm_core only.
+add_library(relnwm_http
+  http/auth.cpp
+  http/config.cpp
+  http/metrics.cpp
+  http/openapi.cpp
+  http/router.cpp
+  http/server.cpp
+  http/static_files.cpp)
+target_link_libraries(relnwm_http PUBLIC relnwm_core PRIVATE Boost::boost Threads::Threads)
+
 # relnwm_server: the application and its command line.
 add_library(relnwm_server
   cli/args.cpp

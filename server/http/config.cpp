@@ -1,0 +1,28 @@
+#include "server/http/config.hpp"
+
+#include "engine/core/error.hpp"
+
+namespace relnwm::server::http {
+
+void HttpConfig::validate() const {
+  if (bind_address.empty()) throw Error("bind_address: must not be empty");
+  if (port < 0 || port > 65535) throw Error("port: must be in [0, 65535]");
+  if (threads < 1 || threads > 64) throw Error("threads: must be in [1, 64]");
+  if (body_limit < 1) throw Error("body_limit: must be >= 1");
+  if (header_limit < 512) throw Error("header_limit: must be >= 512");
+  auto positive = [](double v, const char* name) {
+    if (!(v > 0)) throw Error(std::string(name) + ": must be > 0");
+  };
+  positive(header_timeout_s, "header_timeout_s");
+  positive(read_timeout_s, "read_timeout_s");
+  positive(write_timeout_s, "write_timeout_s");
+  positive(ws_auth_timeout_s, "ws_auth_timeout_s");
+  positive(ws_idle_timeout_s, "ws_idle_timeout_s");
+  positive(shutdown_timeout_s, "shutdown_timeout_s");
+  if (auth_delay_s < 0) throw Error("auth_delay_s: must be >= 0");
+  if (auth_delay_max_s < auth_delay_s) throw Error("auth_delay_max_s: must be >= auth_delay_s");
+  if (ws_message_max < 64) throw Error("ws_message_max: must be >= 64");
+  if (ws_reply_queue_max < 1) throw Error("ws_reply_queue_max: must be >= 1");
+}
+
+}  // namespace relnwm::server::http
