@@ -64,6 +64,13 @@ relnwm_gtest(server_tests
   SOURCES ${_server_test_sources}
   LIBS relnwm_server relnwm_robot relnwm_engine)
 
+# The HTTP + WebSocket server core, against the real server on an ephemeral loopback port.
+relnwm_gtest(http_tests PREFIX http.
+  SOURCES server/http/auth_test.cpp server/http/config_test.cpp server/http/metrics_test.cpp
+          server/http/openapi_test.cpp server/http/router_test.cpp server/http/server_test.cpp
+          server/http/static_files_test.cpp
+  LIBS relnwm_http Boost::boost Threads::Threads)
+
 # The command line, exercised by running the real binary.
 relnwm_gtest(cli_tests PREFIX cli.
   SOURCES server/cli_test.cpp server/cmd_dataset_test.cpp server/cmd_eval_navigate_test.cpp server/cmd_eval_test.cpp

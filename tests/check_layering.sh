@@ -20,5 +20,7 @@ check engine 'robot/|server/|opencv|boost|dds/|mujoco' "engine/ must stay pure c
 check robot 'server/|engine/(train/|[a-z0-9_]+\.hpp)' "robot/ may use engine/core (and engine/rng.hpp) only, never server/" \
   'engine/rng\.hpp'
 check engine/core 'engine/[a-z0-9_]+\.hpp' "engine/core must not include the rest of engine"
+# The HTTP core (relnwm_http) knows no navigator, robot or engine: it links relnwm_core only.
+check server/http 'server/(cli|eval|navigator)|robot/|engine/(train/|[a-z0-9_]+\.hpp)' "server/http may use engine/core only"
 [ $bad -eq 0 ] && echo "layering: ok"
 exit $bad

@@ -1,0 +1,794 @@
+// The Beast side of HttpServer: listener, HTTP sessions, WebSocket sessions (facts §3.2, §3.3).
+// Every connection lives on its own strand; cross-thread entry (broadcast, send_reply, stop) posts
+// to that strand. Nothing here blocks an I/O thread: auth delays are timers.
+#include "server/http/server.hpp"
+
+#include <array>
+#include <boost/asio.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/http.hpp>
+#include <boost/beast/websocket.hpp>
+#include <chrono>
+#include <condition_variable>
+#include <deque>
+#include <fstream>
+#include <map>
+#include <optional>
+#include <sstream>
+#include <thread>
+
+#include "engine/core/error.hpp"
+#include "engine/core/log.hpp"
+#include "server/http/auth.hpp"
+#include "server/http/openapi.hpp"
+#include "server/http/static_files.hpp"
+
+namespace relnwm::server::http {
+
+namespace beast = boost::beast;
+namespace bhttp = beast::http;
+namespace websocket = beast::websocket;
+namespace net = boost::asio;
+using tcp = net::ip::tcp;
+
+std::string_view channel_name(Channel c) {
+  switch (c) {
+    case Channel::camera: return "camera";
+    case Channel::plan: return "plan";
+    case Channel::state: return "state";
+  }
+  return "?";
+}
+
+namespace {
+
+std::chrono::steady_clock::duration seconds(double s) {
+  return std::chrono::duration_cast<std::chrono::steady_clock::duration>(std::chrono::duration<double>(s));
+}
+
+std::string_view sv(beast::string_view s) { return {s.data(), s.size()}; }
+
+bool origin_allowed(std::string_view origin, std::string_view host, const std::vector<std::string>& allowed) {
+  for (const auto& a : allowed)
+    if (a == origin) return true;
+  if (host.empty()) return false;
+  return origin == "http://" + std::string(host) || origin == "https://" + std::string(host);
+}
+
+struct SessionBase {
+  virtual ~SessionBase() = default;
+  virtual void shutdown() = 0;  // from any thread
+};
+
+class WsSession;
+
+}  // namespace
+
+struct Listener;
+
+struct HttpServer::Impl {
+  explicit Impl(HttpConfig c)
+      : cfg(std::move(c)),
+        token(cfg.token.empty() ? random_token() : cfg.token),
+        throttle(seconds(cfg.auth_delay_s), seconds(cfg.auth_delay_max_s)) {
+    static constexpr const char* classes[] = {"1xx", "2xx", "3xx", "4xx", "5xx"};
+    for (int i = 0; i < 5; ++i)
+      by_class[i] = &metrics.counter("relnwm_http_requests_total", "HTTP responses by status class",
+                                     std::string("code=\"") + classes[i] + "\"");
+    duration = &metrics.histogram("relnwm_http_request_duration_seconds", "time from request header to response",
+                                  {0.001, 0.005, 0.01, 0.05, 0.1, 0.5, 1, 5});
+    ws_gauge = &metrics.gauge("relnwm_ws_clients", "connected WebSocket clients");
+    for (int c = 0; c < kChannels; ++c)
+      dropped[c] = &metrics.counter("relnwm_ws_dropped_messages_total",
+                                    "broadcast messages replaced by a newer one before a client was sent them",
+                                    "channel=\"" + std::string(channel_name(static_cast<Channel>(c))) + "\"");
+    overflow = &metrics.counter("relnwm_ws_reply_overflow_total", "WebSocket clients closed for a full reply queue");
+    auth_failures = &metrics.counter("relnwm_auth_failures_total", "failed authentications (HTTP and WebSocket)");
+  }
+
+  bool needs_token(Access a) const { return a == Access::control || (a == Access::read && !cfg.open_read_routes); }
+
+  void add_session(std::uint64_t id, std::weak_ptr<SessionBase> s) {
+    std::lock_guard lock(mutex);
+    sessions[id] = std::move(s);
+  }
+  void remove_session(std::uint64_t id) {
+    {
+      std::lock_guard lock(mutex);
+      sessions.erase(id);
+      ws.erase(id);
+    }
+    cv.notify_all();
+  }
+  void add_ws(ClientId id, std::weak_ptr<WsSession> s) {
+    std::lock_guard lock(mutex);
+    ws[id] = std::move(s);
+  }
+  std::vector<std::shared_ptr<WsSession>> ws_snapshot() const {
+    std::vector<std::shared_ptr<WsSession>> out;
+    std::lock_guard lock(mutex);
+    for (const auto& [id, w] : ws)
+      if (auto s = w.lock()) out.push_back(std::move(s));
+    return out;
+  }
+
+  HttpConfig cfg;
+  std::string token;
+  Router router;
+  MetricsRegistry metrics;
+  std::function<void(ClientId, std::string_view)> ws_handler;
+  AuthThrottle throttle;
+  Counter* by_class[5];
+  Histogram* duration;
+  Gauge* ws_gauge;
+  Counter* dropped[kChannels];
+  Counter* overflow;
+  Counter* auth_failures;
+
+  mutable std::mutex mutex;
+  std::condition_variable cv;
+  std::map<std::uint64_t, std::weak_ptr<SessionBase>> sessions;  // every connection
+  std::map<ClientId, std::weak_ptr<WsSession>> ws;                // the WebSocket ones
+  std::atomic<std::uint64_t> next_id{1};
+  std::atomic<bool> stopping{false};
+  bool started = false, stopped = false;
+  int bound_port = 0;
+  std::vector<std::thread> threads;
+  // Last: destroyed first, so that handlers it still holds can reach the members above.
+  net::io_context ioc;
+  std::shared_ptr<Listener> listener;
+};
+
+namespace {
+
+using Impl = HttpServer::Impl;
+
+Response handle_static(const Impl& impl, const Request& req) {
+  if (impl.cfg.static_dir.empty()) return Response::error(404, "not found", req.path);
+  const auto found = resolve_static(impl.cfg.static_dir, req.path);
+  if (found.result == StaticLookup::Result::bad_request) return Response::error(400, "bad path", req.path);
+  if (found.result != StaticLookup::Result::found) return Response::error(404, "not found", req.path);
+  std::ifstream in(found.file, std::ios::binary);
+  if (!in) return Response::error(404, "not found", req.path);
+  std::ostringstream s;
+  s << in.rdbuf();
+  Response r = Response::text(s.str(), found.content_type);
+  r.headers.emplace_back("Cache-Control", "no-cache");
+  return r;
+}
+
+// ---- WebSocket session ----------------------------------------------------------------------
+
+class WsSession : public SessionBase, public std::enable_shared_from_this<WsSession> {
+ public:
+  WsSession(Impl& impl, tcp::socket&& socket, std::string remote, bool authed)
+      : impl_(impl), ws_(std::move(socket)), auth_timer_(ws_.get_executor()), delay_timer_(ws_.get_executor()),
+        close_timer_(ws_.get_executor()), id_(impl.next_id++), remote_(std::move(remote)), authed_(authed) {
+    authed_stat_ = authed;
+  }
+  ~WsSession() override {
+    impl_.ws_gauge->add(-1);
+    impl_.remove_session(id_);
+  }
+
+  ClientId id() const { return id_; }
+  net::any_io_executor executor() { return ws_.get_executor(); }
+
+  template <class Req>
+  void run(Req req) {
+    impl_.add_session(id_, weak_from_this());
+    impl_.add_ws(id_, std::static_pointer_cast<WsSession>(shared_from_this()));
+    impl_.ws_gauge->add(1);
+    beast::get_lowest_layer(ws_).expires_never();
+    websocket::stream_base::timeout t;
+    t.handshake_timeout = seconds(impl_.cfg.header_timeout_s);
+    t.idle_timeout = seconds(impl_.cfg.ws_idle_timeout_s);
+    t.keep_alive_pings = true;
+    ws_.set_option(t);
+    ws_.set_option(websocket::stream_base::decorator(
+        [](websocket::response_type& res) { res.set(bhttp::field::server, "relnwm"); }));
+    ws_.read_message_max(impl_.cfg.ws_message_max);
+    ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, shared_from_this()));
+  }
+
+  void shutdown() override {
+    net::post(ws_.get_executor(), [self = shared_from_this()] {
+      self->close(websocket::close_code::going_away, "server shutting down");
+    });
+  }
+
+  void post_broadcast(int channel, std::shared_ptr<const std::string> data) {
+    net::post(ws_.get_executor(), [self = shared_from_this(), channel, data = std::move(data)]() mutable {
+      self->queue_broadcast(channel, std::move(data));
+    });
+  }
+  void post_reply(std::shared_ptr<const std::string> data) {
+    net::post(ws_.get_executor(), [self = shared_from_this(), data = std::move(data)]() mutable {
+      self->queue_reply(std::move(data));
+    });
+  }
+
+  WsClientStats stats() const {
+    return {id_, authed_stat_.load(), queued_msgs_.load(), queued_bytes_.load(), sent_.load(), dropped_.load()};
+  }
+
+ private:
+  struct Out {
+    std::shared_ptr<const std::string> data;
+    bool binary = false;
+  };
+
+  void on_accept(beast::error_code ec) {
+    if (ec) return;
+    if (authed_) {
+      send_auth_ok();
+    } else {
+      auth_timer_.expires_after(seconds(impl_.cfg.ws_auth_timeout_s));
+      auth_timer_.async_wait([self = shared_from_this()](beast::error_code e) {
+        if (!e && !self->authed_) self->close(websocket::close_code::policy_error, "authentication timeout");
+      });
+    }
+    do_read();
+  }
+
+  void send_auth_ok() {
+    queue_reply(std::make_shared<const std::string>(
+        Json{{"type", "auth"}, {"ok", true}, {"client", id_}}.dump()));
+  }
+
+  void do_read() { ws_.async_read(buffer_, beast::bind_front_handler(&WsSession::on_read, shared_from_this())); }
+
+  void on_read(beast::error_code ec, std::size_t) {
+    if (ec) {  // closed by the peer, by us, a timeout or an error: the session ends
+      closing_ = true;
+      drop_queues();
+      auth_timer_.cancel();
+      delay_timer_.cancel();
+      close_timer_.cancel();
+      return;
+    }
+    std::string msg = beast::buffers_to_string(buffer_.data());
+    buffer_.consume(buffer_.size());
+    const bool text = ws_.got_text();
+    if (closing_) return;
+    if (!authed_) {
+      // Until authenticated only {"token": "..."} is accepted; anything else closes the client.
+      Json j;
+      if (text) j = Json::parse(msg, nullptr, false);
+      if (!text || !j.is_object() || j.size() != 1 || !j.contains("token") || !j["token"].is_string())
+        return close(websocket::close_code::policy_error, "authenticate first: {\"token\": \"...\"}");
+      if (constant_time_equal(j["token"].get<std::string>(), impl_.token)) {
+        authed_ = true;
+        authed_stat_ = true;
+        impl_.throttle.on_success(remote_);
+        auth_timer_.cancel();
+        send_auth_ok();
+        return do_read();
+      }
+      impl_.auth_failures->inc();
+      delay_timer_.expires_after(impl_.throttle.on_failure(remote_));
+      delay_timer_.async_wait([self = shared_from_this()](beast::error_code) {
+        self->close(websocket::close_code::policy_error, "wrong token");
+      });
+      return;  // no more reads: the close follows the delay
+    }
+    if (!text) {
+      queue_reply(std::make_shared<const std::string>(
+          Json{{"type", "error"}, {"error", "binary messages are not accepted"}}.dump()));
+    } else if (impl_.ws_handler) {
+      try {
+        impl_.ws_handler(id_, msg);
+      } catch (const std::exception& e) {
+        queue_reply(std::make_shared<const std::string>(
+            Json{{"type", "error"}, {"error", "command failed"}, {"detail", e.what()}}.dump(
+                -1, ' ', false, Json::error_handler_t::replace)));
+      }
+    } else {
+      queue_reply(std::make_shared<const std::string>(Json{{"type", "error"}, {"error", "no command handler"}}.dump()));
+    }
+    do_read();
+  }
+
+  void queue_broadcast(int channel, std::shared_ptr<const std::string> data) {
+    if (!authed_ || closing_) return;
+    auto& slot = slots_[channel];
+    if (slot) {  // newest wins: the pending one is dropped
+      queued_bytes_ -= slot->data->size();
+      --queued_msgs_;
+      ++dropped_;
+      impl_.dropped[channel]->inc();
+    }
+    queued_bytes_ += data->size();
+    ++queued_msgs_;
+    slot = Out{std::move(data), channel == static_cast<int>(Channel::camera)};
+    do_write();
+  }
+
+  void queue_reply(std::shared_ptr<const std::string> data) {
+    if (closing_) return;
+    if (replies_.size() >= static_cast<std::size_t>(impl_.cfg.ws_reply_queue_max)) {
+      impl_.overflow->inc();
+      log::warn("ws_reply_overflow").kv("client", id_).kv("remote", remote_);
+      return close(websocket::close_code::try_again_later, "reply queue full");
+    }
+    queued_bytes_ += data->size();
+    ++queued_msgs_;
+    replies_.push_back(Out{std::move(data), false});
+    do_write();
+  }
+
+  void do_write() {
+    if (writing_ || closing_) return;
+    Out next;
+    if (!replies_.empty()) {  // replies first: they are few and the client waits for them
+      next = std::move(replies_.front());
+      replies_.pop_front();
+    } else {
+      for (int k = 0; k < kChannels; ++k) {  // round robin, so a busy channel cannot starve another
+        const int c = (next_channel_ + k) % kChannels;
+        if (slots_[c]) {
+          next = std::move(*slots_[c]);
+          slots_[c].reset();
+          next_channel_ = (c + 1) % kChannels;
+          break;
+        }
+      }
+      if (!next.data) return;
+    }
+    queued_bytes_ -= next.data->size();
+    --queued_msgs_;
+    writing_ = true;
+    in_flight_ = std::move(next.data);
+    ws_.binary(next.binary);
+    ws_.async_write(net::buffer(*in_flight_), beast::bind_front_handler(&WsSession::on_write, shared_from_this()));
+  }
+
+  void on_write(beast::error_code ec, std::size_t) {
+    writing_ = false;
+    in_flight_.reset();
+    if (ec) {
+      closing_ = true;
+      drop_queues();
+      return;
+    }
+    ++sent_;
+    if (closing_) return send_close();
+    do_write();
+  }
+
+  void drop_queues() {
+    for (auto& s : slots_) s.reset();
+    replies_.clear();
+    queued_msgs_ = 0;
+    queued_bytes_ = 0;
+  }
+
+  // Closes with a close frame once the write in flight is done; a peer that does not take it within
+  // the deadline (a paused client) has its socket cut.
+  void close(websocket::close_code code, std::string reason) {
+    if (closing_) return;
+    closing_ = true;
+    close_reason_ = websocket::close_reason(code, reason);
+    drop_queues();
+    auth_timer_.cancel();
+    if (!writing_) send_close();
+    close_timer_.expires_after(std::min(seconds(2), seconds(impl_.cfg.shutdown_timeout_s / 2)));
+    close_timer_.async_wait([self = shared_from_this()](beast::error_code e) {
+      if (!e) beast::get_lowest_layer(self->ws_).close();
+    });
+  }
+
+  void send_close() {
+    if (close_sent_) return;
+    close_sent_ = true;
+    writing_ = true;
+    ws_.async_close(close_reason_, [self = shared_from_this()](beast::error_code ec) {
+      self->writing_ = false;
+      if (ec) {
+        self->close_timer_.cancel();
+        beast::get_lowest_layer(self->ws_).close();
+      }
+    });
+  }
+
+  Impl& impl_;
+  websocket::stream<beast::tcp_stream> ws_;
+  beast::flat_buffer buffer_;
+  net::steady_timer auth_timer_, delay_timer_, close_timer_;
+  ClientId id_;
+  std::string remote_;
+  bool authed_;
+  std::array<std::optional<Out>, kChannels> slots_;
+  std::deque<Out> replies_;
+  std::shared_ptr<const std::string> in_flight_;
+  int next_channel_ = 0;
+  bool writing_ = false, closing_ = false, close_sent_ = false;
+  websocket::close_reason close_reason_;
+  std::atomic<bool> authed_stat_{false};
+  std::atomic<std::uint64_t> queued_msgs_{0}, queued_bytes_{0}, sent_{0}, dropped_{0};
+};
+
+// ---- HTTP session ---------------------------------------------------------------------------
+
+class HttpSession : public SessionBase, public std::enable_shared_from_this<HttpSession> {
+ public:
+  HttpSession(Impl& impl, tcp::socket&& socket)
+      : impl_(impl), stream_(std::move(socket)), delay_timer_(stream_.get_executor()), id_(impl.next_id++) {
+    beast::error_code ec;
+    const auto ep = stream_.socket().remote_endpoint(ec);
+    remote_ = ec ? std::string("?") : ep.address().to_string();
+  }
+  ~HttpSession() override { impl_.remove_session(id_); }
+
+  void run() {
+    impl_.add_session(id_, weak_from_this());
+    net::dispatch(stream_.get_executor(), beast::bind_front_handler(&HttpSession::do_read, shared_from_this()));
+  }
+
+  void shutdown() override {
+    net::post(stream_.get_executor(), [self = shared_from_this()] {
+      self->stopping_ = true;
+      if (self->reading_header_ || self->lingering_) self->stream_.cancel();  // idle: close now
+      self->delay_timer_.cancel();                        // a delayed 401 goes out at once
+    });
+  }
+
+ private:
+  void do_read() {
+    if (stopping_ || impl_.stopping) return do_close();
+    parser_.emplace();
+    parser_->header_limit(impl_.cfg.header_limit);
+    parser_->body_limit(impl_.cfg.body_limit);
+    stream_.expires_after(seconds(impl_.cfg.header_timeout_s));
+    reading_header_ = true;
+    bhttp::async_read_header(stream_, buffer_, *parser_,
+                             beast::bind_front_handler(&HttpSession::on_header, shared_from_this()));
+  }
+
+  void on_header(beast::error_code ec, std::size_t) {
+    reading_header_ = false;
+    if (ec) return on_read_error(ec);
+    started_ = std::chrono::steady_clock::now();
+    auto& req = parser_->get();
+    if (websocket::is_upgrade(req)) return upgrade();
+    if (parser_->is_done()) return on_request();
+    if (beast::iequals(req[bhttp::field::expect], "100-continue")) {
+      auto cont = std::make_shared<bhttp::response<bhttp::empty_body>>(bhttp::status::continue_, req.version());
+      stream_.expires_after(seconds(impl_.cfg.write_timeout_s));
+      bhttp::async_write(stream_, *cont, [self = shared_from_this(), cont](beast::error_code e, std::size_t) {
+        if (e) return self->do_close();
+        self->read_body();
+      });
+      return;
+    }
+    read_body();
+  }
+
+  void read_body() {
+    stream_.expires_after(seconds(impl_.cfg.read_timeout_s));
+    bhttp::async_read(stream_, buffer_, *parser_, [self = shared_from_this()](beast::error_code ec, std::size_t) {
+      if (ec) return self->on_read_error(ec);
+      self->on_request();
+    });
+  }
+
+  void on_read_error(beast::error_code ec) {
+    if (ec == bhttp::error::end_of_stream || ec == net::error::operation_aborted || ec == beast::error::timeout ||
+        ec == bhttp::error::partial_message || ec == net::error::connection_reset || ec == net::error::eof)
+      return do_close();
+    if (ec == bhttp::error::body_limit)
+      return send(Response::error(413, "payload too large",
+                                  "the request body exceeds " + std::to_string(impl_.cfg.body_limit) + " bytes"),
+                  false, false);
+    if (ec == bhttp::error::header_limit)
+      return send(Response::error(431, "request header too large",
+                                  "the header exceeds " + std::to_string(impl_.cfg.header_limit) + " bytes"),
+                  false, false);
+    send(Response::error(400, "bad request", ec.message()), false, false);
+  }
+
+  Request make_request() {
+    auto& req = parser_->get();
+    Request r;
+    r.method = std::string(req.method_string());
+    r.target = std::string(req.target());
+    const auto q = r.target.find('?');
+    r.path = r.target.substr(0, q);
+    if (q != std::string::npos) {
+      std::string_view qs(r.target);
+      qs.remove_prefix(q + 1);
+      while (!qs.empty()) {
+        const auto amp = qs.find('&');
+        const auto part = qs.substr(0, amp);
+        const auto eq = part.find('=');
+        auto k = percent_decode(part.substr(0, eq));
+        auto v = percent_decode(eq == std::string_view::npos ? std::string_view{} : part.substr(eq + 1));
+        if (k && v && !k->empty()) r.query[*k] = *v;
+        if (amp == std::string_view::npos) break;
+        qs.remove_prefix(amp + 1);
+      }
+    }
+    for (const auto& f : req) {
+      std::string name(f.name_string());
+      for (auto& c : name) c = static_cast<char>(c >= 'A' && c <= 'Z' ? c - 'A' + 'a' : c);
+      auto [it, fresh] = r.headers.try_emplace(name, std::string(f.value()));
+      if (!fresh) it->second += ", " + std::string(f.value());
+    }
+    r.body = std::move(req.body());
+    r.remote = remote_;
+    return r;
+  }
+
+  void on_request() {
+    const bool keep_alive = parser_->get().keep_alive();
+    Request req = make_request();
+    const bool head = req.method == "HEAD";
+    const auto m = impl_.router.match(req.method, req.path);
+    if (!m.route) {
+      if (!m.allowed.empty()) {
+        std::string allow;
+        for (const auto& a : m.allowed) allow += (allow.empty() ? "" : ", ") + a;
+        Response r = Response::error(405, "method not allowed", req.method + " " + req.path + " (allowed: " + allow + ")");
+        r.headers.emplace_back("Allow", allow);
+        return send(std::move(r), keep_alive, head);
+      }
+      if (req.method == "GET" || head) return send(handle_static(impl_, req), keep_alive, head);
+      return send(Response::error(404, "not found", req.method + " " + req.path), keep_alive, head);
+    }
+    const std::string* auth = req.header("authorization");
+    const auto presented = auth ? bearer_token(*auth) : std::nullopt;
+    req.authenticated = presented && constant_time_equal(*presented, impl_.token);
+    if (req.authenticated) impl_.throttle.on_success(remote_);
+    if (impl_.needs_token(m.route->access) && !req.authenticated) {
+      Response r = Response::error(401, "unauthorized",
+                                   presented ? "wrong token" : "this route needs Authorization: Bearer <token>");
+      r.headers.emplace_back("WWW-Authenticate", "Bearer");
+      if (!presented) return send(std::move(r), keep_alive, head);
+      // A wrong token: answer late, later with every consecutive failure, without holding a thread.
+      impl_.auth_failures->inc();
+      delay_timer_.expires_after(impl_.throttle.on_failure(remote_));
+      delay_timer_.async_wait([self = shared_from_this(), r = std::move(r), keep_alive, head](beast::error_code) mutable {
+        self->send(std::move(r), keep_alive, head);
+      });
+      return;
+    }
+    req.params = m.params;
+    Response res;
+    try {
+      res = (*m.handler)(req);
+    } catch (const HttpError& e) {
+      res = Response::error(e.status(), e.error(), e.detail());
+    } catch (const Json::exception& e) {
+      res = Response::error(400, "bad request", e.what());
+    } catch (const std::exception& e) {
+      log::error("http_handler_failed").kv("route", m.route->method + " " + m.route->pattern).kv("error", e.what());
+      res = Response::error(500, "internal error", e.what());
+    }
+    send(std::move(res), keep_alive, head);
+  }
+
+  void send(Response r, bool keep_alive, bool head) {
+    auto res = std::make_shared<bhttp::response<bhttp::string_body>>();
+    res->version(parser_ ? parser_->get().version() : 11);
+    res->result(static_cast<unsigned>(r.status));
+    res->set(bhttp::field::server, "relnwm");
+    res->set(bhttp::field::content_type, r.content_type);
+    res->set("X-Content-Type-Options", "nosniff");
+    for (auto& [k, v] : r.headers) res->set(k, v);
+    res->keep_alive(keep_alive && !stopping_ && !impl_.stopping);
+    res->body() = std::move(r.body);
+    res->prepare_payload();
+    if (head) res->body().clear();  // Content-Length stays that of the GET
+    const int cls = r.status / 100;
+    if (cls >= 1 && cls <= 5) impl_.by_class[cls - 1]->inc();
+    impl_.duration->observe(std::chrono::duration<double>(std::chrono::steady_clock::now() - started_).count());
+    stream_.expires_after(seconds(impl_.cfg.write_timeout_s));
+    res_ = res;
+    bhttp::async_write(stream_, *res, [self = shared_from_this(), close = !res->keep_alive()](beast::error_code ec, std::size_t) {
+      self->res_.reset();
+      if (ec) return self->do_close();
+      if (close) return self->linger();
+      self->do_read();
+    });
+  }
+
+  void upgrade() {
+    auto& req = parser_->get();
+    const std::string target(req.target());
+    if (target.substr(0, target.find('?')) != "/ws")
+      return send(Response::error(404, "not found", "no WebSocket at " + target), false, false);
+    if (impl_.stopping) return send(Response::error(503, "shutting down"), false, false);
+    const auto origin = req[bhttp::field::origin];
+    if (!origin.empty() && !origin_allowed(sv(origin), sv(req[bhttp::field::host]), impl_.cfg.allowed_origins))
+      return send(Response::error(403, "forbidden origin", std::string(origin)), false, false);
+    bool authed = false;
+    const auto cookie = req[bhttp::field::cookie];
+    if (const auto t = cookie_value(sv(cookie), "relnwm_token")) {
+      authed = constant_time_equal(*t, impl_.token);
+      if (!authed) {  // a wrong cookie is a guess like any other
+        impl_.auth_failures->inc();
+        Response r = Response::error(401, "unauthorized", "wrong relnwm_token cookie");
+        delay_timer_.expires_after(impl_.throttle.on_failure(remote_));
+        delay_timer_.async_wait([self = shared_from_this(), r = std::move(r)](beast::error_code) mutable {
+          self->send(std::move(r), false, false);
+        });
+        return;
+      }
+      impl_.throttle.on_success(remote_);
+    }
+    impl_.by_class[0]->inc();  // 101 Switching Protocols
+    std::make_shared<WsSession>(impl_, stream_.release_socket(), remote_, authed)->run(parser_->release());
+  }
+
+  void do_close() {
+    beast::error_code ec;
+    stream_.socket().shutdown(tcp::socket::shutdown_send, ec);
+  }
+
+  // After a response that ends the connection (an error, Connection: close), read and discard what
+  // the client still sends for a moment: closing with unread data would send a reset that can
+  // destroy the response before the client has read it.
+  void linger() {
+    do_close();
+    lingering_ = true;
+    stream_.expires_after(std::chrono::seconds(1));
+    drain();
+  }
+  void drain() {
+    stream_.async_read_some(net::buffer(discard_), [self = shared_from_this()](beast::error_code ec, std::size_t n) {
+      self->drained_ += n;
+      if (!ec && self->drained_ < (1u << 20) && !self->stopping_) self->drain();
+    });
+  }
+
+  Impl& impl_;
+  beast::tcp_stream stream_;
+  beast::flat_buffer buffer_;
+  std::optional<bhttp::request_parser<bhttp::string_body>> parser_;
+  net::steady_timer delay_timer_;
+  std::uint64_t id_;
+  std::string remote_;
+  bool reading_header_ = false, stopping_ = false, lingering_ = false;
+  std::shared_ptr<bhttp::response<bhttp::string_body>> res_;
+  std::array<char, 4096> discard_;
+  std::size_t drained_ = 0;
+  std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
+};
+
+}  // namespace
+
+// ---- listener -------------------------------------------------------------------------------
+
+struct Listener : std::enable_shared_from_this<Listener> {
+  explicit Listener(Impl& impl) : impl(impl), acceptor(net::make_strand(impl.ioc)) {}
+
+  void open(const std::string& address, int port) {
+    beast::error_code ec;
+    const auto addr = net::ip::make_address(address, ec);
+    const std::string where = address + ":" + std::to_string(port);
+    if (ec) throw Error("http: bind_address '" + address + "': " + ec.message());
+    const tcp::endpoint ep(addr, static_cast<unsigned short>(port));
+    acceptor.open(ep.protocol(), ec);
+    if (!ec) acceptor.set_option(net::socket_base::reuse_address(true), ec);
+    if (!ec) acceptor.bind(ep, ec);
+    if (!ec) acceptor.listen(net::socket_base::max_listen_connections, ec);
+    if (ec) throw Error("http: cannot listen on " + where + ": " + ec.message());
+  }
+
+  void do_accept() {
+    acceptor.async_accept(net::make_strand(impl.ioc), beast::bind_front_handler(&Listener::on_accept, shared_from_this()));
+  }
+
+  void on_accept(beast::error_code ec, tcp::socket socket) {
+    if (!acceptor.is_open() || ec == net::error::operation_aborted) return;
+    if (ec) {
+      log::warn("http_accept_failed").kv("error", ec.message());
+    } else if (!impl.stopping) {
+      socket.set_option(tcp::no_delay(true), ec);
+      std::make_shared<HttpSession>(impl, std::move(socket))->run();
+    }
+    do_accept();
+  }
+
+  void close() {
+    net::post(acceptor.get_executor(), [self = shared_from_this()] {
+      beast::error_code ec;
+      self->acceptor.close(ec);
+    });
+  }
+
+  Impl& impl;
+  tcp::acceptor acceptor;
+};
+
+// ---- HttpServer -----------------------------------------------------------------------------
+
+HttpServer::HttpServer(HttpConfig config) : impl_(std::make_unique<Impl>(std::move(config))) {
+  impl_->cfg.validate();
+  Impl& impl = *impl_;
+  impl.router.add("GET", "/healthz", Access::open, "liveness: {\"status\": \"ok\"}",
+                  [](const Request&) { return Response::json({{"status", "ok"}}); });
+  impl.router.add("GET", "/metrics", Access::read, "Prometheus metrics (text format 0.0.4)", [&impl](const Request&) {
+    return Response::text(impl.metrics.render(), "text/plain; version=0.0.4; charset=utf-8");
+  });
+  impl.router.add("GET", "/api/v1/openapi.json", Access::read, "this API's OpenAPI 3 document", [&impl](const Request&) {
+    return Response::json(openapi_document(impl.router, impl.cfg.open_read_routes, "1"));
+  });
+  impl.router.add("GET", "/ws", Access::open,
+                  "WebSocket (upgrade); authenticate with the first message {\"token\": \"...\"} or cookie relnwm_token",
+                  [](const Request&) -> Response {
+                    throw HttpError(426, "upgrade required", "/ws is a WebSocket endpoint");
+                  });
+}
+
+HttpServer::~HttpServer() { stop(); }
+
+Router& HttpServer::router() { return impl_->router; }
+MetricsRegistry& HttpServer::metrics() { return impl_->metrics; }
+void HttpServer::on_ws_message(std::function<void(ClientId, std::string_view)> handler) {
+  impl_->ws_handler = std::move(handler);
+}
+const std::string& HttpServer::token() const { return impl_->token; }
+int HttpServer::port() const { return impl_->bound_port; }
+
+void HttpServer::start() {
+  Impl& impl = *impl_;
+  if (impl.started) throw Error("http: server started twice");
+  impl.listener = std::make_shared<Listener>(impl);
+  impl.listener->open(impl.cfg.bind_address, impl.cfg.port);
+  impl.bound_port = impl.listener->acceptor.local_endpoint().port();
+  impl.started = true;
+  impl.listener->do_accept();
+  for (int i = 0; i < impl.cfg.threads; ++i) impl.threads.emplace_back([&impl] { impl.ioc.run(); });
+  log::info("http_listening").kv("address", impl.cfg.bind_address).kv("port", impl.bound_port).kv("threads", impl.cfg.threads);
+}
+
+void HttpServer::stop() {
+  Impl& impl = *impl_;
+  if (!impl.started || impl.stopped) return;
+  impl.stopped = true;
+  impl.stopping = true;
+  impl.listener->close();
+  {
+    std::vector<std::shared_ptr<SessionBase>> live;
+    {
+      std::lock_guard lock(impl.mutex);
+      for (const auto& [id, w] : impl.sessions)
+        if (auto s = w.lock()) live.push_back(std::move(s));
+    }
+    for (auto& s : live) s->shutdown();
+  }
+  {
+    std::unique_lock lock(impl.mutex);
+    impl.cv.wait_for(lock, seconds(impl.cfg.shutdown_timeout_s), [&] { return impl.sessions.empty(); });
+  }
+  impl.ioc.stop();
+  for (auto& t : impl.threads) t.join();
+  impl.threads.clear();
+  log::info("http_stopped");
+}
+
+void HttpServer::broadcast(Channel channel, std::string message) {
+  auto data = std::make_shared<const std::string>(std::move(message));
+  for (auto& s : impl_->ws_snapshot()) s->post_broadcast(static_cast<int>(channel), data);
+}
+
+bool HttpServer::send_reply(ClientId client, std::string message) {
+  std::shared_ptr<WsSession> s;
+  {
+    std::lock_guard lock(impl_->mutex);
+    const auto it = impl_->ws.find(client);
+    if (it != impl_->ws.end()) s = it->second.lock();
+  }
+  if (!s) return false;
+  s->post_reply(std::make_shared<const std::string>(std::move(message)));
+  return true;
+}
+
+std::vector<WsClientStats> HttpServer::ws_clients() const {
+  std::vector<WsClientStats> out;
+  for (const auto& s : impl_->ws_snapshot()) out.push_back(s->stats());
+  return out;
+}
+
+}  // namespace relnwm::server::http

@@ -1,0 +1,84 @@
+// HttpServer: HTTP and WebSocket on one port (Boost.Beast, kept inside server.cpp). N I/O threads
+// run one io_context; every connection has its own strand. Routes come from the Router (built-in:
+// /healthz, /metrics, /api/v1/openapi.json, /ws); static files are the fallback for GET.
+// WebSocket clients get the broadcast channels (newest wins, at most one pending message per
+// channel) and a lossless, bounded reply queue. See docs/design/http-server.md.
+//
+//   HttpServer server(config);
+//   server.router().add("GET", "/api/v1/state", Access::read, "navigator state", handler);
+//   server.on_ws_message([&](ClientId c, std::string_view m) { ...; server.send_reply(c, reply); });
+//   server.start();                       // binds, spawns the I/O threads
+//   server.broadcast(Channel::state, json_text);   // from any thread
+//   server.stop();                        // graceful, bounded by shutdown_timeout_s
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "server/http/config.hpp"
+#include "server/http/metrics.hpp"
+#include "server/http/router.hpp"
+
+namespace relnwm::server::http {
+
+/// Broadcast channels; each keeps only the newest message a client has not been sent yet.
+enum class Channel { camera, plan, state };
+constexpr int kChannels = 3;
+std::string_view channel_name(Channel c);
+
+using ClientId = std::uint64_t;
+
+/// A WebSocket client's queue as the server sees it (for tests and /metrics).
+struct WsClientStats {
+  ClientId id = 0;
+  bool authenticated = false;
+  std::uint64_t queued_messages = 0;  // waiting, not counting the one being written
+  std::uint64_t queued_bytes = 0;
+  std::uint64_t sent_messages = 0;
+  std::uint64_t dropped_messages = 0;  // replaced by a newer one before it was sent
+};
+
+class HttpServer {
+ public:
+  explicit HttpServer(HttpConfig config);
+  ~HttpServer();  // stop()
+  HttpServer(const HttpServer&) = delete;
+  HttpServer& operator=(const HttpServer&) = delete;
+
+  /// Register routes before start().
+  Router& router();
+  MetricsRegistry& metrics();
+  /// Called on the client's I/O strand for every text message of an authenticated client; keep it
+  /// short (post work elsewhere) and answer with send_reply(). Set before start().
+  void on_ws_message(std::function<void(ClientId, std::string_view)> handler);
+
+  /// Binds and listens (throws relnwm::Error naming the address when it cannot), starts the threads.
+  void start();
+  /// Graceful stop: no new connections, WebSocket clients get close 1001, idle HTTP connections are
+  /// closed, responses in flight finish; whatever is left after shutdown_timeout_s is cut.
+  void stop();
+
+  /// The bound port (after start(); the ephemeral one when the config asked for port 0).
+  int port() const;
+  /// The control token (the configured one, or the random one made by the constructor).
+  const std::string& token() const;
+
+  /// Sends `message` to every authenticated WebSocket client: camera as binary frames, plan and
+  /// state as text. Thread-safe, never blocks on a client.
+  void broadcast(Channel channel, std::string message);
+  /// Queues a reply (text) to one client, losslessly; a full queue closes that client. False when
+  /// the client is gone. Thread-safe.
+  bool send_reply(ClientId client, std::string message);
+  std::vector<WsClientStats> ws_clients() const;
+
+  struct Impl;  // server.cpp (public only so that the file's helpers can name it)
+
+ private:
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace relnwm::server::http

@@ -1,0 +1,629 @@
+// The real server on 127.0.0.1, an ephemeral port, and real Beast clients over loopback.
+#include "server/http/server.hpp"
+
+#include <gtest/gtest.h>
+#include <sys/socket.h>
+
+#include <boost/asio.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/http.hpp>
+#include <boost/beast/websocket.hpp>
+#include <chrono>
+#include <condition_variable>
+#include <filesystem>
+#include <fstream>
+#include <future>
+#include <thread>
+
+namespace relnwm::server::http {
+
+std::string first_bad_prometheus_line(const std::string& text);  // metrics_test.cpp
+
+namespace {
+
+namespace beast = boost::beast;
+namespace bhttp = beast::http;
+namespace websocket = beast::websocket;
+namespace net = boost::asio;
+namespace fs = std::filesystem;
+using tcp = net::ip::tcp;
+using Clock = std::chrono::steady_clock;
+using namespace std::chrono_literals;
+
+constexpr const char* kToken = "test-token-0123456789";
+
+struct Reply {
+  int status = 0;
+  std::string body;
+  std::map<std::string, std::string> headers;  // lower-case names
+  Json json() const { return Json::parse(body); }
+};
+
+/// One keep-alive HTTP/1.1 connection.
+class HttpConn {
+ public:
+  explicit HttpConn(int port) : socket_(ioc_) { socket_.connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)}); }
+
+  Reply request(const std::string& method, const std::string& target, const std::string& body = "",
+                std::vector<std::pair<std::string, std::string>> headers = {}) {
+    bhttp::request<bhttp::string_body> req;
+    req.method_string(method);
+    req.target(target);
+    req.version(11);
+    req.set(bhttp::field::host, "127.0.0.1");
+    for (auto& [k, v] : headers) req.set(k, v);
+    req.body() = body;
+    req.prepare_payload();
+    bhttp::write(socket_, req);
+    return read(method == "HEAD");
+  }
+
+  void write_raw(const std::string& bytes) { net::write(socket_, net::buffer(bytes)); }
+
+  Reply read(bool head = false) {
+    bhttp::response_parser<bhttp::string_body> p;
+    p.body_limit(boost::none);
+    p.skip(head);
+    bhttp::read(socket_, buffer_, p);
+    Reply r;
+    r.status = static_cast<int>(p.get().result_int());
+    r.body = p.get().body();
+    for (const auto& f : p.get()) {
+      std::string n(f.name_string());
+      for (auto& c : n) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+      r.headers[n] = std::string(f.value());
+    }
+    return r;
+  }
+
+ private:
+  net::io_context ioc_;
+  tcp::socket socket_;
+  beast::flat_buffer buffer_;
+};
+
+Reply get(int port, const std::string& target, bool token = false) {
+  HttpConn c(port);
+  return c.request("GET", target, "", token ? std::vector<std::pair<std::string, std::string>>{{"Authorization", std::string("Bearer ") + kToken}}
+                                           : std::vector<std::pair<std::string, std::string>>{});
+}
+
+double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+/// A WebSocket client; start_reader() collects messages on a thread, otherwise it reads on demand
+/// (or not at all: a paused client).
+class WsClient {
+ public:
+  struct Msg {
+    std::string data;
+    bool binary = false;
+  };
+
+  WsClient(int port, std::vector<std::pair<std::string, std::string>> headers = {}) : ws_(ioc_) {
+    beast::get_lowest_layer(ws_).connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)});
+    ws_.set_option(websocket::stream_base::decorator([headers](websocket::request_type& req) {
+      for (const auto& [k, v] : headers) req.set(k, v);
+    }));
+    ws_.read_message_max(64 * 1024 * 1024);
+    ws_.handshake(response_, "127.0.0.1:" + std::to_string(port), "/ws");
+  }
+  ~WsClient() {
+    ::shutdown(beast::get_lowest_layer(ws_).socket().native_handle(), SHUT_RDWR);
+    if (reader_.joinable()) reader_.join();
+  }
+
+  void send(const std::string& text) {
+    ws_.text(true);
+    ws_.write(net::buffer(text));
+  }
+  Msg read() {
+    beast::flat_buffer b;
+    ws_.read(b);
+    return {beast::buffers_to_string(b.data()), ws_.got_binary()};
+  }
+  /// Reads until the server closes; the close code (0: the connection ended without one).
+  int read_until_closed() {
+    try {
+      for (;;) read();
+    } catch (const beast::system_error& e) {
+      return e.code() == websocket::error::closed ? static_cast<int>(ws_.reason().code) : 0;
+    }
+  }
+  void authenticate() {
+    send(Json{{"token", kToken}}.dump());
+    const auto m = read();
+    ASSERT_EQ(Json::parse(m.data)["type"], "auth") << m.data;
+  }
+
+  void start_reader() {
+    reader_ = std::thread([this] {
+      try {
+        for (;;) {
+          auto m = read();
+          std::lock_guard lock(mutex_);
+          msgs_.push_back(std::move(m));
+          cv_.notify_all();
+        }
+      } catch (const std::exception&) {
+        std::lock_guard lock(mutex_);
+        done_ = true;
+        cv_.notify_all();
+      }
+    });
+  }
+  /// Waits (polling on a condition variable, no fixed sleep) until pred(messages) holds.
+  bool wait_for(const std::function<bool(const std::vector<Msg>&)>& pred, std::chrono::milliseconds timeout = 5000ms) {
+    std::unique_lock lock(mutex_);
+    return cv_.wait_for(lock, timeout, [&] { return pred(msgs_) || done_; }) && pred(msgs_);
+  }
+  std::vector<Msg> messages() {
+    std::lock_guard lock(mutex_);
+    return msgs_;
+  }
+  const websocket::response_type& response() const { return response_; }
+
+ private:
+  net::io_context ioc_;
+  websocket::stream<beast::tcp_stream> ws_;
+  websocket::response_type response_;
+  std::thread reader_;
+  std::mutex mutex_;
+  std::condition_variable cv_;
+  std::vector<Msg> msgs_;
+  bool done_ = false;
+};
+
+template <class Pred>
+bool poll(Pred pred, std::chrono::milliseconds timeout = 5000ms) {
+  const auto end = Clock::now() + timeout;
+  while (Clock::now() < end) {
+    if (pred()) return true;
+    std::this_thread::yield();
+  }
+  return pred();
+}
+
+class Server : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    base_ = fs::temp_directory_path() / ("relnwm_http_" + std::to_string(::getpid()) + "_" +
+                                         ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(base_);
+    fs::create_directories(base_ / "web" / "js");
+    std::ofstream(base_ / "web" / "index.html") << "<!doctype html><title>relnwm</title>";
+    std::ofstream(base_ / "web" / "js" / "app.js") << "console.log(1);";
+    std::ofstream(base_ / "web" / "style.css") << "body{}";
+    std::ofstream(base_ / "web" / "icon.svg") << "<svg/>";
+    std::ofstream(base_ / "web" / "notes.txt") << "notes";
+    std::ofstream(base_ / "secret.html") << "SECRET";
+    std::ofstream(base_ / "CMakeLists.txt") << "SECRET";
+    fs::create_symlink(base_ / "secret.html", base_ / "web" / "link.html");
+    cfg_.port = 0;
+    cfg_.token = kToken;
+    cfg_.static_dir = (base_ / "web").string();
+    cfg_.auth_delay_s = 0.05;
+    cfg_.auth_delay_max_s = 1;
+  }
+  void TearDown() override {
+    server_.reset();
+    fs::remove_all(base_);
+  }
+  void start() {
+    server_ = std::make_unique<HttpServer>(cfg_);
+    server_->router().add("POST", "/api/v1/echo", Access::control, "echo a JSON body",
+                          [](const Request& r) { return Response::json({{"got", json_body(r)}}); });
+    server_->router().add("GET", "/api/v1/items/{id}", Access::read, "one item",
+                          [](const Request& r) { return Response::json({{"id", r.params.at("id")}}); });
+    server_->on_ws_message([this](ClientId c, std::string_view m) {
+      server_->send_reply(c, Json{{"type", "reply"}, {"echo", std::string(m)}}.dump());
+    });
+    server_->start();
+    port_ = server_->port();
+    ASSERT_GT(port_, 0);
+  }
+  void expect_healthy() {
+    const auto r = get(port_, "/healthz");
+    EXPECT_EQ(r.status, 200);
+  }
+  std::vector<std::pair<std::string, std::string>> auth() const {
+    return {{"Authorization", std::string("Bearer ") + kToken}};
+  }
+  std::optional<WsClientStats> stats(ClientId id) {
+    for (const auto& s : server_->ws_clients())
+      if (s.id == id) return s;
+    return std::nullopt;
+  }
+
+  fs::path base_;
+  HttpConfig cfg_;
+  std::unique_ptr<HttpServer> server_;
+  int port_ = 0;
+};
+
+TEST_F(Server, Healthz) {
+  start();
+  const auto r = get(port_, "/healthz");
+  EXPECT_EQ(r.status, 200);
+  EXPECT_EQ(r.headers.at("content-type"), "application/json");
+  EXPECT_EQ(r.json(), (Json{{"status", "ok"}}));
+}
+
+TEST_F(Server, KeepAliveAndHead) {
+  start();
+  HttpConn c(port_);
+  EXPECT_EQ(c.request("GET", "/healthz").status, 200);
+  const auto h = c.request("HEAD", "/healthz");
+  EXPECT_EQ(h.status, 200);
+  EXPECT_TRUE(h.body.empty());
+  EXPECT_EQ(h.headers.at("content-length"), "15");
+  EXPECT_EQ(c.request("GET", "/api/v1/items/a%2Fb", "", auth()).json()["id"], "a/b");
+}
+
+TEST_F(Server, UnknownRouteIs404AndWrongMethodIs405) {
+  start();
+  HttpConn c(port_);
+  auto r = c.request("GET", "/api/v1/nothing");
+  EXPECT_EQ(r.status, 404);
+  EXPECT_EQ(r.json()["error"], "not found");
+  EXPECT_TRUE(r.json().contains("detail"));
+  r = c.request("DELETE", "/api/v1/nothing");
+  EXPECT_EQ(r.status, 404);
+  r = c.request("POST", "/healthz");
+  EXPECT_EQ(r.status, 405);
+  EXPECT_EQ(r.headers.at("allow"), "GET, HEAD");
+  EXPECT_EQ(r.json()["error"], "method not allowed");
+  r = c.request("GET", "/ws");
+  EXPECT_EQ(r.status, 426);
+  EXPECT_EQ(c.request("GET", "/healthz").status, 200);  // the same connection goes on
+}
+
+TEST_F(Server, OversizedBodyIs413) {
+  start();
+  HttpConn c(port_);
+  // Only the header: the limit is judged from Content-Length before any body byte.
+  c.write_raw("POST /api/v1/echo HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " + std::string(kToken) +
+              "\r\nContent-Type: application/json\r\nContent-Length: " + std::to_string(cfg_.body_limit + 1) +
+              "\r\n\r\n{");
+  const auto r = c.read();
+  EXPECT_EQ(r.status, 413);
+  EXPECT_EQ(r.json()["error"], "payload too large");
+  expect_healthy();
+}
+
+TEST_F(Server, BodyAtTheLimitIsRead) {
+  cfg_.body_limit = 4096;
+  start();
+  HttpConn c(port_);
+  const std::string big = "\"" + std::string(4094, 'x') + "\"";
+  EXPECT_EQ(c.request("POST", "/api/v1/echo", big, auth()).status, 200);
+  EXPECT_EQ(c.request("POST", "/api/v1/echo", big + " ", auth()).status, 413);
+  expect_healthy();
+}
+
+TEST_F(Server, MalformedJsonIs400) {
+  start();
+  HttpConn c(port_);
+  auto r = c.request("POST", "/api/v1/echo", "{\"goal\": ", auth());
+  EXPECT_EQ(r.status, 400);
+  EXPECT_EQ(r.json()["error"], "malformed JSON");
+  r = c.request("POST", "/api/v1/echo", "{\"goal\": 1}", auth());
+  EXPECT_EQ(r.status, 200);
+  EXPECT_EQ(r.json()["got"]["goal"], 1);
+}
+
+TEST_F(Server, GarbageIs400AndTheServerGoesOn) {
+  start();
+  {
+    HttpConn c(port_);
+    c.write_raw("NOT HTTP AT ALL\r\n\r\n");
+    EXPECT_EQ(c.read().status, 400);
+  }
+  {
+    HttpConn c(port_);
+    c.write_raw("GET /healthz HTTP/1.1\r\nHost: x\r\nX: " + std::string(9000, 'a') + "\r\n\r\n");
+    EXPECT_EQ(c.read().status, 431);
+  }
+  expect_healthy();
+}
+
+TEST_F(Server, TokenRequiredByDefault) {
+  start();
+  auto r = get(port_, "/metrics");
+  EXPECT_EQ(r.status, 401);
+  EXPECT_EQ(r.headers.at("www-authenticate"), "Bearer");
+  EXPECT_EQ(r.json()["error"], "unauthorized");
+  EXPECT_EQ(get(port_, "/api/v1/openapi.json").status, 401);
+  EXPECT_EQ(get(port_, "/api/v1/items/1").status, 401);
+  EXPECT_EQ(get(port_, "/metrics", true).status, 200);
+  EXPECT_EQ(get(port_, "/").status, 200);  // static files are open
+}
+
+TEST_F(Server, OpenReadRoutes) {
+  cfg_.open_read_routes = true;
+  start();
+  EXPECT_EQ(get(port_, "/metrics").status, 200);
+  EXPECT_EQ(get(port_, "/api/v1/items/1").status, 200);
+  HttpConn c(port_);
+  EXPECT_EQ(c.request("POST", "/api/v1/echo", "{}").status, 401);  // control routes still need it
+}
+
+TEST_F(Server, WrongTokensAreSlowedDownWithoutBlockingOthers) {
+  start();
+  const std::vector<std::pair<std::string, std::string>> wrong = {{"Authorization", "Bearer nope"}};
+  auto attempt = [&] {
+    HttpConn c(port_);
+    const auto t0 = Clock::now();
+    EXPECT_EQ(c.request("GET", "/metrics", "", wrong).status, 401);
+    return seconds_since(t0);
+  };
+  const double first = attempt();   // 0.05 s
+  const double second = attempt();  // 0.1 s
+  EXPECT_GE(first, 0.045);
+  EXPECT_GE(second, 0.095);
+  EXPECT_GT(second, first);
+  attempt();  // 0.2 s
+  // The fourth (0.4 s) waits on a timer: meanwhile the I/O threads answer others at once.
+  auto slow = std::async(std::launch::async, attempt);
+  const auto t0 = Clock::now();
+  for (int i = 0; i < 5; ++i) expect_healthy();
+  EXPECT_LT(seconds_since(t0), 0.3);
+  EXPECT_GE(slow.get(), 0.39);
+  // The right token resets the count.
+  EXPECT_EQ(get(port_, "/metrics", true).status, 200);
+  EXPECT_LT(attempt(), 0.095);
+}
+
+TEST_F(Server, StaticFilesAndTypes) {
+  start();
+  auto r = get(port_, "/");
+  EXPECT_EQ(r.status, 200);
+  EXPECT_EQ(r.headers.at("content-type"), "text/html; charset=utf-8");
+  EXPECT_NE(r.body.find("relnwm"), std::string::npos);
+  EXPECT_EQ(get(port_, "/js/app.js").headers.at("content-type"), "text/javascript; charset=utf-8");
+  EXPECT_EQ(get(port_, "/style.css").headers.at("content-type"), "text/css; charset=utf-8");
+  EXPECT_EQ(get(port_, "/icon.svg").headers.at("content-type"), "image/svg+xml");
+  EXPECT_EQ(get(port_, "/index.html?v=2").status, 200);
+  EXPECT_EQ(get(port_, "/notes.txt").status, 404);
+  EXPECT_EQ(get(port_, "/missing.js").status, 404);
+  EXPECT_EQ(get(port_, "/missing.js").json()["error"], "not found");
+}
+
+TEST_F(Server, StaticFilesNeverLeaveTheRoot) {
+  start();
+  for (const char* target : {"/../CMakeLists.txt", "/../secret.html", "/%2e%2e/secret.html", "/%2e%2e/x",
+                             "/a/../../secret.html", "/a/../../x", "/%2E%2E%2Fsecret.html", "/js/..%2f..%2fsecret.html",
+                             "/link.html", "/..%5csecret.html", "//../secret.html", "/%00"}) {
+    const auto r = get(port_, target);
+    EXPECT_TRUE(r.status == 404 || r.status == 400) << target << " -> " << r.status;
+    EXPECT_EQ(r.body.find("SECRET"), std::string::npos) << target;
+    EXPECT_TRUE(r.json().contains("error")) << target;
+  }
+  expect_healthy();
+}
+
+TEST_F(Server, OpenApiListsEveryRoute) {
+  start();
+  const auto r = get(port_, "/api/v1/openapi.json", true);
+  ASSERT_EQ(r.status, 200);
+  const auto doc = r.json();
+  for (const auto& route : server_->router().routes()) {
+    std::string m = route.method;
+    for (auto& ch : m) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+    EXPECT_TRUE(doc["paths"].contains(route.pattern) && doc["paths"][route.pattern].contains(m))
+        << route.method << " " << route.pattern;
+  }
+  EXPECT_TRUE(doc["paths"].contains("/api/v1/echo"));
+}
+
+TEST_F(Server, MetricsTextParses) {
+  start();
+  server_->metrics().counter("relnwm_test_events_total", "events of the test").inc(7);
+  expect_healthy();
+  get(port_, "/nothing");
+  const auto r = get(port_, "/metrics", true);
+  ASSERT_EQ(r.status, 200);
+  EXPECT_EQ(r.headers.at("content-type"), "text/plain; version=0.0.4; charset=utf-8");
+  EXPECT_EQ(first_bad_prometheus_line(r.body), "");
+  EXPECT_NE(r.body.find("relnwm_http_requests_total{code=\"2xx\"} "), std::string::npos);
+  EXPECT_NE(r.body.find("relnwm_http_requests_total{code=\"4xx\"} 1\n"), std::string::npos) << r.body;
+  EXPECT_NE(r.body.find("relnwm_ws_clients 0\n"), std::string::npos);
+  EXPECT_NE(r.body.find("relnwm_ws_dropped_messages_total{channel=\"camera\"} 0\n"), std::string::npos);
+  EXPECT_NE(r.body.find("relnwm_http_request_duration_seconds_bucket{le=\"+Inf\"}"), std::string::npos);
+  EXPECT_NE(r.body.find("relnwm_test_events_total 7\n"), std::string::npos);
+}
+
+TEST_F(Server, WsAuthByFirstMessageThenCommands) {
+  start();
+  WsClient c(port_);
+  c.send(Json{{"token", kToken}}.dump());
+  const auto a = Json::parse(c.read().data);
+  EXPECT_EQ(a["type"], "auth");
+  EXPECT_EQ(a["ok"], true);
+  c.send("{\"op\":\"ping\"}");
+  const auto r = Json::parse(c.read().data);
+  EXPECT_EQ(r["type"], "reply");
+  EXPECT_EQ(r["echo"], "{\"op\":\"ping\"}");
+}
+
+TEST_F(Server, WsAuthByCookie) {
+  start();
+  WsClient c(port_, {{"Cookie", std::string("theme=dark; relnwm_token=") + kToken}});
+  EXPECT_EQ(Json::parse(c.read().data)["type"], "auth");
+  EXPECT_THROW(WsClient(port_, {{"Cookie", "relnwm_token=wrong"}}), beast::system_error);
+}
+
+TEST_F(Server, WsUnauthenticatedMessagesClose) {
+  start();
+  {
+    WsClient c(port_);
+    c.send("{\"op\":\"goal\"}");  // anything but the token message
+    EXPECT_EQ(c.read_until_closed(), 1008);
+  }
+  {
+    WsClient c(port_);
+    c.send(Json{{"token", "wrong"}}.dump());
+    EXPECT_EQ(c.read_until_closed(), 1008);
+  }
+  {
+    WsClient c(port_);
+    c.send("not json");
+    EXPECT_EQ(c.read_until_closed(), 1008);
+  }
+  {  // an unauthenticated client gets no broadcasts
+    WsClient c(port_);
+    ASSERT_TRUE(poll([&] { return server_->ws_clients().size() == 1; }));
+    server_->broadcast(Channel::state, "{\"s\":1}");
+    c.send(Json{{"token", kToken}}.dump());
+    EXPECT_EQ(Json::parse(c.read().data)["type"], "auth");
+  }
+  expect_healthy();
+}
+
+TEST_F(Server, WsOriginIsChecked) {
+  start();
+  try {
+    WsClient c(port_, {{"Origin", "http://evil.example"}});
+    FAIL() << "handshake accepted";
+  } catch (const beast::system_error& e) {
+    EXPECT_EQ(e.code(), websocket::error::upgrade_declined);
+  }
+  WsClient own(port_, {{"Origin", "http://127.0.0.1:" + std::to_string(port_)}});
+  own.authenticate();
+  WsClient script(port_);  // no Origin: a script, not a browser
+  script.authenticate();
+  expect_healthy();
+}
+
+TEST_F(Server, WsAllowListedOrigin) {
+  cfg_.allowed_origins = {"http://operator.local:3000"};
+  start();
+  WsClient c(port_, {{"Origin", "http://operator.local:3000"}});
+  c.authenticate();
+}
+
+TEST_F(Server, WsBroadcastReachesEveryClient) {
+  start();
+  WsClient a(port_), b(port_);
+  a.authenticate();
+  b.authenticate();
+  a.start_reader();
+  b.start_reader();
+  ASSERT_TRUE(poll([&] {
+    const auto s = server_->ws_clients();
+    return s.size() == 2 && s[0].authenticated && s[1].authenticated;
+  }));
+  server_->broadcast(Channel::state, "{\"mode\":\"idle\"}");
+  server_->broadcast(Channel::camera, std::string("\xff\xd8jpeg", 6));
+  for (WsClient* c : {&a, &b}) {
+    ASSERT_TRUE(c->wait_for([](const auto& m) { return m.size() >= 2; }));
+    const auto m = c->messages();
+    bool text = false, binary = false;
+    for (const auto& x : m) {
+      if (!x.binary && x.data == "{\"mode\":\"idle\"}") text = true;
+      if (x.binary && x.data == std::string("\xff\xd8jpeg", 6)) binary = true;
+    }
+    EXPECT_TRUE(text && binary);
+  }
+}
+
+TEST_F(Server, WsPausedClientNeitherDelaysOthersNorGrows) {
+  start();
+  WsClient paused(port_), fast(port_);
+  paused.authenticate();  // and then never reads again
+  fast.authenticate();
+  fast.start_reader();
+  ASSERT_TRUE(poll([&] { return server_->ws_clients().size() == 2; }));
+  ClientId paused_id = 0;
+  {
+    const auto before = server_->ws_clients();
+    paused_id = before[0].id < before[1].id ? before[0].id : before[1].id;  // connected first
+  }
+  constexpr int kFrames = 120;
+  const std::size_t frame = 256 * 1024;  // 30 MB in all: far more than the socket buffers hold
+  const auto t0 = Clock::now();
+  for (int i = 0; i < kFrames; ++i) {
+    std::string jpeg(frame, static_cast<char>('a' + i % 26));
+    jpeg.replace(0, std::to_string(i).size() + 1, std::to_string(i) + ":");
+    server_->broadcast(Channel::camera, std::move(jpeg));
+    server_->broadcast(Channel::state, "{\"i\":" + std::to_string(i) + "}");
+    ASSERT_TRUE(fast.wait_for([&](const auto& m) {
+      for (auto it = m.rbegin(); it != m.rend(); ++it)
+        if (it->binary) return it->data.rfind(std::to_string(i) + ":", 0) == 0;
+      return false;
+    })) << "frame " << i;
+  }
+  EXPECT_LT(seconds_since(t0), 10.0);
+  const auto s = stats(paused_id);
+  ASSERT_TRUE(s);
+  EXPECT_LE(s->queued_messages, 2u);  // at most one camera frame and one state pending
+  EXPECT_LE(s->queued_bytes, frame + 64);
+  EXPECT_GT(s->dropped_messages, 0u);
+  EXPECT_LT(s->sent_messages, static_cast<std::uint64_t>(2 * kFrames));
+  const auto f = server_->ws_clients();
+  for (const auto& x : f)
+    if (x.id != paused_id) {
+      EXPECT_EQ(x.dropped_messages, 0u);
+    }
+  const auto m = get(port_, "/metrics", true).body;
+  EXPECT_EQ(m.find("relnwm_ws_dropped_messages_total{channel=\"camera\"} 0\n"), std::string::npos);
+}
+
+TEST_F(Server, WsRepliesAreLosslessAndOrdered) {
+  start();
+  WsClient c(port_);
+  c.authenticate();
+  c.start_reader();
+  constexpr int kN = 100;
+  std::thread noise([&] {
+    for (int i = 0; i < 200; ++i) server_->broadcast(Channel::plan, "{\"plan\":" + std::to_string(i) + "}");
+  });
+  for (int i = 0; i < kN; ++i) c.send("{\"n\":" + std::to_string(i) + "}");
+  noise.join();
+  auto replies = [](const std::vector<WsClient::Msg>& m) {
+    std::vector<std::string> out;
+    for (const auto& x : m) {
+      const auto j = Json::parse(x.data);
+      if (j.value("type", "") == "reply") out.push_back(j["echo"]);
+    }
+    return out;
+  };
+  ASSERT_TRUE(c.wait_for([&](const auto& m) { return replies(m).size() >= kN; }));
+  const auto r = replies(c.messages());
+  ASSERT_EQ(r.size(), static_cast<std::size_t>(kN));
+  for (int i = 0; i < kN; ++i) EXPECT_EQ(r[i], "{\"n\":" + std::to_string(i) + "}");
+}
+
+TEST_F(Server, WsReplyOverflowClosesOnlyThatClient) {
+  cfg_.ws_reply_queue_max = 4;
+  start();
+  WsClient paused(port_), other(port_);
+  paused.authenticate();
+  other.authenticate();
+  ASSERT_TRUE(poll([&] { return server_->ws_clients().size() == 2; }));
+  const auto all = server_->ws_clients();
+  const ClientId paused_id = std::min(all[0].id, all[1].id);
+  const std::string big(256 * 1024, 'r');
+  for (int i = 0; i < 200 && server_->send_reply(paused_id, big); ++i) {
+  }
+  ASSERT_TRUE(poll([&] { return !stats(paused_id); }, 10000ms)) << "the paused client was not closed";
+  other.send("{\"still\":\"here\"}");
+  EXPECT_EQ(Json::parse(other.read().data)["type"], "reply");
+  EXPECT_NE(get(port_, "/metrics", true).body.find("relnwm_ws_reply_overflow_total 1\n"), std::string::npos);
+}
+
+TEST_F(Server, StopClosesClientsGracefully) {
+  start();
+  WsClient c(port_);
+  c.authenticate();
+  HttpConn idle(port_);
+  EXPECT_EQ(idle.request("GET", "/healthz").status, 200);  // then idles on keep-alive
+  auto closed = std::async(std::launch::async, [&] { return c.read_until_closed(); });
+  const auto t0 = Clock::now();
+  server_->stop();
+  EXPECT_LT(seconds_since(t0), 2.0);
+  EXPECT_EQ(closed.get(), 1001);
+  EXPECT_THROW(HttpConn{port_}.request("GET", "/healthz"), beast::system_error);
+}
+
+}  // namespace
+}  // namespace relnwm::server::http
