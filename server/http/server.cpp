@@ -220,6 +220,8 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
 
   void on_accept(beast::error_code ec) {
     if (ec) return;
+    accepted_ = true;
+    if (closing_) return send_close();  // stop() came during the handshake
     if (authed_) {
       send_auth_ok();
     } else {
@@ -371,7 +373,7 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
     close_reason_ = websocket::close_reason(code, reason);
     drop_queues();
     auth_timer_.cancel();
-    if (!writing_) send_close();
+    if (accepted_ && !writing_) send_close();  // else on_accept or on_write sends it
     close_timer_.expires_after(std::min(seconds(2), seconds(impl_.cfg.shutdown_timeout_s / 2)));
     close_timer_.async_wait([self = shared_from_this()](beast::error_code e) {
       if (!e) beast::get_lowest_layer(self->ws_).close();
@@ -402,7 +404,7 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
   std::deque<Out> replies_;
   std::shared_ptr<const std::string> in_flight_;
   int next_channel_ = 0;
-  bool writing_ = false, closing_ = false, close_sent_ = false;
+  bool accepted_ = false, writing_ = false, closing_ = false, close_sent_ = false;
   websocket::close_reason close_reason_;
   std::atomic<bool> authed_stat_{false};
   std::atomic<std::uint64_t> queued_msgs_{0}, queued_bytes_{0}, sent_{0}, dropped_{0};
