@@ -1,0 +1,369 @@
+// Wiring: the token, the socket, the panels. Everything the robot says arrives as state/plan
+// messages over /ws; everything the operator does goes out over HTTP (e-stop over both).
+
+import { Api, ApiError, takeTokenFromLocation } from './api.js';
+import { Socket } from './ws.js';
+import { drawTopDown } from './topdown.js';
+import { drawEnergyChart } from './chart.js';
+
+const $ = (id) => document.getElementById(id);
+
+const api = new Api(takeTokenFromLocation());
+const socket = new Socket(() => api.token);
+let state = null;
+let plan = null;
+let goals = { goals: [], active: null };
+const thumbUrls = new Map();   // goal id → object URL of its thumbnail (goals never change)
+let goalImage = { id: null, url: null };
+
+// ---- messages to the operator -----------------------------------------------------------------
+
+let messageTimer = null;
+function say(text, kind = 'error', ms = 8000) {
+  const el = $('message');
+  el.textContent = text;
+  el.dataset.kind = kind;
+  el.hidden = false;
+  clearTimeout(messageTimer);
+  if (ms) messageTimer = setTimeout(() => { el.hidden = true; }, ms);
+}
+
+function errorText(e) {
+  if (e instanceof ApiError) {
+    if (e.status === 401) return 'The token was refused (401): open the URL the server printed, or enter the token again.';
+    if (e.status === 0) return e.detail;
+    return `${e.error || 'error'} (${e.status})${e.detail ? ': ' + e.detail : ''}`;
+  }
+  return e.message || String(e);
+}
+
+/** Runs an operator action, showing its error (the server's detail) if it fails. */
+async function act(fn) {
+  try { return await fn(); } catch (e) { say(errorText(e)); return undefined; }
+}
+
+// ---- token ------------------------------------------------------------------------------------
+
+function askForToken(why) {
+  $('token-panel').hidden = false;
+  $('token-why').textContent = why;
+  $('token-input').focus();
+}
+
+$('token-form').addEventListener('submit', (ev) => {
+  ev.preventDefault();
+  const t = $('token-input').value.trim();
+  if (!t) return;
+  api.setToken(t);
+  $('token-input').value = '';
+  $('token-panel').hidden = true;
+  connect();
+});
+
+api.addEventListener('unauthorized', () => {
+  socket.close();
+  setConn('unauthorized', 'token refused');
+  askForToken('The server refused the token (401). Enter the right one, or open the URL the server printed.');
+});
+
+// ---- connection -------------------------------------------------------------------------------
+
+function setConn(stateName, text) {
+  const el = $('conn');
+  el.dataset.state = stateName;
+  el.textContent = text;
+}
+
+socket.addEventListener('status', async (ev) => {
+  const { state: s, inMs } = ev.detail;
+  if (s === 'open') {
+    setConn('open', 'connected');
+    refreshGoals();
+    if (api.lease) api.renew().catch(() => {});
+  } else if (s === 'connecting') {
+    setConn('connecting', 'connecting…');
+  } else if (s === 'reconnecting') {
+    setConn('reconnecting', `reconnecting in ${(inMs / 1000).toFixed(1)} s`);
+    // A refused cookie looks like a plain failure to the browser: ask over HTTP whether it is the token.
+    api.get('/api/v1/state').catch(() => {});
+  } else if (s === 'unauthorized') {
+    setConn('unauthorized', 'token refused');
+    askForToken('The server refused the token. Enter the right one.');
+  }
+});
+
+function connect() {
+  if (!api.token) {
+    setConn('unauthorized', 'no token');
+    askForToken('Open the URL the server printed (…/#token=…), or paste the token here.');
+    return;
+  }
+  socket.connect();
+}
+
+// ---- camera -----------------------------------------------------------------------------------
+
+let cameraUrl = null, cameraFrames = 0, cameraT0 = performance.now(), cameraFps = 0;
+socket.addEventListener('camera', (ev) => {
+  const img = $('camera');
+  const url = URL.createObjectURL(ev.detail);
+  const previous = cameraUrl;
+  cameraUrl = url;
+  img.onload = img.onerror = () => { if (previous) URL.revokeObjectURL(previous); };
+  img.src = url;
+  img.dataset.frames = String(++cameraFrames);
+  const now = performance.now();
+  if (now - cameraT0 > 2000) {
+    cameraFps = (cameraFrames - (Number(img.dataset.framesAt) || 0)) / ((now - cameraT0) / 1000);
+    img.dataset.framesAt = String(cameraFrames);
+    cameraT0 = now;
+    $('camera-info').textContent = `${cameraFps.toFixed(1)} fps`;
+  }
+});
+
+// ---- state ------------------------------------------------------------------------------------
+
+const fmt = (v, digits = 2) => (v === null || v === undefined || !Number.isFinite(v) ? '–' : v.toFixed(digits));
+
+socket.addEventListener('state', (ev) => {
+  const prevGoal = state?.goal?.id ?? null;
+  state = ev.detail;
+  renderState();
+  if ((state.goal?.id ?? null) !== prevGoal || (state.goal?.id ?? null) !== goals.active) refreshGoals();
+  scheduleDraw();
+});
+
+socket.addEventListener('plan', (ev) => { plan = ev.detail; scheduleDraw(); renderTimings(); });
+
+function renderState() {
+  const s = state;
+  const mode = $('mode');
+  mode.dataset.mode = s.mode;
+  mode.textContent = s.mode;
+  $('estop-latched').hidden = !s.estop;
+  $('estop-release').hidden = !s.estop;
+  document.body.dataset.mode = s.mode;
+  document.body.dataset.estop = String(!!s.estop);
+  $('reason').textContent = s.reason || '–';
+  $('energy').textContent = s.goal ? fmt(s.goal.energy, 3) : 'no goal';
+  $('pose').textContent = s.pose ? `x ${fmt(s.pose.x)} m, y ${fmt(s.pose.y)} m, yaw ${fmt(s.pose.yaw * 180 / Math.PI, 0)}°` : '–';
+  $('plans').textContent = `${s.plans ?? 0} (history ${s.history_frames ?? 0} frames)`;
+  renderTimings();
+  const l = s.link || {};
+  const linkEl = $('link');
+  linkEl.textContent = `${l.kind ?? '?'} ${l.ok ? 'ok' : 'NOT OK'}, camera ${fmt(l.camera_age_s)} s, odometry ${fmt(l.odometry_age_s)} s, collisions ${l.collisions ?? 0}`;
+  linkEl.classList.toggle('bad', !l.ok);
+
+  const m = s.mode;
+  $('start').disabled = !['idle', 'paused', 'arrived', 'stopped', 'fault'].includes(m) || !s.goal || s.estop;
+  $('pause').disabled = m !== 'navigating';
+  $('resume').disabled = m !== 'paused' || s.estop;
+  $('stop').disabled = !['navigating', 'paused'].includes(m);
+  renderLock();
+}
+
+function renderTimings() {
+  const t = state?.timings || {};
+  const r = plan?.timings?.rollout_ms;
+  $('timings').textContent = `plan ${fmt(t.plan_ms, 0)} ms, encode ${fmt(t.encode_ms, 0)} ms` +
+    (r !== undefined ? `, rollouts ${fmt(r, 0)} ms` : '');
+}
+
+function renderLock() {
+  const c = state?.control || { held: false };
+  const el = $('lock');
+  const mine = !!api.lease && c.held;
+  el.dataset.held = mine ? 'me' : c.held ? 'other' : 'free';
+  el.textContent = mine ? `You hold control (${api.holderName}), renewed every ${(api.leaseS / 2).toFixed(1)} s`
+    : c.held ? `Held by ${c.holder} (expires in ${fmt(c.expires_in_s, 0)} s)` : 'Nobody holds control';
+  $('take-control').disabled = c.held;
+  $('force-control').hidden = !c.held || mine;
+  $('release-control').disabled = !mine;
+}
+
+api.addEventListener('lease', (ev) => {
+  if (ev.detail) say(`Control lost: ${ev.detail}`);
+  renderLock();
+});
+
+// ---- commands ---------------------------------------------------------------------------------
+
+/** Control requests take the lock first when nobody holds it, so a lost link stops the robot. */
+async function ensureControl() {
+  if (api.lease || !state || state.control?.held) return;
+  await api.takeControl(false);
+}
+
+const OPS = { start: 'navigation/start', pause: 'navigation/pause', resume: 'navigation/resume', stop: 'navigation/stop' };
+for (const [op, path] of Object.entries(OPS)) {
+  $(op).addEventListener('click', () => act(async () => {
+    await ensureControl();
+    await api.post(`/api/v1/${path}`);
+  }));
+}
+
+$('estop').addEventListener('click', async () => {
+  // Both paths at once, so that either one being up stops the robot. No lock needed.
+  const viaWs = socket.isOpen ? socket.command('estop').then((r) => { if (!r.ok) throw new Error(r.detail || r.error); })
+    : Promise.reject(new Error('socket closed'));
+  const viaHttp = api.request('POST', '/api/v1/estop');
+  const results = await Promise.allSettled([viaWs, viaHttp]);
+  if (results.every((r) => r.status === 'rejected')) {
+    say(`E-STOP NOT CONFIRMED: ${errorText(results[1].reason)}. Use the robot's own stop!`, 'error', 0);
+  } else {
+    say('E-stop sent: the robot stops and the stop latches until released.', 'info', 5000);
+  }
+});
+
+$('estop-release').addEventListener('click', () => act(async () => {
+  await ensureControl();
+  await api.post('/api/v1/estop/release');
+}));
+
+$('take-control').addEventListener('click', () => act(() => api.takeControl(false)));
+$('force-control').addEventListener('click', () => act(async () => {
+  const holder = state?.control?.holder || 'another client';
+  if (!window.confirm(`Take control away from ${holder}?`)) return;
+  await api.takeControl(true);
+}));
+$('release-control').addEventListener('click', () => act(() => api.releaseControl()));
+
+// ---- goals ------------------------------------------------------------------------------------
+
+let goalsLoading = null;
+function refreshGoals() {
+  if (goalsLoading) return goalsLoading;
+  goalsLoading = api.get('/api/v1/goals').then((g) => { goals = g; renderGallery(); })
+    .catch((e) => { if (e.status !== 401) say(errorText(e)); })
+    .finally(() => { goalsLoading = null; });
+  return goalsLoading;
+}
+
+async function objectUrl(path) {
+  return URL.createObjectURL(await api.get(path, { as: 'blob' }));
+}
+
+function renderGallery() {
+  const ul = $('gallery');
+  const ids = new Set(goals.goals.map((g) => g.id));
+  for (const [id, url] of thumbUrls) if (!ids.has(id)) { URL.revokeObjectURL(url); thumbUrls.delete(id); }
+  ul.replaceChildren(...goals.goals.map((g) => {
+    const li = document.createElement('li');
+    li.dataset.goal = g.id;
+    li.classList.toggle('active', g.id === goals.active);
+    const pick = document.createElement('button');
+    pick.className = 'thumb';
+    pick.title = `activate ${g.id}`;
+    const img = document.createElement('img');
+    img.alt = `goal ${g.id}`;
+    if (thumbUrls.has(g.id)) img.src = thumbUrls.get(g.id);
+    else objectUrl(g.thumbnail_url).then((u) => { thumbUrls.set(g.id, u); img.src = u; }).catch(() => {});
+    pick.append(img);
+    pick.addEventListener('click', () => act(async () => {
+      await ensureControl();
+      await api.post(`/api/v1/goals/${encodeURIComponent(g.id)}/activate`);
+      await refreshGoals();
+    }));
+    const del = document.createElement('button');
+    del.className = 'delete';
+    del.textContent = '✕';
+    del.title = `delete ${g.id}`;
+    del.setAttribute('aria-label', `delete goal ${g.id}`);
+    del.addEventListener('click', () => act(async () => {
+      if (g.id === goals.active && !window.confirm('This is the active goal: deleting it stops the robot. Delete?')) return;
+      await ensureControl();
+      await api.request('DELETE', `/api/v1/goals/${encodeURIComponent(g.id)}`, { control: true });
+      await refreshGoals();
+    }));
+    const label = document.createElement('span');
+    label.className = 'label';
+    label.textContent = `${g.id} · ${g.source}${g.id === goals.active ? ' · active' : ''}`;
+    li.append(pick, del, label);
+    return li;
+  }));
+  renderGoalImage();
+}
+
+async function renderGoalImage() {
+  const active = goals.goals.find((g) => g.id === goals.active);
+  $('goal-caption').textContent = active ? `goal ${active.id} (${active.width}×${active.height})` : 'no goal';
+  if ((active?.id ?? null) === goalImage.id) return;
+  const old = goalImage.url;
+  goalImage = { id: active?.id ?? null, url: null };
+  if (active) {
+    try {
+      const url = await objectUrl(active.image_url);
+      if (goalImage.id === active.id) { goalImage.url = url; $('goal-image').src = url; } else URL.revokeObjectURL(url);
+    } catch { /* shown as no image */ }
+  } else {
+    $('goal-image').removeAttribute('src');
+  }
+  if (old) URL.revokeObjectURL(old);
+}
+
+async function uploadGoal(file) {
+  if (!file) return;
+  await act(async () => {
+    await ensureControl();
+    await api.post('/api/v1/goal', file, { contentType: file.type || 'application/octet-stream' });
+    say(`Goal uploaded (${file.name || 'image'}).`, 'info', 3000);
+    await refreshGoals();
+  });
+}
+
+$('goal-file').addEventListener('change', (ev) => {
+  const file = ev.target.files[0];
+  ev.target.value = '';
+  uploadGoal(file);
+});
+const drop = $('dropzone');
+drop.addEventListener('dragover', (ev) => { ev.preventDefault(); drop.classList.add('over'); });
+drop.addEventListener('dragleave', () => drop.classList.remove('over'));
+drop.addEventListener('drop', (ev) => {
+  ev.preventDefault();
+  drop.classList.remove('over');
+  uploadGoal(ev.dataTransfer.files[0]);
+});
+$('goal-from-camera').addEventListener('click', () => act(async () => {
+  await ensureControl();
+  await api.post('/api/v1/goal/from-camera');
+  await refreshGoals();
+}));
+
+// ---- canvases ---------------------------------------------------------------------------------
+
+/** Sizes a canvas's backing store to its CSS size × devicePixelRatio; returns the CSS size. */
+function fitCanvas(canvas) {
+  const dpr = window.devicePixelRatio || 1;
+  const w = Math.max(1, Math.round(canvas.clientWidth)), h = Math.max(1, Math.round(canvas.clientHeight));
+  if (canvas.width !== Math.round(w * dpr) || canvas.height !== Math.round(h * dpr)) {
+    canvas.width = Math.round(w * dpr);
+    canvas.height = Math.round(h * dpr);
+  }
+  const ctx = canvas.getContext('2d');
+  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+  return { ctx, w, h };
+}
+
+let drawQueued = false;
+function scheduleDraw() {
+  if (drawQueued) return;
+  drawQueued = true;
+  requestAnimationFrame(() => {
+    drawQueued = false;
+    const map = $('topdown');
+    const { ctx, w, h } = fitCanvas(map);
+    const drawn = plan && plan.frame !== 'robot' ? plan : null;
+    drawTopDown(ctx, w, h, { pose: state?.pose ?? null, path: state?.path ?? [], plan: drawn });
+    if (drawn) map.dataset.planIndex = String(drawn.index);
+    const chart = fitCanvas($('energy-chart'));
+    drawEnergyChart(chart.ctx, chart.w, chart.h, state?.energy_history ?? []);
+  });
+}
+new ResizeObserver(scheduleDraw).observe($('topdown'));
+window.addEventListener('resize', scheduleDraw);
+
+// ---- start ------------------------------------------------------------------------------------
+
+scheduleDraw();
+connect();

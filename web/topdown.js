@@ -1,0 +1,169 @@
+// The top-down view: the odometry frame seen from above (x to the right, y up, metres), following
+// the robot and fitting what matters (the plan, its candidates, the waypoints, the recent path).
+// The geometry and colour helpers are pure and tested in tests/web/topdown.test.mjs.
+
+/** Quantises a half-span (metres) up to a 1-2-5 ladder so the scale does not jitter. */
+export function niceHalfSpan(m) {
+  const steps = [1, 1.5, 2, 3, 5, 7.5];
+  let decade = 10 ** Math.floor(Math.log10(Math.max(m, 1e-6)));
+  for (;;) {
+    for (const s of steps) if (s * decade >= m - 1e-9) return s * decade;
+    decade *= 10;
+  }
+}
+
+/**
+ * The view: centred on the robot (or the first point), the scale (pixels per metre) chosen so every
+ * point lies inside the canvas with a margin. `minHalfSpan` metres are always visible around the
+ * centre. Returns {cx, cy, scale, width, height}.
+ */
+export function fitView(center, points, width, height, { minHalfSpan = 1.5, marginPx = 16 } = {}) {
+  const c = center || points[0] || [0, 0];
+  const usableX = Math.max(1, width / 2 - marginPx), usableY = Math.max(1, height / 2 - marginPx);
+  const usable = Math.min(usableX, usableY);
+  // scale = usable / half; each point needs |dx|·scale ≤ usableX and |dy|·scale ≤ usableY
+  let half = minHalfSpan;
+  for (const [x, y] of points) {
+    if (!Number.isFinite(x) || !Number.isFinite(y)) continue;
+    half = Math.max(half, Math.abs(x - c[0]) * usable / usableX, Math.abs(y - c[1]) * usable / usableY);
+  }
+  return { cx: c[0], cy: c[1], scale: usable / niceHalfSpan(half), width, height };
+}
+
+/** World (metres, odometry frame) → canvas pixels. */
+export function worldToCanvas(view, x, y) {
+  return [view.width / 2 + (x - view.cx) * view.scale, view.height / 2 - (y - view.cy) * view.scale];
+}
+
+/** Canvas pixels → world metres (the inverse of worldToCanvas). */
+export function canvasToWorld(view, u, v) {
+  return [view.cx + (u - view.width / 2) / view.scale, view.cy - (v - view.height / 2) / view.scale];
+}
+
+/** Grid spacing in metres: the smallest of 0.1, 0.2, 0.5, 1, 2, 5… that is ≥ minPx pixels. */
+export function gridStep(scale, minPx = 40) {
+  for (let decade = 0.1; ; decade *= 10) {
+    for (const s of [1, 2, 5]) if (s * decade * scale >= minPx) return +(s * decade).toPrecision(3);
+  }
+}
+
+/** Energy → colour: t = (e - lo) / (hi - lo) from green (low energy: good) over yellow to red. */
+export function energyColor(e, lo, hi, alpha = 1) {
+  let t = hi > lo ? (e - lo) / (hi - lo) : 0;
+  t = Number.isFinite(t) ? Math.min(1, Math.max(0, t)) : 1;
+  const hue = Math.round(120 * (1 - t));   // 120 green → 60 yellow → 0 red
+  return `hsla(${hue}, 85%, 45%, ${alpha})`;
+}
+
+/** min and max of the candidates' energies (finite ones), [0, 0] when there are none. */
+export function energyRange(candidates) {
+  let lo = Infinity, hi = -Infinity;
+  for (const c of candidates || []) {
+    if (Number.isFinite(c.energy)) { lo = Math.min(lo, c.energy); hi = Math.max(hi, c.energy); }
+  }
+  return lo <= hi ? [lo, hi] : [0, 0];
+}
+
+/** Every point the view should fit: the plan's poses, the waypoints and the last `pathTail` path points. */
+export function scenePoints({ plan, path }, pathTail = 200) {
+  const pts = [];
+  if (plan && plan.frame !== 'robot') {
+    for (const p of plan.trajectory || []) pts.push(p);
+    for (const c of plan.candidates || []) for (const p of c.trajectory || []) pts.push(p);
+    for (const w of plan.waypoints || []) pts.push([w.x, w.y]);
+  }
+  if (path) for (const p of path.slice(-pathTail)) pts.push(p);
+  return pts;
+}
+
+// ---- drawing (canvas 2D context; not pure) ----------------------------------------------------
+
+function polyline(ctx, view, poses) {
+  ctx.beginPath();
+  poses.forEach(([x, y], i) => {
+    const [u, v] = worldToCanvas(view, x, y);
+    if (i === 0) ctx.moveTo(u, v); else ctx.lineTo(u, v);
+  });
+  ctx.stroke();
+}
+
+/**
+ * Draws the scene {pose, path, plan} on a 2D context of size (width, height) in CSS pixels.
+ * A plan in the robot frame (POST /api/v1/plan) is not drawn here. Returns the view used.
+ */
+export function drawTopDown(ctx, width, height, { pose, path = [], plan = null }) {
+  const center = pose ? [pose.x, pose.y] : null;
+  const view = fitView(center, scenePoints({ plan, path }), width, height);
+  const css = getComputedStyle(ctx.canvas);
+  const fg = css.getPropertyValue('--fg').trim() || '#ddd';
+  const grid = css.getPropertyValue('--grid').trim() || 'rgba(128,128,128,0.25)';
+
+  ctx.clearRect(0, 0, width, height);
+
+  // grid, with the odometry origin's axes a little stronger
+  const step = gridStep(view.scale);
+  const [x0, y1] = canvasToWorld(view, 0, 0);
+  const [x1, y0] = canvasToWorld(view, width, height);
+  ctx.lineWidth = 1;
+  for (let gx = Math.ceil(x0 / step) * step; gx <= x1; gx += step) {
+    const [u] = worldToCanvas(view, gx, 0);
+    ctx.strokeStyle = Math.abs(gx) < step / 2 ? fg : grid;
+    ctx.beginPath(); ctx.moveTo(Math.round(u) + 0.5, 0); ctx.lineTo(Math.round(u) + 0.5, height); ctx.stroke();
+  }
+  for (let gy = Math.ceil(y0 / step) * step; gy <= y1; gy += step) {
+    const [, v] = worldToCanvas(view, 0, gy);
+    ctx.strokeStyle = Math.abs(gy) < step / 2 ? fg : grid;
+    ctx.beginPath(); ctx.moveTo(0, Math.round(v) + 0.5); ctx.lineTo(width, Math.round(v) + 0.5); ctx.stroke();
+  }
+  // scale bar label
+  ctx.fillStyle = fg;
+  ctx.font = '12px system-ui, sans-serif';
+  ctx.fillText(`grid ${step} m`, 8, height - 8);
+
+  if (plan && plan.frame !== 'robot') {
+    const [lo, hi] = energyRange(plan.candidates);
+    // worst first, so the best candidates lie on top
+    const cands = [...(plan.candidates || [])].sort((a, b) => b.energy - a.energy);
+    ctx.lineWidth = 1;
+    for (const c of cands) {
+      ctx.strokeStyle = energyColor(c.energy, lo, hi, 0.55);
+      polyline(ctx, view, [[plan.origin?.x ?? c.trajectory[0]?.[0], plan.origin?.y ?? c.trajectory[0]?.[1]],
+        ...c.trajectory]);
+    }
+    if (plan.trajectory?.length) {
+      ctx.lineWidth = 3;
+      ctx.strokeStyle = '#2f8cff';
+      const start = plan.origin ? [[plan.origin.x, plan.origin.y]] : [];
+      polyline(ctx, view, [...start, ...plan.trajectory]);
+    }
+    ctx.fillStyle = '#2f8cff';
+    for (const w of plan.waypoints || []) {
+      const [u, v] = worldToCanvas(view, w.x, w.y);
+      ctx.beginPath(); ctx.arc(u, v, 4, 0, 2 * Math.PI); ctx.fill();
+    }
+  }
+
+  if (path.length > 1) {
+    ctx.lineWidth = 2;
+    ctx.strokeStyle = fg;
+    ctx.setLineDash([5, 4]);
+    polyline(ctx, view, path);
+    ctx.setLineDash([]);
+  }
+
+  if (pose) {
+    const [u, v] = worldToCanvas(view, pose.x, pose.y);
+    const r = 11;
+    const c = Math.cos(pose.yaw), s = -Math.sin(pose.yaw);   // canvas y points down
+    ctx.fillStyle = '#ff9f1a';
+    ctx.strokeStyle = '#000';
+    ctx.lineWidth = 1.5;
+    ctx.beginPath();
+    ctx.moveTo(u + c * r, v + s * r);
+    ctx.lineTo(u - c * r * 0.7 - s * r * 0.6, v - s * r * 0.7 + c * r * 0.6);
+    ctx.lineTo(u - c * r * 0.7 + s * r * 0.6, v - s * r * 0.7 - c * r * 0.6);
+    ctx.closePath();
+    ctx.fill(); ctx.stroke();
+  }
+  return view;
+}
