@@ -48,8 +48,14 @@ else
 fi
 
 # npm packages for the browser tests (playwright-core drives Debian's chromium; it never downloads a
-# browser). Installed into tests/browser/node_modules from the committed lock file.
-if [ -f "$root/tests/browser/package.json" ] && [ ! -d "$root/tests/browser/node_modules" ]; then
-  echo "install-deps: installing npm packages for tests/browser"
-  (cd "$root/tests/browser" && npm ci --no-audit --no-fund --loglevel=error)
+# browser). Installed into tests/web/node_modules from the committed lock file, again whenever the
+# lock file is newer than what is installed.
+web="$root/tests/web"
+if [ -f "$web/package-lock.json" ] &&
+   { [ ! -d "$web/node_modules" ] || [ "$web/package-lock.json" -nt "$web/node_modules" ]; }; then
+  echo "install-deps: installing npm packages for tests/web"
+  npm ci --prefix "$web" --no-audit --no-fund --loglevel=error
+  touch "$web/node_modules"
+else
+  echo "install-deps: npm packages for tests/web present"
 fi

@@ -118,3 +118,16 @@ endif()
 
 # Includes that point up the module graph fail the build's tests.
 add_test(NAME layering COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_layering.sh)
+
+# The browser UI (web/): unit tests of its pure helpers with node alone, and the end-to-end test
+# that drives Debian's Chromium (playwright-core, from tests/web/node_modules: docker/install-deps.sh)
+# against the real `relnwm serve` in sim mode. Screenshots land in test-artifacts/web.
+find_program(NODE_EXECUTABLE node)
+if(NODE_EXECUTABLE)
+  add_test(NAME web.unit COMMAND ${NODE_EXECUTABLE} --test ${CMAKE_CURRENT_SOURCE_DIR}/web/topdown.test.mjs)
+  if(RELNWM_WITH_SIM AND EXISTS /usr/bin/chromium)
+    add_test(NAME web.e2e COMMAND ${NODE_EXECUTABLE} --test ${CMAKE_CURRENT_SOURCE_DIR}/web/e2e.test.mjs)
+    set_tests_properties(web.e2e PROPERTIES TIMEOUT 300 ENVIRONMENT
+      "RELNWM_BINARY=$<TARGET_FILE:relnwm>;RELNWM_ARTIFACTS_DIR=${CMAKE_BINARY_DIR}/test-artifacts/web")
+  endif()
+endif()

@@ -1,0 +1,224 @@
+// Browser end-to-end test of the operator UI against the real server (`relnwm serve`, sim mode):
+// upload a goal, start, see camera frames and a plan, e-stop, phone-sized layout.
+//   RELNWM_BINARY=build/relnwm node --test tests/web/e2e.test.mjs          (ctest: web.e2e)
+//   RELNWM_WEB_MOCK=1 node --test tests/web/e2e.test.mjs   (against tests/web/mock-server.mjs)
+// Screenshots go to $RELNWM_ARTIFACTS_DIR (default ./test-artifacts/web).
+import { test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { spawn, execFileSync } from 'node:child_process';
+import fs from 'node:fs';
+import os from 'node:os';
+import path from 'node:path';
+import readline from 'node:readline';
+import { fileURLToPath } from 'node:url';
+
+const here = path.dirname(fileURLToPath(import.meta.url));
+const root = path.resolve(here, '../..');
+const TOKEN = 'TESTTOKEN';
+const CHROMIUM = '/usr/bin/chromium';
+const artifacts = path.resolve(process.env.RELNWM_ARTIFACTS_DIR || 'test-artifacts/web');
+
+// The server's configuration for this test: the one place to adjust when its format changes.
+function serverConfig(dir) {
+  return {
+    mode: 'sim',
+    model: path.join(dir, 'model.safetensors'),
+    encoder_weights: '',
+    http: { static_dir: path.join(root, 'web') },
+    navigator: { planner: { samples: 16, iterations: 1 } },
+    sim: { seed: 3 },
+  };
+}
+const MODEL_CONFIG = { encoder_id: 'dinov3_vits16_random_seed0' };
+
+let chromium;
+try {
+  ({ chromium } = await import('playwright-core'));
+} catch (e) {
+  throw new Error(`playwright-core is not installed in tests/web/node_modules (${e.message}): ` +
+    'run docker/install-deps.sh (or npm ci --prefix tests/web)');
+}
+
+/** Resolves when `check()` returns a truthy value; polls, never sleeps for a fixed time. */
+async function until(what, check, { timeoutMs = 60000, everyMs = 100 } = {}) {
+  const deadline = Date.now() + timeoutMs;
+  let last;
+  for (;;) {
+    try { const v = await check(); if (v) return v; } catch (e) { last = e; }
+    if (Date.now() > deadline) throw new Error(`timed out waiting for ${what}${last ? ` (last error: ${last.message})` : ''}`);
+    await new Promise((r) => setTimeout(r, everyMs));
+  }
+}
+
+let tmp, server, serverLog = '', baseUrl, browser;
+
+function startServer() {
+  tmp = fs.mkdtempSync(path.join(os.tmpdir(), 'relnwm-web-e2e-'));
+  let cmd, args;
+  if (process.env.RELNWM_WEB_MOCK) {
+    cmd = process.execPath;
+    args = [path.join(here, 'mock-server.mjs'), '--port', '0', '--token', TOKEN, '--static', path.join(root, 'web')];
+  } else {
+    const bin = process.env.RELNWM_BINARY;
+    assert.ok(bin && fs.existsSync(bin), `RELNWM_BINARY must name the relnwm binary (got '${bin ?? ''}')`);
+    fs.writeFileSync(path.join(tmp, 'model.json'), JSON.stringify(MODEL_CONFIG));
+    execFileSync(bin, ['model', 'init', '--out', path.join(tmp, 'model.safetensors'), '--config', path.join(tmp, 'model.json')],
+      { stdio: ['ignore', 'inherit', 'inherit'] });
+    fs.writeFileSync(path.join(tmp, 'config.json'), JSON.stringify(serverConfig(tmp), null, 2));
+    cmd = bin;
+    args = ['serve', '--config', path.join(tmp, 'config.json'), '--port', '0', '--token', TOKEN];
+  }
+  server = spawn(cmd, args, { stdio: ['ignore', 'pipe', 'pipe'], env: { ...process.env, RELNWM_TOKEN: '' } });
+  server.stderr.on('data', (d) => { serverLog += d; });
+  return new Promise((resolve, reject) => {
+    const lines = readline.createInterface({ input: server.stdout });
+    const timer = setTimeout(() => reject(new Error(`the server did not say where it listens in 120 s\n${serverLog}`)), 120000);
+    lines.on('line', (line) => {
+      serverLog += line + '\n';
+      const m = line.match(/listening on (http:\/\/127\.0\.0\.1:\d+)\//);
+      if (m) { clearTimeout(timer); resolve(m[1]); }
+    });
+    server.on('exit', (code, sig) => { clearTimeout(timer); reject(new Error(`the server exited (${code ?? sig}) before listening\n${serverLog}`)); });
+  });
+}
+
+async function stopServer() {
+  if (!server || server.exitCode !== null || server.signalCode !== null) return;
+  const exited = new Promise((r) => server.once('exit', r));
+  server.kill('SIGTERM');
+  const timer = setTimeout(() => server.kill('SIGKILL'), 10000);
+  await exited;
+  clearTimeout(timer);
+}
+
+/** GET/POST the API from node with the token. */
+async function api(pathname, init = {}) {
+  const res = await fetch(baseUrl + pathname, { ...init, headers: { Authorization: `Bearer ${TOKEN}`, ...(init.headers || {}) } });
+  return res;
+}
+
+before(async () => {
+  assert.ok(fs.existsSync(CHROMIUM), `${CHROMIUM} is missing (apt-get install chromium)`);
+  fs.mkdirSync(artifacts, { recursive: true });
+  baseUrl = await startServer();
+  browser = await chromium.launch({
+    executablePath: CHROMIUM,
+    headless: true,
+    args: ['--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking',
+      '--disable-component-update', '--disable-sync'],
+  });
+});
+
+after(async () => {
+  await browser?.close().catch(() => {});
+  await stopServer();
+  if (tmp) fs.rmSync(tmp, { recursive: true, force: true });
+});
+
+test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t) => {
+  // A fresh user data dir: a new context (launch() already uses a temporary profile).
+  const context = await browser.newContext({ viewport: { width: 1280, height: 900 } });
+  const page = await context.newPage();
+  const pageErrors = [];
+  page.on('pageerror', (e) => pageErrors.push(e.message));
+  page.on('console', (m) => { if (m.type() === 'error') pageErrors.push(`console: ${m.text()}`); });
+  const shot = (name) => page.screenshot({ path: path.join(artifacts, name), fullPage: false });
+  try {
+    await page.goto(`${baseUrl}/#token=${TOKEN}`);
+
+    // The token leaves the address bar and lives in localStorage; the socket authenticates.
+    await until('the connection badge to say connected', async () => (await page.getAttribute('#conn', 'data-state')) === 'open', { timeoutMs: 30000 });
+    assert.equal(new URL(page.url()).hash, '');
+    assert.equal(await page.evaluate(() => localStorage.getItem('relnwm_token')), TOKEN);
+    assert.match(await page.evaluate(() => document.cookie), /relnwm_token=TESTTOKEN/);
+
+    // A goal photo: the server's own camera frame (a view of the sim world), else the PNG fixture.
+    let goal = { name: 'room.png', mimeType: 'image/png', buffer: fs.readFileSync(path.join(root, 'tests/fixtures/room.png')) };
+    const cam = await until('a camera frame at GET /api/v1/camera.jpg', async () => {
+      const r = await api('/api/v1/camera.jpg');
+      return r.status === 200 ? Buffer.from(await r.arrayBuffer()) : null;
+    }, { timeoutMs: 60000 }).catch(() => null);
+    if (cam && cam[0] === 0xff && cam[1] === 0xd8) goal = { name: 'camera.jpg', mimeType: 'image/jpeg', buffer: cam };
+    await page.setInputFiles('#goal-file', goal);
+    await until('the goal in the gallery, active', async () => (await page.locator('#gallery li.active').count()) === 1);
+    const thumbOk = await until('the gallery thumbnail to load', () =>
+      page.evaluate(() => document.querySelector('#gallery li.active img')?.naturalWidth > 0));
+    assert.ok(thumbOk);
+
+    // Start: the UI takes the control lock first (nobody holds it).
+    await until('Start to be enabled', async () => !(await page.isDisabled('#start')));
+    await page.click('#start');
+    await until('mode navigating', async () => (await page.textContent('#mode')) === 'navigating', { timeoutMs: 30000 });
+    assert.equal(await page.getAttribute('#lock', 'data-held'), 'me');
+
+    // Camera frames arrive as blob URLs that change, and decode.
+    const firstSrc = await until('a camera image', () => page.evaluate(() => {
+      const img = document.getElementById('camera');
+      return img.src.startsWith('blob:') && img.naturalWidth > 0 ? img.src : null;
+    }));
+    await until('a newer camera image', () => page.evaluate((s) => {
+      const img = document.getElementById('camera');
+      return img.src !== s && img.src.startsWith('blob:');
+    }, firstSrc));
+
+    // A plan drawn on the top-down canvas.
+    const planIndex = await until('a plan drawn on the canvas', () => page.getAttribute('#topdown', 'data-plan-index'), { timeoutMs: 120000 });
+    assert.ok(Number(planIndex) >= 1);
+    await shot('plan.png');
+
+    // E-stop: the mode becomes stopped and the stop latches, in the UI and at the API.
+    await page.click('#estop');
+    await until('mode stopped with e-stop latched', async () =>
+      (await page.textContent('#mode')) === 'stopped' && await page.isVisible('#estop-latched'), { timeoutMs: 15000 });
+    const st = await (await api('/api/v1/state')).json();
+    assert.equal(st.mode, 'stopped');
+    assert.equal(st.estop, true);
+    await shot('estop.png');
+
+    // Phone-sized screen: the e-stop is visible without scrolling.
+    await page.setViewportSize({ width: 390, height: 844 });
+    await page.evaluate(() => window.scrollTo(0, 0));
+    const box = await page.locator('#estop').boundingBox();
+    assert.ok(box, 'the e-stop button has a box');
+    assert.ok(box.x >= 0 && box.y >= 0 && box.x + box.width <= 390 && box.y + box.height <= 844,
+      `e-stop inside the 390x844 viewport: ${JSON.stringify(box)}`);
+    assert.ok(box.height >= 44, 'the e-stop is a large touch target');
+    await shot('phone.png');
+    // Scrolled to the bottom it is still on screen (the bar is sticky).
+    await page.evaluate(() => window.scrollTo(0, document.body.scrollHeight));
+    const box2 = await page.locator('#estop').boundingBox();
+    assert.ok(box2.y >= 0 && box2.y + box2.height <= 844, `e-stop on screen after scrolling: ${JSON.stringify(box2)}`);
+
+    // Release the latch (needs control; the UI holds the lease).
+    await page.evaluate(() => window.scrollTo(0, 0));
+    await page.click('#estop-release');
+    await until('the e-stop released', async () => (await (await api('/api/v1/state')).json()).estop === false, { timeoutMs: 15000 });
+    await until('the latch badge hidden', async () => !(await page.isVisible('#estop-latched')));
+
+    assert.deepEqual(pageErrors, [], 'no errors in the page');
+  } catch (e) {
+    await shot('failure.png').catch(() => {});
+    t.diagnostic(`server log:\n${serverLog.slice(-4000)}`);
+    throw e;
+  } finally {
+    await context.close();
+  }
+});
+
+test('without a token the UI asks for one; a wrong token is refused clearly', async () => {
+  const context = await browser.newContext({ viewport: { width: 1000, height: 800 } });
+  const page = await context.newPage();
+  try {
+    await page.goto(`${baseUrl}/`);
+    await until('the token field', () => page.isVisible('#token-input'));
+    await page.fill('#token-input', 'WRONG');
+    await page.click('#token-form button');
+    await until('a refused-token message', async () => (await page.getAttribute('#conn', 'data-state')) === 'unauthorized' &&
+      /refused/.test(await page.textContent('#token-why')), { timeoutMs: 30000 });
+    await page.fill('#token-input', TOKEN);
+    await page.click('#token-form button');
+    await until('connected with the right token', async () => (await page.getAttribute('#conn', 'data-state')) === 'open', { timeoutMs: 30000 });
+  } finally {
+    await context.close();
+  }
+});
