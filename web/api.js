@@ -34,9 +34,11 @@ export class Api extends EventTarget {
     this.token = '';
     this.lease = sessionStorage.getItem(LEASE_KEY) || '';
     this.leaseS = 0;
+    this.leaseSetAt = -Infinity;
     this.holderName = sessionStorage.getItem('relnwm_holder') ||
       'ui-' + Math.random().toString(36).slice(2, 6);
     sessionStorage.setItem('relnwm_holder', this.holderName);
+    this.holder = sessionStorage.getItem('relnwm_holder_seen') || this.holderName;
     this.renewTimer = null;
     this.setToken(token);
   }
@@ -86,7 +88,7 @@ export class Api extends EventTarget {
     const body = { name: this.holderName };
     if (force) body.force = true;
     const r = await this.request('POST', '/api/v1/control', { body, control: false });
-    this._setLease(r.lease, r.expires_in_s);
+    this._setLease(r.lease, r.expires_in_s, r.holder);
     return r;
   }
 
@@ -95,9 +97,9 @@ export class Api extends EventTarget {
     if (!this.lease) return;
     try {
       const r = await this.request('POST', '/api/v1/control', { body: { name: this.holderName }, control: true });
-      this._setLease(r.lease || this.lease, r.expires_in_s);
+      this._setLease(r.lease || this.lease, r.expires_in_s, r.holder);
     } catch (e) {
-      if (e.status === 409 || e.status === 400) this._dropLease(e.detail || 'the control lock was lost');
+      if (e.status === 409 || e.status === 400) this.dropLease(e.detail || 'the control lock was lost');
       else if (e.status !== 0) throw e;   // network: keep the lease, try again next tick
     }
   }
@@ -105,12 +107,15 @@ export class Api extends EventTarget {
   async releaseControl() {
     if (!this.lease) return;
     try { await this.request('DELETE', '/api/v1/control', { control: true }); }
-    finally { this._dropLease(''); }
+    finally { this.dropLease(''); }
   }
 
-  _setLease(lease, expiresInS) {
+  _setLease(lease, expiresInS, holder) {
     const changed = lease !== this.lease;
     this.lease = lease;
+    this.holder = holder || this.holderName;   // as the server names us in state.control.holder
+    sessionStorage.setItem('relnwm_holder_seen', this.holder);
+    this.leaseSetAt = performance.now();
     sessionStorage.setItem(LEASE_KEY, lease);
     if (expiresInS > 0 && (changed || !this.renewTimer || expiresInS > this.leaseS)) {
       // expires_in_s right after a grant or renewal is control.lease_s.
@@ -121,7 +126,8 @@ export class Api extends EventTarget {
     this.dispatchEvent(new Event('lease'));
   }
 
-  _dropLease(why) {
+  /** Forgets the lease (lost, expired or released); 'lease' event with the reason. */
+  dropLease(why) {
     this.lease = '';
     sessionStorage.removeItem(LEASE_KEY);
     clearInterval(this.renewTimer);

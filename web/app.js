@@ -128,8 +128,11 @@ const fmt = (v, digits = 2) => (v === null || v === undefined || !Number.isFinit
 socket.addEventListener('state', (ev) => {
   const prevGoal = state?.goal?.id ?? null;
   state = ev.detail;
+  checkLease();
   renderState();
-  if ((state.goal?.id ?? null) !== prevGoal || (state.goal?.id ?? null) !== goals.active) refreshGoals();
+  const goalId = state.goal?.id ?? null;
+  // another client may change the goal; refetch on a change, and at most every 5 s on a mismatch
+  if (goalId !== prevGoal || (goalId !== goals.active && performance.now() - goalsFetchedAt > 5000)) refreshGoals();
   scheduleDraw();
 });
 
@@ -169,12 +172,20 @@ function renderTimings() {
     (r !== undefined ? `, rollouts ${fmt(r, 0)} ms` : '');
 }
 
+/** The state is the truth about the lock: a lease we think we hold but someone else does is gone. */
+function checkLease() {
+  const c = state.control || { held: false };
+  if (!api.lease || performance.now() - api.leaseSetAt < 3000) return;   // a state sent before our grant
+  if (!c.held) api.dropLease('the lease expired');
+  else if (c.holder !== api.holder) api.dropLease(`control was taken over by ${c.holder}`);
+}
+
 function renderLock() {
   const c = state?.control || { held: false };
   const el = $('lock');
   const mine = !!api.lease && c.held;
   el.dataset.held = mine ? 'me' : c.held ? 'other' : 'free';
-  el.textContent = mine ? `You hold control (${api.holderName}), renewed every ${(api.leaseS / 2).toFixed(1)} s`
+  el.textContent = mine ? `You hold control (${api.holder}), renewed every ${(api.leaseS / 2).toFixed(1)} s`
     : c.held ? `Held by ${c.holder} (expires in ${fmt(c.expires_in_s, 0)} s)` : 'Nobody holds control';
   $('take-control').disabled = c.held;
   $('force-control').hidden = !c.held || mine;
@@ -230,9 +241,10 @@ $('release-control').addEventListener('click', () => act(() => api.releaseContro
 
 // ---- goals ------------------------------------------------------------------------------------
 
-let goalsLoading = null;
+let goalsLoading = null, goalsFetchedAt = -Infinity;
 function refreshGoals() {
   if (goalsLoading) return goalsLoading;
+  goalsFetchedAt = performance.now();
   goalsLoading = api.get('/api/v1/goals').then((g) => { goals = g; renderGallery(); })
     .catch((e) => { if (e.status !== 401) say(errorText(e)); })
     .finally(() => { goalsLoading = null; });

@@ -194,6 +194,8 @@ test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t
     await page.click('#estop-release');
     await until('the e-stop released', async () => (await (await api('/api/v1/state')).json()).estop === false, { timeoutMs: 15000 });
     await until('the latch badge hidden', async () => !(await page.isVisible('#estop-latched')));
+    await page.click('#release-control');
+    await until('the lock released', async () => (await (await api('/api/v1/state')).json()).control?.held === false);
 
     assert.deepEqual(pageErrors, [], 'no errors in the page');
   } catch (e) {
@@ -220,5 +222,43 @@ test('without a token the UI asks for one; a wrong token is refused clearly', as
     await until('connected with the right token', async () => (await page.getAttribute('#conn', 'data-state')) === 'open', { timeoutMs: 30000 });
   } finally {
     await context.close();
+  }
+});
+
+test('control lock: a second operator forces the lock over (after a confirm); the first one sees it', async () => {
+  const ctxA = await browser.newContext({ viewport: { width: 1000, height: 800 } });
+  const ctxB = await browser.newContext({ viewport: { width: 1000, height: 800 } });
+  try {
+    const a = await ctxA.newPage(), b = await ctxB.newPage();
+    for (const p of [a, b]) {
+      await p.goto(`${baseUrl}/#token=${TOKEN}`);
+      await until('connected', async () => (await p.getAttribute('#conn', 'data-state')) === 'open', { timeoutMs: 30000 });
+    }
+    // A may hold no lock yet, or a previous test's page may have held one that has since been released.
+    await until('A to be able to take control', async () => !(await a.isDisabled('#take-control')) ||
+      (await a.getAttribute('#lock', 'data-held')) === 'me', { timeoutMs: 30000 });
+    if ((await a.getAttribute('#lock', 'data-held')) !== 'me') await a.click('#take-control');
+    await until('A holds the lock', async () => (await a.getAttribute('#lock', 'data-held')) === 'me');
+    await until('B sees it held', async () => (await b.getAttribute('#lock', 'data-held')) === 'other');
+
+    // B: a dismissed confirm changes nothing, an accepted one takes the lock.
+    b.once('dialog', (d) => d.dismiss());
+    await b.click('#force-control');
+    assert.equal(await a.getAttribute('#lock', 'data-held'), 'me');
+    b.once('dialog', (d) => d.accept());
+    await b.click('#force-control');
+    await until('B holds the lock', async () => (await b.getAttribute('#lock', 'data-held')) === 'me');
+    await until('A sees it taken over', async () => (await a.getAttribute('#lock', 'data-held')) === 'other' &&
+      /taken over|lost/.test(await a.textContent('#message')), { timeoutMs: 20000 });
+    // A no longer holds the lock, yet its e-stop works.
+    await a.click('#estop');
+    await until('the e-stop from the non-holder', async () => (await (await api('/api/v1/state')).json()).estop === true, { timeoutMs: 15000 });
+    await b.click('#estop-release');
+    await until('released by the holder', async () => (await (await api('/api/v1/state')).json()).estop === false, { timeoutMs: 15000 });
+    await b.click('#release-control');
+    await until('the lock free', async () => (await (await api('/api/v1/state')).json()).control.held === false);
+  } finally {
+    await ctxA.close();
+    await ctxB.close();
   }
 });
