@@ -147,6 +147,7 @@ function renderState() {
   $('estop-release').hidden = !s.estop;
   document.body.dataset.mode = s.mode;
   document.body.dataset.estop = String(!!s.estop);
+  document.body.dataset.stateTime = String(s.time);   // the server clock of the newest state
   $('reason').textContent = s.reason || '–';
   $('energy').textContent = s.goal ? fmt(s.goal.energy, 3) : 'no goal';
   $('pose').textContent = s.pose ? `x ${fmt(s.pose.x)} m, y ${fmt(s.pose.y)} m, yaw ${fmt(s.pose.yaw * 180 / Math.PI, 0)}°` : '–';

@@ -262,3 +262,31 @@ test('control lock: a second operator forces the lock over (after a confirm); th
     await ctxB.close();
   }
 });
+
+test('the socket reconnects after the link drops and authenticates again', async () => {
+  const context = await browser.newContext({ viewport: { width: 1000, height: 800 } });
+  try {
+    const page = await context.newPage();
+    const routes = [];   // one per socket the page opened; each forwards to the real server
+    await page.routeWebSocket(/\/ws$/, (ws) => {
+      const server = ws.connectToServer();
+      const route = { ws, first: null };
+      ws.onMessage((m) => { if (route.first === null) route.first = m; server.send(m); });
+      routes.push(route);
+    });
+    await page.goto(`${baseUrl}/#token=${TOKEN}`);
+    await until('connected', async () => (await page.getAttribute('#conn', 'data-state')) === 'open', { timeoutMs: 30000 });
+    assert.deepEqual(JSON.parse(routes[0].first), { token: TOKEN });
+
+    await routes[0].ws.close({ code: 4000, reason: 'test: link down' });
+    await until('the badge to say reconnecting', async () => (await page.getAttribute('#conn', 'data-state')) !== 'open', { timeoutMs: 10000 });
+    await until('connected again on a new socket', async () => routes.length >= 2 &&
+      (await page.getAttribute('#conn', 'data-state')) === 'open', { timeoutMs: 30000 });
+    assert.deepEqual(JSON.parse(routes[1].first), { token: TOKEN });
+    // and the new socket delivers state again
+    const t1 = Number(await page.getAttribute('body', 'data-state-time'));
+    await until('a newer state over the new socket', async () => Number(await page.getAttribute('body', 'data-state-time')) > t1);
+  } finally {
+    await context.close();
+  }
+});
