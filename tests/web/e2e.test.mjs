@@ -290,3 +290,26 @@ test('the socket reconnects after the link drops and authenticates again', async
     await context.close();
   }
 });
+
+test('a refused goal upload shows the server\'s error detail', async (t) => {
+  const context = await browser.newContext({ viewport: { width: 1000, height: 800 } });
+  try {
+    const page = await context.newPage();
+    await page.goto(`${baseUrl}/#token=${TOKEN}`);
+    await until('connected', async () => (await page.getAttribute('#conn', 'data-state')) === 'open', { timeoutMs: 30000 });
+    await until('the lock free', async () => (await page.getAttribute('#lock', 'data-held')) === 'free', { timeoutMs: 30000 });
+    // what the server says to this upload (nobody holds the lock, so no lease is needed)
+    const r = await api('/api/v1/goal', { method: 'POST', body: 'not an image', headers: { 'Content-Type': 'text/plain' } });
+    assert.equal(r.status, 400);
+    const { detail } = await r.json();
+    await page.setInputFiles('#goal-file', { name: 'notes.txt', mimeType: 'text/plain', buffer: Buffer.from('not an image') });
+    const text = await until('an error message', async () => (await page.isVisible('#message')) &&
+      /\(400\)/.test(await page.textContent('#message')) && page.textContent('#message'), { timeoutMs: 15000 });
+    t.diagnostic(`upload error shown: ${text}`);
+    assert.ok(text.includes(detail), `the message '${text}' carries the server's detail '${detail}'`);
+    await page.click('#release-control');
+    await until('the lock free again', async () => (await (await api('/api/v1/state')).json()).control?.held === false);
+  } finally {
+    await context.close();
+  }
+});
