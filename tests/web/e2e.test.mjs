@@ -132,13 +132,15 @@ test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t
     assert.equal(await page.evaluate(() => localStorage.getItem('relnwm_token')), TOKEN);
     assert.match(await page.evaluate(() => document.cookie), /relnwm_token=TESTTOKEN/);
 
-    // A goal photo: the server's own camera frame (a view of the sim world), else the PNG fixture.
-    let goal = { name: 'room.png', mimeType: 'image/png', buffer: fs.readFileSync(path.join(root, 'tests/fixtures/room.png')) };
+    // The camera frame is served as JPEG once the first frame exists.
     const cam = await until('a camera frame at GET /api/v1/camera.jpg', async () => {
       const r = await api('/api/v1/camera.jpg');
-      return r.status === 200 ? Buffer.from(await r.arrayBuffer()) : null;
-    }, { timeoutMs: 60000 }).catch(() => null);
-    if (cam && cam[0] === 0xff && cam[1] === 0xd8) goal = { name: 'camera.jpg', mimeType: 'image/jpeg', buffer: cam };
+      return r.status === 200 ? { type: r.headers.get('content-type'), bytes: Buffer.from(await r.arrayBuffer()) } : null;
+    }, { timeoutMs: 60000 });
+    assert.ok(cam.bytes.length > 100, 'a camera frame');
+    // The goal: the PNG fixture from memory (not the current view, which the navigator could call
+    // arrived at once).
+    const goal = { name: 'room.png', mimeType: 'image/png', buffer: fs.readFileSync(path.join(root, 'tests/fixtures/room.png')) };
     await page.setInputFiles('#goal-file', goal);
     await until('the goal in the gallery, active', async () => (await page.locator('#gallery li.active').count()) === 1);
     const thumbOk = await until('the gallery thumbnail to load', () =>
@@ -149,6 +151,7 @@ test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t
     await until('Start to be enabled', async () => !(await page.isDisabled('#start')));
     await page.click('#start');
     await until('mode navigating', async () => (await page.textContent('#mode')) === 'navigating', { timeoutMs: 30000 });
+    assert.equal((await (await api('/api/v1/state')).json()).control?.held, true, 'the UI took the lock to start');
     assert.equal(await page.getAttribute('#lock', 'data-held'), 'me');
 
     // Camera frames arrive as blob URLs that change, and decode.
@@ -194,6 +197,19 @@ test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t
     await page.click('#estop-release');
     await until('the e-stop released', async () => (await (await api('/api/v1/state')).json()).estop === false, { timeoutMs: 15000 });
     await until('the latch badge hidden', async () => !(await page.isVisible('#estop-latched')));
+    // The current view as a goal: a second, active gallery entry; click the first to activate it,
+    // delete the second.
+    await page.click('#goal-from-camera');
+    await until('two goals, the new one active', async () => (await page.locator('#gallery li').count()) === 2 &&
+      (await page.locator('#gallery li').nth(1).getAttribute('class')) === 'active');
+    await page.locator('#gallery li').nth(0).locator('button.thumb').click();
+    await until('the first goal active again', async () => (await page.locator('#gallery li').nth(0).getAttribute('class')) === 'active');
+    await page.locator('#gallery li').nth(1).locator('button.delete').click();
+    await until('one goal left', async () => (await page.locator('#gallery li').count()) === 1);
+    const goalsNow = await (await api('/api/v1/goals')).json();
+    assert.equal(goalsNow.goals.length, 1);
+    assert.equal(goalsNow.active, goalsNow.goals[0].id);
+
     await page.click('#release-control');
     await until('the lock released', async () => (await (await api('/api/v1/state')).json()).control?.held === false);
 
