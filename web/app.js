@@ -214,6 +214,9 @@ for (const [op, path] of Object.entries(OPS)) {
   }));
 }
 
+// Escape anywhere is an e-stop too (a stop by accident is safe; a stop that cannot be found is not).
+document.addEventListener('keydown', (ev) => { if (ev.key === 'Escape' && !ev.repeat) $('estop').click(); });
+
 $('estop').addEventListener('click', async () => {
   // Both paths at once, so that either one being up stops the robot. No lock needed.
   const viaWs = socket.isOpen ? socket.command('estop').then((r) => { if (!r.ok) throw new Error(r.detail || r.error); })

@@ -31,11 +31,12 @@ function serverConfig(dir) {
 }
 const MODEL_CONFIG = { encoder_id: 'dinov3_vits16_random_seed0' };
 
-let chromium;
+let chromium, WebSocket;
 try {
   ({ chromium } = await import('playwright-core'));
+  ({ WebSocket } = await import('ws'));
 } catch (e) {
-  throw new Error(`playwright-core is not installed in tests/web/node_modules (${e.message}): ` +
+  throw new Error(`playwright-core or ws is not installed in tests/web/node_modules (${e.message}): ` +
     'run docker/install-deps.sh (or npm ci --prefix tests/web)');
 }
 
@@ -327,5 +328,27 @@ test('a refused goal upload shows the server\'s error detail', async (t) => {
     await until('the lock free again', async () => (await (await api('/api/v1/state')).json()).control?.held === false);
   } finally {
     await context.close();
+  }
+});
+
+test('the /ws protocol from node (ws): token message, auth, state, an e-stop command and its reply', async () => {
+  const ws = new WebSocket(baseUrl.replace('http', 'ws') + '/ws');
+  const got = [];
+  ws.on('message', (data, isBinary) => { if (!isBinary) got.push(JSON.parse(String(data))); });
+  try {
+    await new Promise((resolve, reject) => { ws.once('open', resolve); ws.once('error', reject); });
+    ws.send(JSON.stringify({ token: TOKEN }));
+    await until('auth ok', () => got.some((m) => m.type === 'auth' && m.ok === true), { timeoutMs: 10000 });
+    await until('a state message', () => got.some((m) => m.type === 'state' && typeof m.mode === 'string'), { timeoutMs: 10000 });
+    ws.send(JSON.stringify({ type: 'command', id: 7, op: 'estop' }));
+    const reply = await until('the reply to command 7', () => got.find((m) => m.type === 'reply' && m.id === 7), { timeoutMs: 10000 });
+    assert.equal(reply.ok, true, JSON.stringify(reply));
+    assert.equal(reply.state.estop, true);
+    const st = await (await api('/api/v1/state')).json();
+    assert.equal(st.estop, true);
+    const rel = await api('/api/v1/estop/release', { method: 'POST' });
+    assert.equal(rel.status, 200, await rel.text());
+  } finally {
+    ws.close();
   }
 });
