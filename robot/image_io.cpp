@@ -76,6 +76,18 @@ std::vector<std::uint8_t> encode_jpeg(const RgbImage& image, int quality) {
   return out;
 }
 
+std::vector<std::uint8_t> encode_jpeg_rgb8(int width, int height, std::span<const std::uint8_t> rgb, int quality) {
+  if (width < 1 || height < 1 || rgb.size() != static_cast<std::size_t>(width) * height * 3)
+    throw Error("encode_jpeg_rgb8: " + std::to_string(rgb.size()) + " bytes are not a " + std::to_string(width) + "x" +
+                std::to_string(height) + " RGB image");
+  const cv::Mat u8(height, width, CV_8UC3, const_cast<std::uint8_t*>(rgb.data()));
+  cv::Mat bgr;
+  cv::cvtColor(u8, bgr, cv::COLOR_RGB2BGR);
+  std::vector<std::uint8_t> out;
+  if (!cv::imencode(".jpg", bgr, out, {cv::IMWRITE_JPEG_QUALITY, quality})) throw Error("encode_jpeg_rgb8: encoder failed");
+  return out;
+}
+
 std::vector<std::uint8_t> thumbnail_jpeg(const RgbImage& image, int max_side, int quality) {
   if (image.width < 1 || image.height < 1 || max_side < 1 ||
       image.data.size() != static_cast<std::size_t>(image.width) * image.height * 3)

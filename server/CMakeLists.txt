@@ -4,6 +4,7 @@ add_library(relnwm_http
   http/auth.cpp
   http/config.cpp
   http/metrics.cpp
+  http/multipart.cpp
   http/openapi.cpp
   http/router.cpp
   http/server.cpp
@@ -22,15 +23,18 @@ add_library(relnwm_server
   cli/cmd_eval_trajectory.cpp
   cli/cmd_model.cpp
   cli/cmd_plan.cpp
+  cli/cmd_serve.cpp
   cli/cmd_sim.cpp
   cli/progress.cpp
   eval/trajectory_eval.cpp
+  control_lock.cpp
   goal_store.cpp
+  image_planner.cpp
   navigator.cpp)
-target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot PRIVATE OpenMP::OpenMP_CXX)
+target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot relnwm_http PRIVATE OpenMP::OpenMP_CXX)
 # Without the simulator, `relnwm sim` and `relnwm bench sim` say so.
 if(TARGET relnwm_sim)
-  target_sources(relnwm_server PRIVATE eval/navigate_eval.cpp navigator_service.cpp sim_robot.cpp)
+  target_sources(relnwm_server PRIVATE eval/navigate_eval.cpp navigator_service.cpp onboard_server.cpp sim_robot.cpp)
   target_link_libraries(relnwm_server PUBLIC relnwm_sim)
   target_compile_definitions(relnwm_server PRIVATE RELNWM_WITH_SIM=1)
 endif()

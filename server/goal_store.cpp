@@ -6,29 +6,37 @@
 
 namespace relnwm::server {
 
-std::shared_ptr<const Goal> GoalStore::add(std::span<const std::uint8_t> bytes, double now) {
-  if (bytes.size() > config_.max_body_bytes)
-    throw GoalRejected(413, "the image is " + std::to_string(bytes.size()) + " bytes, more than the limit of " +
-                                std::to_string(config_.max_body_bytes));
+CheckedImage decode_upload(std::span<const std::uint8_t> bytes, const GoalStoreConfig& limits, const std::string& what) {
+  if (bytes.size() > limits.max_body_bytes)
+    throw GoalRejected(413, what + ": " + std::to_string(bytes.size()) + " bytes, more than the limit of " +
+                                std::to_string(limits.max_body_bytes));
   robot::ImageHeader h;
   try {
-    h = robot::probe_image(bytes, "goal image");
+    h = robot::probe_image(bytes, what);
   } catch (const Error& e) {
     throw GoalRejected(400, e.what());
   }
   const std::int64_t pixels = static_cast<std::int64_t>(h.width) * h.height;
-  if (pixels > config_.max_pixels)
-    throw GoalRejected(400, "goal image: " + std::to_string(h.width) + "x" + std::to_string(h.height) + " " + h.format +
-                                " is more than the limit of " + std::to_string(config_.max_pixels) + " pixels");
-  if (!h.complete) throw GoalRejected(400, "goal image: the " + h.format + " file is truncated");
-  Goal g;
+  if (pixels > limits.max_pixels)
+    throw GoalRejected(400, what + ": " + std::to_string(h.width) + "x" + std::to_string(h.height) + " " + h.format +
+                                " is more than the limit of " + std::to_string(limits.max_pixels) + " pixels");
+  if (!h.complete) throw GoalRejected(400, what + ": the " + h.format + " file is truncated");
+  CheckedImage out;
+  out.format = h.format;
   try {
-    g.image = robot::decode_image(bytes, "goal image");
+    out.image = robot::decode_image(bytes, what);
   } catch (const Error& e) {
     throw GoalRejected(400, e.what());  // truncated or corrupt after a valid header
   }
+  return out;
+}
+
+std::shared_ptr<const Goal> GoalStore::add(std::span<const std::uint8_t> bytes, double now) {
+  auto [image, format] = decode_upload(bytes, config_, "goal image");
+  Goal g;
+  g.image = std::move(image);
   g.source = "upload";
-  g.format = h.format;
+  g.format = format;
   g.created = now;
   return keep(std::move(g));
 }

@@ -47,6 +47,14 @@ class GoalRejected : public Error {
   int status_;
 };
 
+/// An uploaded image checked against the limits (body bytes: 413; header pixels, truncation,
+/// not an image: 400, all as GoalRejected naming `what`) before and while it is decoded.
+struct CheckedImage {
+  robot::RgbImage image;
+  std::string format;  // jpeg, png, webp
+};
+CheckedImage decode_upload(std::span<const std::uint8_t> bytes, const GoalStoreConfig& limits, const std::string& what);
+
 struct Goal {
   std::string id;      // "g1", "g2", ...: never reused
   std::string source;  // "upload" or "camera"

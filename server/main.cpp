@@ -29,13 +29,14 @@ int cmd_train(std::span<const std::string> args) {
 }
 
 constexpr relnwm::cli::Command kCommands[] = {
+    {"serve", "the onboard server: HTTP API, live streams, web UI (embedded sim by default)", relnwm::cli::cmd_serve},
     {"encode", "encode images into DINOv3 features", relnwm::cli::cmd_encode},
     {"encoder", "manage encoder weights (init)", relnwm::cli::cmd_encoder},
     {"model", "manage world-model weights (init)", relnwm::cli::cmd_model},
     {"plan", "plan actions from context images to a goal image", relnwm::cli::cmd_plan},
     {"dataset", "datasets: encode a GNM-layout dataset into a feature cache", relnwm::cli::cmd_dataset},
     {"train", "train the world model on a feature cache (runs relnwm-train)", cmd_train},
-    {"eval", "evaluations: trajectory (offline NWM planning, ATE / RPE)", relnwm::cli::cmd_eval},
+    {"eval", "evaluations: trajectory (offline NWM planning, ATE / RPE), navigate (closed loop)", relnwm::cli::cmd_eval},
     {"sim", "look at the simulator's procedural worlds (snapshot)", relnwm::cli::cmd_sim},
     {"bench", "benchmarks that print figures (encoder, planner, sim)", relnwm::cli::cmd_bench},
 };

@@ -306,6 +306,7 @@ NavigatorStatus Navigator::status() const {
   s.has_goal = has_goal_;
   s.goal_energy = goal_energy_;
   s.history_frames = history_->count;
+  s.history_stamp = history_->count > 0 ? history_->stamps[history_->newest()] : 0;
   s.plans = plans_;
   s.last_plan_ms = last_plan_ms_;
   s.last_encode_ms = last_encode_ms_;

@@ -95,6 +95,7 @@ struct NavigatorStatus {
   bool has_goal = false;
   std::optional<float> goal_energy;  // 1 − cos(newest history frame, goal)
   int history_frames = 0;
+  double history_stamp = 0;  // the newest history frame's stamp (goal_energy is of that frame)
   int plans = 0;
   double last_plan_ms = 0;
   double last_encode_ms = 0;

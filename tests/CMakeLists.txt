@@ -8,7 +8,8 @@ function(relnwm_gtest name)
   add_executable(${name} ${T_SOURCES})
   target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest_main GTest::gmock)
   target_compile_definitions(${name} PRIVATE RELNWM_TEST_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures"
-                                             RELNWM_BINARY="$<TARGET_FILE:relnwm>")
+                                             RELNWM_BINARY="$<TARGET_FILE:relnwm>"
+                                             RELNWM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   # ctest runs two tests at once on two cores: OpenMP workers that spin while they wait would
   # steal the other test's core (docs/design/encoder.md), so they sleep instead.
   gtest_discover_tests(${name} TEST_PREFIX "${T_PREFIX}" DISCOVERY_TIMEOUT 120
@@ -57,7 +58,7 @@ relnwm_gtest(official_weights_tests
   LIBS relnwm_robot relnwm_engine)
 
 # The application's parts below the command line.
-set(_server_test_sources server/goal_store_test.cpp server/navigator_test.cpp)
+set(_server_test_sources server/control_lock_test.cpp server/goal_store_test.cpp server/navigator_test.cpp)
 if(TARGET relnwm_sim)
   list(APPEND _server_test_sources server/navigate_eval_test.cpp server/navigator_service_test.cpp)
 endif()
@@ -68,7 +69,7 @@ relnwm_gtest(server_tests
 # The HTTP + WebSocket server core, against the real server on an ephemeral loopback port.
 relnwm_gtest(http_tests PREFIX http.
   SOURCES server/http/auth_test.cpp server/http/config_test.cpp server/http/metrics_test.cpp
-          server/http/openapi_test.cpp server/http/router_test.cpp server/http/server_test.cpp
+          server/http/multipart_test.cpp server/http/openapi_test.cpp server/http/router_test.cpp server/http/server_test.cpp
           server/http/static_files_test.cpp
   LIBS relnwm_http Boost::boost Threads::Threads)
 
@@ -78,6 +79,14 @@ relnwm_gtest(cli_tests PREFIX cli.
           server/trajectory_eval_test.cpp
   LIBS relnwm_server relnwm_robot relnwm_engine)
 add_dependencies(cli_tests relnwm)
+
+# `relnwm serve` end to end: the real server process, real HTTP and WebSocket clients.
+if(RELNWM_WITH_SIM)
+  relnwm_gtest(serve_tests PREFIX serve.
+    SOURCES server/serve_test.cpp
+    LIBS relnwm_core Boost::boost Threads::Threads)
+  add_dependencies(serve_tests relnwm)
+endif()
 if(RELNWM_WITH_SIM)
   target_compile_definitions(cli_tests PRIVATE RELNWM_WITH_SIM=1)  # sim snapshot, bench sim
 endif()

@@ -7,6 +7,7 @@
 
 namespace relnwm::cli {
 
+int cmd_serve(std::span<const std::string> args);
 int cmd_encode(std::span<const std::string> args);
 int cmd_encoder(std::span<const std::string> args);
 int cmd_bench(std::span<const std::string> args);

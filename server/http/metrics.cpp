@@ -1,6 +1,7 @@
 #include "server/http/metrics.hpp"
 
 #include <algorithm>
+#include <charconv>
 #include <cmath>
 #include <sstream>
 
@@ -54,10 +55,9 @@ bool valid_name(const std::string& n) {
 std::string number(double v) {
   if (std::isinf(v)) return v > 0 ? "+Inf" : "-Inf";
   if (std::isnan(v)) return "NaN";
-  std::ostringstream s;
-  s.precision(17);
-  s << v;
-  return s.str();
+  char buf[32];  // the shortest text that reads back as v (0.05, not 0.050000000000000003)
+  const auto r = std::to_chars(buf, buf + sizeof buf, v);
+  return std::string(buf, r.ptr);
 }
 
 std::string braces(const std::string& labels, const std::string& extra = "") {

@@ -28,7 +28,7 @@ TEST(Metrics, RendersCountersGaugesAndHistograms) {
   EXPECT_NE(text.find("req_total{code=\"2xx\"} 3\n"), std::string::npos);
   EXPECT_NE(text.find("req_total{code=\"4xx\"} 1\n"), std::string::npos);
   EXPECT_NE(text.find("clients 2\n"), std::string::npos);
-  EXPECT_NE(text.find("lat_seconds_bucket{le=\"0.10000000000000001\"} 2\n"), std::string::npos) << text;
+  EXPECT_NE(text.find("lat_seconds_bucket{le=\"0.1\"} 2\n"), std::string::npos) << text;
   EXPECT_NE(text.find("lat_seconds_bucket{le=\"1\"} 2\n"), std::string::npos);
   EXPECT_NE(text.find("lat_seconds_bucket{le=\"+Inf\"} 3\n"), std::string::npos);
   EXPECT_NE(text.find("lat_seconds_count 3\n"), std::string::npos);

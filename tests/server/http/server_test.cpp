@@ -1,5 +1,6 @@
 // The real server on 127.0.0.1, an ephemeral port, and real Beast clients over loopback.
 #include "server/http/server.hpp"
+#include "tests/server/http/test_client.hpp"
 
 #include <gtest/gtest.h>
 #include <sys/socket.h>
@@ -32,156 +33,14 @@ using namespace std::chrono_literals;
 
 constexpr const char* kToken = "test-token-0123456789";
 
-struct Reply {
-  int status = 0;
-  std::string body;
-  std::map<std::string, std::string> headers;  // lower-case names
-  Json json() const { return Json::parse(body); }
-};
+using test::HttpConn;
+using test::poll;
+using test::Reply;
+using test::seconds_since;
+using test::WsClient;
 
-/// One keep-alive HTTP/1.1 connection.
-class HttpConn {
- public:
-  explicit HttpConn(int port) : socket_(ioc_) { socket_.connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)}); }
-
-  Reply request(const std::string& method, const std::string& target, const std::string& body = "",
-                std::vector<std::pair<std::string, std::string>> headers = {}) {
-    bhttp::request<bhttp::string_body> req;
-    req.method_string(method);
-    req.target(target);
-    req.version(11);
-    req.set(bhttp::field::host, "127.0.0.1");
-    for (auto& [k, v] : headers) req.set(k, v);
-    req.body() = body;
-    req.prepare_payload();
-    bhttp::write(socket_, req);
-    return read(method == "HEAD");
-  }
-
-  void write_raw(const std::string& bytes) { net::write(socket_, net::buffer(bytes)); }
-
-  Reply read(bool head = false) {
-    bhttp::response_parser<bhttp::string_body> p;
-    p.body_limit(boost::none);
-    p.skip(head);
-    bhttp::read(socket_, buffer_, p);
-    Reply r;
-    r.status = static_cast<int>(p.get().result_int());
-    r.body = p.get().body();
-    for (const auto& f : p.get()) {
-      std::string n(f.name_string());
-      for (auto& c : n) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-      r.headers[n] = std::string(f.value());
-    }
-    return r;
-  }
-
- private:
-  net::io_context ioc_;
-  tcp::socket socket_;
-  beast::flat_buffer buffer_;
-};
-
-Reply get(int port, const std::string& target, bool token = false) {
-  HttpConn c(port);
-  return c.request("GET", target, "", token ? std::vector<std::pair<std::string, std::string>>{{"Authorization", std::string("Bearer ") + kToken}}
-                                           : std::vector<std::pair<std::string, std::string>>{});
-}
-
-double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
-
-/// A WebSocket client; start_reader() collects messages on a thread, otherwise it reads on demand
-/// (or not at all: a paused client).
-class WsClient {
- public:
-  struct Msg {
-    std::string data;
-    bool binary = false;
-  };
-
-  WsClient(int port, std::vector<std::pair<std::string, std::string>> headers = {}) : ws_(ioc_) {
-    beast::get_lowest_layer(ws_).connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)});
-    ws_.set_option(websocket::stream_base::decorator([headers](websocket::request_type& req) {
-      for (const auto& [k, v] : headers) req.set(k, v);
-    }));
-    ws_.read_message_max(64 * 1024 * 1024);
-    ws_.handshake(response_, "127.0.0.1:" + std::to_string(port), "/ws");
-  }
-  ~WsClient() {
-    ::shutdown(beast::get_lowest_layer(ws_).socket().native_handle(), SHUT_RDWR);
-    if (reader_.joinable()) reader_.join();
-  }
-
-  void send(const std::string& text) {
-    ws_.text(true);
-    ws_.write(net::buffer(text));
-  }
-  Msg read() {
-    beast::flat_buffer b;
-    ws_.read(b);
-    return {beast::buffers_to_string(b.data()), ws_.got_binary()};
-  }
-  /// Reads until the server closes; the close code (0: the connection ended without one).
-  int read_until_closed() {
-    try {
-      for (;;) read();
-    } catch (const beast::system_error& e) {
-      return e.code() == websocket::error::closed ? static_cast<int>(ws_.reason().code) : 0;
-    }
-  }
-  void authenticate() {
-    send(Json{{"token", kToken}}.dump());
-    const auto m = read();
-    ASSERT_EQ(Json::parse(m.data)["type"], "auth") << m.data;
-  }
-
-  void start_reader() {
-    reader_ = std::thread([this] {
-      try {
-        for (;;) {
-          auto m = read();
-          std::lock_guard lock(mutex_);
-          msgs_.push_back(std::move(m));
-          cv_.notify_all();
-        }
-      } catch (const std::exception&) {
-        std::lock_guard lock(mutex_);
-        done_ = true;
-        cv_.notify_all();
-      }
-    });
-  }
-  /// Waits (polling on a condition variable, no fixed sleep) until pred(messages) holds.
-  bool wait_for(const std::function<bool(const std::vector<Msg>&)>& pred, std::chrono::milliseconds timeout = 5000ms) {
-    std::unique_lock lock(mutex_);
-    return cv_.wait_for(lock, timeout, [&] { return pred(msgs_) || done_; }) && pred(msgs_);
-  }
-  std::vector<Msg> messages() {
-    std::lock_guard lock(mutex_);
-    return msgs_;
-  }
-  const websocket::response_type& response() const { return response_; }
-
- private:
-  net::io_context ioc_;
-  websocket::stream<beast::tcp_stream> ws_;
-  websocket::response_type response_;
-  std::thread reader_;
-  std::mutex mutex_;
-  std::condition_variable cv_;
-  std::vector<Msg> msgs_;
-  bool done_ = false;
-};
-
-template <class Pred>
-bool poll(Pred pred, std::chrono::milliseconds timeout = 5000ms) {
-  const auto end = Clock::now() + timeout;
-  while (Clock::now() < end) {
-    if (pred()) return true;
-    std::this_thread::yield();
-  }
-  return pred();
-}
+Reply get(int port, const std::string& target, bool token) { return test::get(port, target, token ? kToken : ""); }
+Reply get(int port, const std::string& target) { return test::get(port, target, ""); }
 
 class Server : public ::testing::Test {
  protected:
@@ -488,9 +347,9 @@ TEST_F(Server, WsOriginIsChecked) {
     EXPECT_EQ(e.code(), websocket::error::upgrade_declined);
   }
   WsClient own(port_, {{"Origin", "http://127.0.0.1:" + std::to_string(port_)}});
-  own.authenticate();
+  ASSERT_EQ(own.authenticate(kToken)["type"], "auth");
   WsClient script(port_);  // no Origin: a script, not a browser
-  script.authenticate();
+  ASSERT_EQ(script.authenticate(kToken)["type"], "auth");
   expect_healthy();
 }
 
@@ -498,14 +357,14 @@ TEST_F(Server, WsAllowListedOrigin) {
   cfg_.allowed_origins = {"http://operator.local:3000"};
   start();
   WsClient c(port_, {{"Origin", "http://operator.local:3000"}});
-  c.authenticate();
+  ASSERT_EQ(c.authenticate(kToken)["type"], "auth");
 }
 
 TEST_F(Server, WsBroadcastReachesEveryClient) {
   start();
   WsClient a(port_), b(port_);
-  a.authenticate();
-  b.authenticate();
+  ASSERT_EQ(a.authenticate(kToken)["type"], "auth");
+  ASSERT_EQ(b.authenticate(kToken)["type"], "auth");
   a.start_reader();
   b.start_reader();
   ASSERT_TRUE(poll([&] {
@@ -529,8 +388,8 @@ TEST_F(Server, WsBroadcastReachesEveryClient) {
 TEST_F(Server, WsPausedClientNeitherDelaysOthersNorGrows) {
   start();
   WsClient paused(port_), fast(port_);
-  paused.authenticate();  // and then never reads again
-  fast.authenticate();
+  ASSERT_EQ(paused.authenticate(kToken)["type"], "auth");  // and then never reads again
+  ASSERT_EQ(fast.authenticate(kToken)["type"], "auth");
   fast.start_reader();
   ASSERT_TRUE(poll([&] { return server_->ws_clients().size() == 2; }));
   ClientId paused_id = 0;
@@ -571,7 +430,7 @@ TEST_F(Server, WsPausedClientNeitherDelaysOthersNorGrows) {
 TEST_F(Server, WsRepliesAreLosslessAndOrdered) {
   start();
   WsClient c(port_);
-  c.authenticate();
+  ASSERT_EQ(c.authenticate(kToken)["type"], "auth");
   c.start_reader();
   constexpr int kN = 100;
   std::thread noise([&] {
@@ -597,8 +456,8 @@ TEST_F(Server, WsReplyOverflowClosesOnlyThatClient) {
   cfg_.ws_reply_queue_max = 4;
   start();
   WsClient paused(port_), other(port_);
-  paused.authenticate();
-  other.authenticate();
+  ASSERT_EQ(paused.authenticate(kToken)["type"], "auth");
+  ASSERT_EQ(other.authenticate(kToken)["type"], "auth");
   ASSERT_TRUE(poll([&] { return server_->ws_clients().size() == 2; }));
   const auto all = server_->ws_clients();
   const ClientId paused_id = std::min(all[0].id, all[1].id);
@@ -614,7 +473,7 @@ TEST_F(Server, WsReplyOverflowClosesOnlyThatClient) {
 TEST_F(Server, StopClosesClientsGracefully) {
   start();
   WsClient c(port_);
-  c.authenticate();
+  ASSERT_EQ(c.authenticate(kToken)["type"], "auth");
   HttpConn idle(port_);
   EXPECT_EQ(idle.request("GET", "/healthz").status, 200);  // then idles on keep-alive
   auto closed = std::async(std::launch::async, [&] { return c.read_until_closed(); });

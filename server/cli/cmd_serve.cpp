@@ -1,0 +1,161 @@
+// relnwm serve: the onboard server (server/onboard_server.hpp, docs/api.md) until SIGINT or
+// SIGTERM. The config's relative paths are relative to the config file's folder.
+#include <csignal>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <limits>
+
+#include "engine/core/config.hpp"
+#include "engine/core/log.hpp"
+#include "engine/safetensors.hpp"
+#include "engine/vit_encoder.hpp"
+#include "engine/world_model.hpp"
+#include "server/cli/args.hpp"
+#include "server/cli/commands.hpp"
+#include "server/cli/dispatch.hpp"
+#include "server/http/auth.hpp"
+
+#if RELNWM_WITH_SIM
+#include "server/onboard_server.hpp"
+#endif
+
+namespace relnwm::cli {
+
+namespace fs = std::filesystem;
+
+#if RELNWM_WITH_SIM
+namespace {
+
+std::string resolve(const std::string& path, const fs::path& base) {
+  if (path.empty() || fs::path(path).is_absolute()) return path;
+  return (base / path).lexically_normal().string();
+}
+
+fs::path default_token_file() {
+  if (const char* x = std::getenv("XDG_STATE_HOME"); x && *x) return fs::path(x) / "relnwm" / "token";
+  if (const char* h = std::getenv("HOME"); h && *h) return fs::path(h) / ".local" / "state" / "relnwm" / "token";
+  throw Error("no HOME to keep the control token in: pass --token, set RELNWM_TOKEN or token_file");
+}
+
+// The control token, first match wins: --token, RELNWM_TOKEN, http.token, the token file (made,
+// mode 0600, when absent). `generated` says whether it is new (to print it once).
+std::string control_token(const ParsedArgs& a, const server::ServeConfig& cfg, const fs::path& base,
+                          std::string& source, bool& generated) {
+  generated = false;
+  if (a.has("token")) return source = "--token", a.get("token");
+  if (const char* e = std::getenv("RELNWM_TOKEN"); e && *e) return source = "RELNWM_TOKEN", e;
+  if (!cfg.http.token.empty()) return source = "the config", cfg.http.token;
+  const fs::path file = cfg.token_file.empty() ? default_token_file() : fs::path(resolve(cfg.token_file, base));
+  source = file.string();
+  if (fs::exists(file)) {
+    std::ifstream in(file);
+    std::string t;
+    std::getline(in, t);
+    if (t.size() < 16) throw Error(file.string() + ": the control token must be at least 16 characters (delete the file for a new one)");
+    return t;
+  }
+  fs::create_directories(file.parent_path());
+  const std::string t = server::http::random_token();
+  {
+    std::ofstream out(file);
+    if (!out) throw Error(file.string() + ": cannot write the control token");
+    out << t << "\n";
+  }
+  fs::permissions(file, fs::perms::owner_read | fs::perms::owner_write, fs::perm_options::replace);
+  generated = true;
+  return t;
+}
+
+}  // namespace
+#endif
+
+int cmd_serve(std::span<const std::string> argv) {
+  ArgParser p("serve [--config FILE] [--port P] [--bind ADDR] [--token T] [--model M]",
+              "The onboard server: the robot link, the navigator, the HTTP API v1, the live WebSocket streams\n"
+              "and the web UI on one port (docs/api.md). Default config: config/default.json, the embedded\n"
+              "simulator with the shipped demo model. Stops on SIGINT / SIGTERM (the robot is halted first).");
+  p.option("config", "FILE", "server config as JSON (fields below); relative paths in it are relative to its folder")
+      .option("port", "P", "TCP port (0: ephemeral; overrides http.port)")
+      .option("bind", "ADDR", "address to listen on (overrides http.bind_address; 0.0.0.0: every interface)")
+      .option("token", "T", "control token (else RELNWM_TOKEN, http.token, or the token file)")
+      .option("model", "M", "world model (overrides model)");
+#if RELNWM_WITH_SIM
+  p.epilog("config fields (--config):\n" + config::describe<server::ServeConfig>(""));
+#endif
+  const ParsedArgs a = p.parse(argv);
+  if (a.help()) {
+    std::fputs(p.help_text().c_str(), stdout);
+    return 0;
+  }
+#if !RELNWM_WITH_SIM
+  throw Error("this build has no simulator (install libmujoco-dev libosmesa6-dev and reconfigure); the DDS robot link is not built");
+#else
+  std::string config_path;
+  if (a.has("config")) {
+    config_path = a.get("config");
+  } else {
+    if (config_dir().empty()) throw UsageError("no --config, and no config/ folder beside or above the executable");
+    config_path = config_dir() + "/default.json";
+  }
+  const fs::path base = fs::absolute(config_path).parent_path();
+  auto cfg = config::from_json<server::ServeConfig>(config::load_file(config_path), "");
+  if (a.has("model")) cfg.model = fs::absolute(a.get("model")).string();
+  if (a.has("port")) cfg.http.port = static_cast<int>(a.get_int("port", 0, 65535));
+  if (a.has("bind")) cfg.http.bind_address = a.get("bind");
+  cfg.model = resolve(cfg.model, base);
+  cfg.encoder_weights = resolve(cfg.encoder_weights, base);
+  cfg.http.static_dir = resolve(cfg.http.static_dir, base);
+  std::string token_source;
+  bool generated = false;
+  cfg.http.token = control_token(a, cfg, base, token_source, generated);
+  if (!fs::exists(cfg.model))
+    throw Error("model " + cfg.model + " does not exist" +
+                (a.has("model") ? "" : " (config/demo/make-demo-model.sh makes the demo model; or pass --model)"));
+
+  const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(cfg.model));
+  const engine::WorldModel model(mc, mw);
+  const std::string encoder_id = cfg.encoder_weights.empty() ? "dinov3_vits16_random_seed0" : encoder_id_of(cfg.encoder_weights);
+  if (encoder_id != mc.encoder_id)
+    throw Error(cfg.model + ": the model was made for encoder '" + mc.encoder_id + "' but the encoder is '" + encoder_id + "'" +
+                (cfg.encoder_weights.empty() ? " (the default random ViT; set encoder_weights)" : ""));
+  const engine::VitEncoder encoder = cfg.encoder_weights.empty()
+                                         ? engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0))
+                                         : engine::VitEncoder::load(cfg.encoder_weights);
+
+  // SIGINT/SIGTERM go to sigwait() below: block them before any thread starts (threads inherit it)
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+
+  const std::string bind = cfg.http.bind_address;
+  server::OnboardServer srv(cfg, encoder, model);
+  srv.start();
+  const std::string host = bind == "0.0.0.0" || bind == "::" ? "127.0.0.1" : bind;
+  const std::string url = "http://" + host + ":" + std::to_string(srv.port()) + "/";
+  std::printf("serve: model %s (D %d, depth %d), encoder %s, mode %s, world seed %llu\n", cfg.model.c_str(), mc.dim, mc.depth,
+              cfg.encoder_weights.empty() ? "random ViT-S/16 seed 0 (not DINOv3)" : cfg.encoder_weights.c_str(),
+              cfg.mode.c_str(), static_cast<unsigned long long>(cfg.sim.seed));
+  if (generated)
+    std::printf("serve: generated a control token, kept in %s (printed this once): %s\n", token_source.c_str(),
+                srv.token().c_str());
+  else
+    std::printf("serve: control token from %s\n", token_source.c_str());
+  std::printf("serve: open %s#token=%s\n", url.c_str(), generated ? srv.token().c_str() : "<token>");
+  std::printf("serve: listening on %s\n", url.c_str());
+  std::fflush(stdout);
+  log::info("serve_started").kv("port", srv.port()).kv("bind", bind);
+
+  int sig = 0;
+  sigwait(&signals, &sig);
+  log::info("serve_stopping").kv("signal", sig == SIGINT ? "SIGINT" : "SIGTERM");
+  srv.stop();
+  std::printf("serve: stopped\n");
+  return 0;
+#endif
+}
+
+}  // namespace relnwm::cli

@@ -1,0 +1,687 @@
+#include "server/onboard_server.hpp"
+
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <deque>
+#include <functional>
+#include <mutex>
+#include <thread>
+
+#include "engine/core/config.hpp"
+#include "engine/core/log.hpp"
+#include "server/control_lock.hpp"
+#include "server/http/multipart.hpp"
+#include "server/http/server.hpp"
+#include "server/image_planner.hpp"
+#include "server/navigator_service.hpp"
+#include "server/sim_robot.hpp"
+
+namespace relnwm::server {
+
+using http::Access;
+using http::HttpError;
+using http::Json;
+using http::Request;
+using http::Response;
+using Clock = std::chrono::steady_clock;
+
+void StreamsConfig::validate() const {
+  if (!(camera_hz > 0 && camera_hz <= 60)) throw Error("streams.camera_hz must be in (0, 60]");
+  if (jpeg_quality < 1 || jpeg_quality > 100) throw Error("streams.jpeg_quality must be in 1..100");
+  if (!(state_hz > 0 && state_hz <= 60)) throw Error("streams.state_hz must be in (0, 60]");
+  if (energy_history < 1 || path_points < 1) throw Error("streams.energy_history and streams.path_points must be >= 1");
+  if (!(path_step_m > 0)) throw Error("streams.path_step_m must be > 0");
+}
+
+void ServeConfig::validate() const {
+  if (mode != "sim")
+    throw Error("mode '" + mode + "': this build has the embedded simulator only (\"sim\"); the DDS robot link is not built");
+  if (model.empty()) throw Error("model: the world model file is required");
+  if (!(control_lease_s > 0)) throw Error("control_lease_s must be > 0");
+  if (plan_threads < 0) throw Error("plan_threads must be >= 0");
+  http.validate();
+  navigator.validate();
+  streams.validate();
+  sim.sim.validate();
+  if (!(sim.camera_hz > 0) || !(sim.physics_hz > 0)) throw Error("sim.camera_hz and sim.physics_hz must be > 0");
+}
+
+namespace {
+
+Json pose_json(const engine::Pose2& p) { return {{"x", p.x}, {"y", p.y}, {"yaw", p.theta}}; }
+Json pose_row(const engine::Pose2& p) { return Json::array({p.x, p.y, p.theta}); }
+
+Json trajectory_json(std::span<const engine::Pose2> poses, const engine::Pose2* origin) {
+  Json a = Json::array();
+  for (const auto& p : poses) a.push_back(pose_row(origin ? engine::compose(*origin, p) : p));
+  return a;
+}
+
+// The plan object of docs/api.md: trajectories composed with `origin` (odom frame) or as planned
+// (robot frame) when origin is null.
+Json plan_json(const engine::Plan& plan, const engine::Pose2* origin) {
+  Json j;
+  j["type"] = "plan";
+  j["frame"] = origin ? "odom" : "robot";
+  j["energy"] = plan.best_energy;
+  j["trajectory"] = trajectory_json(plan.best_trajectory, origin);
+  Json actions = Json::array();
+  for (const auto& a : plan.best_actions_metric) actions.push_back(pose_row(a));
+  j["actions"] = std::move(actions);
+  Json cands = Json::array();
+  const std::size_t h = static_cast<std::size_t>(plan.horizon);
+  for (int s = 0; s < plan.samples; ++s)
+    cands.push_back({{"energy", plan.candidate_energies[s]},
+                     {"trajectory", trajectory_json(std::span(plan.candidate_trajectories).subspan(s * h, h), origin)}});
+  j["candidates"] = std::move(cands);
+  j["timings"] = {{"plan_ms", plan.timings.total_ms},
+                  {"rollout_ms", plan.timings.energy_ms},
+                  {"sampling_ms", plan.timings.sampling_ms},
+                  {"refit_ms", plan.timings.refit_ms}};
+  return j;
+}
+
+std::string lower(std::string s) {
+  for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return s;
+}
+
+std::span<const std::uint8_t> bytes_of(std::string_view s) {
+  return {reinterpret_cast<const std::uint8_t*>(s.data()), s.size()};
+}
+
+}  // namespace
+
+struct OnboardServer::Impl {
+  ServeConfig cfg;
+  const engine::VitEncoder& encoder;
+  const engine::WorldModel& model;
+  Clock::time_point epoch = Clock::now();
+  SimRobot robot;
+  NavigatorService nav;
+  GoalStore goals;
+  ControlLock lock;
+  http::HttpServer http;
+  ImagePlanner image_planner;
+  std::mutex image_planner_mu;
+
+  http::Histogram& plan_seconds;
+  http::Histogram& encode_seconds;
+  http::Counter& camera_frames;
+  http::Counter& plans;
+  http::Counter& faults;
+  http::Counter& estops;
+  http::Gauge& goal_energy;
+
+  // streams: the newest camera JPEG and plan message (newest wins), the path and energy history
+  mutable std::mutex mu;
+  std::shared_ptr<const std::string> camera_jpeg;
+  double camera_stamp = -1;
+  std::shared_ptr<const std::string> plan_message;
+  std::string active_goal;
+  std::deque<std::pair<double, double>> energy_history;
+  std::deque<std::pair<double, double>> path;
+  double last_energy_stamp = -1;
+  bool navigated_since_path_reset = false;
+
+  // the command worker
+  std::mutex work_mu;
+  std::condition_variable work_cv;
+  std::deque<std::function<void()>> work;
+  std::atomic<bool> running{false};
+  std::thread streams_thread, worker_thread;
+  std::mutex run_mu;
+  std::condition_variable run_cv;
+
+  Impl(ServeConfig c, const engine::VitEncoder& e, const engine::WorldModel& m)
+      : cfg(std::move(c)),
+        encoder(e),
+        model(m),
+        robot(cfg.sim.sim, cfg.sim.seed, {.camera_hz = cfg.sim.camera_hz, .physics_hz = cfg.sim.physics_hz}, epoch),
+        nav(cfg.navigator, e, m, robot, epoch),
+        goals(cfg.goals),
+        lock(cfg.control_lease_s),
+        http(cfg.http),
+        image_planner(e, m, cfg.plan_threads > 0 ? cfg.plan_threads : static_cast<int>(std::thread::hardware_concurrency()),
+                      cfg.navigator.image_size),
+        plan_seconds(http.metrics().histogram("relnwm_plan_seconds", "time of one CEM plan of the navigator",
+                                              {0.05, 0.1, 0.25, 0.5, 0.75, 1, 1.5, 2, 3, 5, 10})),
+        encode_seconds(http.metrics().histogram("relnwm_encode_seconds", "time to encode one camera frame",
+                                                {0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1})),
+        camera_frames(http.metrics().counter("relnwm_camera_frames_total", "camera frames streamed")),
+        plans(http.metrics().counter("relnwm_plans_total", "plans made by the navigator")),
+        faults(http.metrics().counter("relnwm_faults_total", "times the navigator entered fault")),
+        estops(http.metrics().counter("relnwm_estops_total", "e-stops received")),
+        goal_energy(http.metrics().gauge("relnwm_goal_energy", "1 - cos(newest observation, goal)")) {
+    add_routes();
+    http.on_ws_message([this](http::ClientId c, std::string_view m) { on_ws(c, m); });
+    nav.set_listener([this](const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& p) { on_nav(s, p); });
+  }
+
+  double now() const { return seconds_since(epoch); }
+
+  // ---- state ----
+  Json state_json() {
+    const double t = now();
+    const NavigatorStatus s = nav.status();
+    Json j;
+    j["type"] = "state";
+    j["time"] = t;
+    j["mode"] = std::string(config::enum_name(s.mode));
+    j["estop"] = s.estop;
+    j["reason"] = s.reason;
+    j["pose"] = s.pose ? pose_json(*s.pose) : Json(nullptr);
+    j["history_frames"] = s.history_frames;
+    j["plans"] = s.plans;
+    j["timings"] = {{"plan_ms", s.last_plan_ms}, {"encode_ms", s.last_encode_ms}};
+    const auto frame = robot.latest_frame();
+    const auto pose = robot.latest_pose();
+    const double cam_age = frame ? t - frame->stamp : -1, odo_age = pose ? t - pose->second : -1;
+    j["link"] = {{"kind", "sim"},
+                 {"ok", frame && pose && cam_age < cfg.navigator.camera_timeout_s &&
+                            odo_age < cfg.navigator.odometry_timeout_s},
+                 {"camera_age_s", frame ? Json(cam_age) : Json(nullptr)},
+                 {"odometry_age_s", pose ? Json(odo_age) : Json(nullptr)},
+                 {"collisions", robot.collisions()}};
+    const auto c = lock.snapshot(t);
+    j["control"] = {{"held", c.held}, {"holder", c.holder}, {"expires_in_s", c.expires_in_s}, {"lease_s", lock.lease_s()}};
+    std::lock_guard g(mu);
+    j["goal"] = {{"id", active_goal.empty() ? Json(nullptr) : Json(active_goal)},
+                 {"energy", s.goal_energy ? Json(*s.goal_energy) : Json(nullptr)}};
+    Json eh = Json::array();
+    for (const auto& [ts, e] : energy_history) eh.push_back(Json::array({ts, e}));
+    j["energy_history"] = std::move(eh);
+    Json pa = Json::array();
+    for (const auto& [x, y] : path) pa.push_back(Json::array({x, y}));
+    j["path"] = std::move(pa);
+    return j;
+  }
+
+  // The streams' bookkeeping from a status snapshot: the energy history and the driven path.
+  void record(const NavigatorStatus& s) {
+    std::lock_guard g(mu);
+    if (s.goal_energy && s.history_stamp != last_energy_stamp) {
+      last_energy_stamp = s.history_stamp;
+      energy_history.emplace_back(s.history_stamp, *s.goal_energy);
+      while (static_cast<int>(energy_history.size()) > cfg.streams.energy_history) energy_history.pop_front();
+      goal_energy.set(*s.goal_energy);
+    }
+    if (s.pose && s.mode == NavMode::navigating) {
+      const bool far = path.empty() || std::hypot(s.pose->x - path.back().first, s.pose->y - path.back().second) >=
+                                           cfg.streams.path_step_m;
+      if (far) path.emplace_back(s.pose->x, s.pose->y);
+      while (static_cast<int>(path.size()) > cfg.streams.path_points) path.pop_front();
+    }
+  }
+
+  void on_nav(const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& p) {
+    if (s.mode == NavMode::fault && s.reason != last_fault_reason) faults.inc();
+    last_fault_reason = s.mode == NavMode::fault ? s.reason : "";
+    if (p && p != last_plan) {
+      last_plan = p;
+      plans.inc();
+      plan_seconds.observe(p->plan.timings.total_ms / 1000.0);
+      if (p->encode_ms > 0) encode_seconds.observe(p->encode_ms / 1000.0);
+      Json j = plan_json(p->plan, &p->origin);
+      j["index"] = p->index;
+      j["time"] = p->stamp;
+      j["origin"] = pose_json(p->origin);
+      Json wps = Json::array();
+      for (const auto& w : p->waypoints) wps.push_back({{"t", w.t}, {"x", w.pose.x}, {"y", w.pose.y}, {"yaw", w.pose.theta}});
+      j["waypoints"] = std::move(wps);
+      j["timings"]["encode_ms"] = p->encode_ms;
+      auto msg = std::make_shared<const std::string>(j.dump());
+      {
+        std::lock_guard g(mu);
+        plan_message = msg;
+      }
+      http.broadcast(http::Channel::plan, *msg);
+    }
+    record(s);
+    http.broadcast(http::Channel::state, state_json().dump());
+  }
+  std::string last_fault_reason;            // navigator thread only
+  std::shared_ptr<const PlanRecord> last_plan;  // navigator thread only
+
+  void streams_loop() {
+    const auto camera_period = std::chrono::duration<double>(1.0 / cfg.streams.camera_hz);
+    const auto state_period = std::chrono::duration<double>(1.0 / cfg.streams.state_hz);
+    auto next_camera = Clock::now(), next_state = Clock::now();
+    std::unique_lock run_lock(run_mu);
+    while (running) {
+      const auto t = Clock::now();
+      if (t >= next_camera) {
+        next_camera += std::chrono::duration_cast<Clock::duration>(camera_period);
+        if (next_camera < t) next_camera = t;
+        if (const auto f = robot.latest_frame(); f && f->stamp != camera_stamp) {
+          auto jpeg = robot::encode_jpeg_rgb8(f->image.width, f->image.height, f->rgb8, cfg.streams.jpeg_quality);
+          auto msg = std::make_shared<const std::string>(jpeg.begin(), jpeg.end());
+          {
+            std::lock_guard g(mu);
+            camera_jpeg = msg;
+            camera_stamp = f->stamp;
+          }
+          camera_frames.inc();
+          http.broadcast(http::Channel::camera, *msg);
+        }
+      }
+      if (t >= next_state) {
+        next_state += std::chrono::duration_cast<Clock::duration>(state_period);
+        if (next_state < t) next_state = t;
+        record(nav.status());
+        http.broadcast(http::Channel::state, state_json().dump());
+        if (lock.take_expired(now())) post([this] { lease_lapsed(); });
+      }
+      run_cv.wait_until(run_lock, std::min(next_camera, next_state));
+    }
+  }
+
+  void lease_lapsed() {
+    const NavMode m = nav.status().mode;
+    log::warn("control_lease_expired").kv("mode", config::enum_name(m));
+    if (m == NavMode::navigating || m == NavMode::paused)
+      nav.call([](Navigator& n, double) { n.stop("control lease expired (the operator's link is gone)"); });
+  }
+
+  // ---- the command worker (WebSocket commands, the lease watchdog): navigator commands can wait
+  // for a plan in progress, which the I/O strands must not ----
+  void post(std::function<void()> f) {
+    {
+      std::lock_guard g(work_mu);
+      work.push_back(std::move(f));
+    }
+    work_cv.notify_one();
+  }
+
+  void worker_loop() {
+    for (;;) {
+      std::function<void()> f;
+      {
+        std::unique_lock g(work_mu);
+        work_cv.wait(g, [&] { return !work.empty() || !running; });
+        if (work.empty()) return;
+        f = std::move(work.front());
+        work.pop_front();
+      }
+      try {
+        f();
+      } catch (const std::exception& e) {
+        log::error("worker_error").kv("what", e.what());
+      }
+    }
+  }
+
+  // ---- commands shared by HTTP and WebSocket ----
+  void require_lock(const std::string& lease) const {
+    if (lock.permits(lease, now())) return;
+    const auto c = lock.snapshot(now());
+    throw HttpError(409, "control held",
+                    "'" + c.holder + "' holds the control lock for " + std::to_string(static_cast<int>(c.expires_in_s + 0.5)) +
+                        " s more (POST /api/v1/control with {\"force\": true} takes it over)");
+  }
+
+  // Runs a navigator command; its refusal (relnwm::Error) becomes 409 with the navigator's reason.
+  void command(const NavigatorService::Command& c) {
+    try {
+      nav.call(c);
+    } catch (const HttpError&) {
+      throw;
+    } catch (const Error& e) {
+      throw HttpError(409, "refused", e.what());
+    }
+  }
+
+  void navigation(const std::string& op) {
+    if (op == "start") {
+      const NavMode before = nav.status().mode;
+      command([](Navigator& n, double t) { n.start(t); });
+      if (before != NavMode::paused) {
+        std::lock_guard g(mu);
+        path.clear();
+      }
+    } else if (op == "pause") {
+      command([](Navigator& n, double) { n.pause(); });
+    } else if (op == "resume") {
+      command([](Navigator& n, double t) { n.resume(t); });
+    } else if (op == "stop") {
+      command([](Navigator& n, double) { n.stop("operator stop"); });
+    } else if (op == "release_estop") {
+      command([](Navigator& n, double) { n.release_estop(); });
+    } else {
+      throw HttpError(400, "unknown command", "'" + op + "' (start, pause, resume, stop, release_estop, estop, ping)");
+    }
+  }
+
+  void estop() {
+    estops.inc();
+    nav.estop();  // the robot halts now; the navigator latches at its next step
+    log::warn("estop");
+  }
+
+  static std::string lease_of(const Request& r) {
+    const std::string* h = r.header("x-relnwm-lease");
+    return h ? *h : std::string();
+  }
+
+  Json goal_json(const Goal& g) {
+    std::lock_guard l(mu);
+    return {{"id", g.id},
+            {"source", g.source},
+            {"format", g.format},
+            {"width", g.image.width},
+            {"height", g.image.height},
+            {"created", g.created},
+            {"active", g.id == active_goal},
+            {"thumbnail_url", "/api/v1/goals/" + g.id + "/thumbnail.jpg"},
+            {"image_url", "/api/v1/goals/" + g.id + "/image.jpg"}};
+  }
+
+  void activate(const std::shared_ptr<const Goal>& g) {
+    command([g](Navigator& n, double) { n.set_goal(g->image); });
+    std::lock_guard l(mu);
+    active_goal = g->id;
+    energy_history.clear();
+    last_energy_stamp = -1;
+  }
+
+  std::shared_ptr<const Goal> goal_or_404(const std::string& id) {
+    auto g = goals.get(id);
+    if (!g) throw HttpError(404, "no such goal", "'" + id + "'");
+    return g;
+  }
+
+  // The image of an upload: the raw body, or the file part of a multipart/form-data body.
+  std::string_view upload_bytes(const Request& r) {
+    const std::string* ct = r.header("content-type");
+    if (ct) {
+      if (auto boundary = http::multipart_boundary(*ct)) {
+        const auto parts = http::parse_multipart(r.body, *boundary);
+        for (const auto& p : parts)
+          if (p.filename || p.name == "image" || p.name == "file" || p.name == "goal") return p.data;
+        throw HttpError(400, "no image", "the multipart body has no file part (name it image, file or goal)");
+      }
+      const std::string type = lower(ct->substr(0, ct->find(';')));
+      if (type.rfind("text/", 0) == 0 || type == "application/json" || type == "application/x-www-form-urlencoded")
+        throw HttpError(400, "not an image", "Content-Type " + type + ": send the image itself (image/jpeg, image/png, image/webp)");
+    }
+    if (r.body.empty()) throw HttpError(400, "not an image", "the body is empty");
+    return r.body;
+  }
+
+  std::shared_ptr<const Goal> store_upload(std::string_view bytes) {
+    try {
+      return goals.add(bytes_of(bytes), now());
+    } catch (const GoalRejected& e) {
+      throw HttpError(e.status(), e.status() == 413 ? "image too large" : "bad image", e.what());
+    }
+  }
+
+  void add_routes() {
+    auto& r = http.router();
+    r.add("GET", "/api/v1/state", Access::read, "navigator state, pose, goal, link health, lock, histories",
+          [this](const Request&) { return Response::json(state_json()); });
+    r.add("GET", "/api/v1/plan", Access::read, "the latest plan (odometry frame)", [this](const Request&) {
+      std::lock_guard g(mu);
+      if (!plan_message) throw HttpError(503, "no plan yet", "the navigator has not planned since the start");
+      return Response::text(*plan_message, "application/json");
+    });
+    r.add("GET", "/api/v1/camera.jpg", Access::read, "the newest camera frame (JPEG)", [this](const Request&) {
+      std::shared_ptr<const std::string> jpeg;
+      {
+        std::lock_guard g(mu);
+        jpeg = camera_jpeg;
+      }
+      if (!jpeg) throw HttpError(503, "no camera frame yet");
+      Response res = Response::text(*jpeg, "image/jpeg");
+      res.headers.emplace_back("Cache-Control", "no-store");
+      return res;
+    });
+    r.add("GET", "/api/v1/goals", Access::read, "the goal gallery (oldest first)", [this](const Request&) {
+      Json list = Json::array();
+      for (const auto& g : goals.list()) list.push_back(goal_json(*g));
+      std::lock_guard g(mu);
+      return Response::json({{"goals", std::move(list)}, {"active", active_goal.empty() ? Json(nullptr) : Json(active_goal)}});
+    });
+    r.add("GET", "/api/v1/goals/{id}/thumbnail.jpg", Access::read, "a goal's thumbnail (JPEG)", [this](const Request& q) {
+      const auto g = goal_or_404(q.params.at("id"));
+      return Response::text(std::string(g->thumbnail.begin(), g->thumbnail.end()), "image/jpeg");
+    });
+    r.add("GET", "/api/v1/goals/{id}/image.jpg", Access::read, "a goal image (JPEG)", [this](const Request& q) {
+      const auto g = goal_or_404(q.params.at("id"));
+      const auto jpeg = robot::encode_jpeg(g->image, 90);
+      return Response::text(std::string(jpeg.begin(), jpeg.end()), "image/jpeg");
+    });
+    r.add("POST", "/api/v1/goal", Access::control,
+          "upload a goal photo (raw image body or multipart/form-data; ?activate=false only stores it)",
+          [this](const Request& q) {
+            require_lock(lease_of(q));
+            const auto g = store_upload(upload_bytes(q));
+            const auto it = q.query.find("activate");
+            if (it == q.query.end() || it->second != "false") activate(g);
+            log::info("goal_added").kv("id", g->id).kv("format", g->format).kv("width", g->image.width).kv("height", g->image.height);
+            return Response::json(goal_json(*g), 201);
+          });
+    r.add("POST", "/api/v1/goal/from-camera", Access::control, "the current camera view as the goal",
+          [this](const Request& q) {
+            require_lock(lease_of(q));
+            const auto f = robot.latest_frame();
+            if (!f) throw HttpError(503, "no camera frame yet");
+            const auto g = goals.add_frame(f->image, now());
+            activate(g);
+            return Response::json(goal_json(*g), 201);
+          });
+    r.add("POST", "/api/v1/goals/{id}/activate", Access::control, "make a stored goal the navigator's goal",
+          [this](const Request& q) {
+            require_lock(lease_of(q));
+            const auto g = goal_or_404(q.params.at("id"));
+            activate(g);
+            return Response::json(goal_json(*g));
+          });
+    r.add("DELETE", "/api/v1/goals/{id}", Access::control, "forget a goal (the active one: the robot stops)",
+          [this](const Request& q) {
+            require_lock(lease_of(q));
+            const std::string id = q.params.at("id");
+            goal_or_404(id);
+            bool was_active;
+            {
+              std::lock_guard g(mu);
+              was_active = active_goal == id;
+            }
+            if (was_active) {
+              command([](Navigator& n, double) { n.clear_goal(); });
+              std::lock_guard g(mu);
+              active_goal.clear();
+            }
+            goals.remove(id);
+            return Response{204, "application/json", "", {}};
+          });
+    for (const std::string op : {"start", "pause", "resume", "stop"}) {
+      r.add("POST", "/api/v1/navigation/" + op, Access::control, "navigation: " + op, [this, op](const Request& q) {
+        require_lock(lease_of(q));
+        navigation(op);
+        return Response::json(state_json());
+      });
+    }
+    r.add("POST", "/api/v1/estop", Access::read, "e-stop: stop now and latch (any client, no lock needed)",
+          [this](const Request&) {
+            estop();
+            // the robot has halted; answer once the navigator has latched it (after its current step)
+            command([](Navigator&, double) {});
+            return Response::json(state_json());
+          });
+    r.add("POST", "/api/v1/estop/release", Access::control, "release a latched e-stop", [this](const Request& q) {
+      require_lock(lease_of(q));
+      navigation("release_estop");
+      return Response::json(state_json());
+    });
+    r.add("POST", "/api/v1/control", Access::control, "take or renew the control lock ({\"name\", \"force\"})",
+          [this](const Request& q) {
+            std::string name = "client";
+            bool force = false;
+            if (!q.body.empty()) {
+              const Json b = http::json_body(q);
+              if (!b.is_object()) throw HttpError(400, "bad request", "the body must be a JSON object");
+              for (const auto& [k, v] : b.items())
+                if (k != "name" && k != "force") throw HttpError(400, "bad request", "unknown field '" + k + "' (name, force)");
+              name = b.value("name", name);
+              force = b.value("force", false);
+            }
+            if (name.size() > 64) name.resize(64);
+            const auto res = lock.acquire(name, lease_of(q), force, now());
+            if (!res.granted)
+              throw HttpError(409, "control held",
+                              "'" + res.holder + "' holds the control lock for " +
+                                  std::to_string(static_cast<int>(res.expires_in_s + 0.5)) +
+                                  " s more (send {\"force\": true} to take it over)");
+            if (force) log::warn("control_forced").kv("holder", res.holder);
+            return Response::json({{"lease", res.lease}, {"holder", res.holder}, {"expires_in_s", res.expires_in_s},
+                                   {"lease_s", lock.lease_s()}});
+          });
+    r.add("DELETE", "/api/v1/control", Access::control, "release the control lock", [this](const Request& q) {
+      if (!lock.release(lease_of(q), now())) require_lock(lease_of(q));
+      return Response{204, "application/json", "", {}};
+    });
+    r.add("POST", "/api/v1/plan", Access::control,
+          "plan from images, moving nothing (multipart: T context parts oldest first, a goal part, optional config)",
+          [this](const Request& q) { return Response::json(plan_from_images(q)); });
+  }
+
+  Json plan_from_images(const Request& q) {
+    const std::string* ct = q.header("content-type");
+    const auto boundary = ct ? http::multipart_boundary(*ct) : std::nullopt;
+    if (!boundary)
+      throw HttpError(400, "bad request", "POST /api/v1/plan takes multipart/form-data (parts context..., goal, config)");
+    const auto parts = http::parse_multipart(q.body, *boundary);
+    std::vector<robot::RgbImage> context;
+    std::optional<robot::RgbImage> goal;
+    engine::PlannerConfig pc = cfg.navigator.planner;
+    for (const auto& p : parts) {
+      try {
+        if (p.name == "context") {
+          context.push_back(decode_upload(bytes_of(p.data), cfg.goals, "context image " + std::to_string(context.size() + 1)).image);
+        } else if (p.name == "goal") {
+          if (goal) throw HttpError(400, "bad request", "more than one goal part");
+          goal = decode_upload(bytes_of(p.data), cfg.goals, "goal image").image;
+        } else if (p.name == "config") {
+          Json base = config::to_json(pc);
+          Json over;
+          try {
+            over = Json::parse(p.data);
+          } catch (const Json::exception& e) {
+            throw HttpError(400, "malformed JSON", std::string("config part: ") + e.what());
+          }
+          if (!over.is_object()) throw HttpError(400, "bad request", "the config part must be a JSON object");
+          base.merge_patch(over);
+          pc = config::from_json<engine::PlannerConfig>(base, "config");
+        } else {
+          throw HttpError(400, "bad request", "unknown part '" + p.name + "' (context, goal, config)");
+        }
+      } catch (const GoalRejected& e) {
+        throw HttpError(e.status(), e.status() == 413 ? "image too large" : "bad image", e.what());
+      } catch (const HttpError&) {
+        throw;
+      } catch (const Error& e) {
+        throw HttpError(400, "bad request", e.what());
+      }
+    }
+    if (!goal) throw HttpError(400, "bad request", "no goal part");
+    std::unique_lock g(image_planner_mu, std::try_to_lock);
+    if (!g.owns_lock()) throw HttpError(503, "planner busy", "one POST /api/v1/plan at a time; retry");
+    ImagePlanner::Result res;
+    try {
+      res = image_planner.plan(context, *goal, pc);
+    } catch (const Error& e) {
+      throw HttpError(400, "bad request", e.what());
+    }
+    Json j = plan_json(res.plan, nullptr);
+    j["timings"]["encode_ms"] = res.encode_ms;
+    j.erase("type");
+    return j;
+  }
+
+  // ---- WebSocket commands ----
+  void on_ws(http::ClientId client, std::string_view text) {
+    Json m;
+    try {
+      m = Json::parse(text);
+    } catch (const Json::exception&) {
+      http.send_reply(client, Json{{"type", "reply"}, {"ok", false}, {"error", "malformed JSON"}}.dump());
+      return;
+    }
+    const Json id = m.is_object() && m.contains("id") ? m["id"] : Json(nullptr);
+    auto fail = [&](const std::string& error, const std::string& detail) {
+      http.send_reply(client, Json{{"type", "reply"}, {"id", id}, {"ok", false}, {"error", error}, {"detail", detail}}.dump());
+    };
+    if (!m.is_object() || m.value("type", "") != "command" || !m.contains("op") || !m["op"].is_string())
+      return fail("bad request", "expected {\"type\": \"command\", \"id\": N, \"op\": \"...\"}");
+    const std::string op = m["op"];
+    const std::string lease = m.contains("lease") && m["lease"].is_string() ? m["lease"].get<std::string>() : "";
+    if (op == "estop") {  // at once, on this strand: no lock, no waiting for the navigator
+      estop();
+      http.send_reply(client, Json{{"type", "reply"}, {"id", id}, {"ok", true}}.dump());
+      return;
+    }
+    if (op == "ping") {
+      http.send_reply(client, Json{{"type", "reply"}, {"id", id}, {"ok", true}, {"time", now()}}.dump());
+      return;
+    }
+    post([this, client, id, op, lease] {
+      Json reply{{"type", "reply"}, {"id", id}};
+      try {
+        require_lock(lease);
+        navigation(op);
+        reply["ok"] = true;
+        reply["state"] = state_json();
+      } catch (const HttpError& e) {
+        reply["ok"] = false;
+        reply["error"] = e.error();
+        reply["detail"] = e.detail();
+      }
+      http.send_reply(client, reply.dump());
+    });
+  }
+
+  void start() {
+    robot.start();
+    nav.start();
+    running = true;
+    worker_thread = std::thread([this] { worker_loop(); });
+    streams_thread = std::thread([this] { streams_loop(); });
+    http.start();
+  }
+
+  void stop() {
+    http.stop();
+    if (!running.exchange(false)) return;
+    {
+      std::lock_guard g(run_mu);  // the streams thread is between its check and its wait, or waiting
+    }
+    run_cv.notify_all();
+    {
+      std::lock_guard g(work_mu);  // likewise the worker
+    }
+    work_cv.notify_all();
+    if (streams_thread.joinable()) streams_thread.join();
+    if (worker_thread.joinable()) worker_thread.join();
+    nav.stop();  // halts the robot
+    robot.stop();
+  }
+};
+
+OnboardServer::OnboardServer(ServeConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model) {
+  config.validate();
+  impl_ = std::make_unique<Impl>(std::move(config), encoder, model);
+}
+
+OnboardServer::~OnboardServer() { stop(); }
+
+void OnboardServer::start() { impl_->start(); }
+void OnboardServer::stop() {
+  if (impl_) impl_->stop();
+}
+int OnboardServer::port() const { return impl_->http.port(); }
+const std::string& OnboardServer::token() const { return impl_->http.token(); }
+
+}  // namespace relnwm::server

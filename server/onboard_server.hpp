@@ -1,0 +1,107 @@
+// The onboard server (`relnwm serve`, issue 5): the robot link, the navigator service, the goal
+// gallery, the control lock, the HTTP API v1 and the live streams on one HttpServer
+// (docs/api.md). Threads: the HTTP I/O threads (routes: short; navigator commands wait for the
+// navigator's next step), the navigator thread (plans; its listener publishes plans), the
+// streams thread (camera JPEG and state at fixed rates, the driven path, the energy history), the
+// command worker (WebSocket commands, the lease watchdog), the robot's own thread.
+//
+//   OnboardServer server(config, encoder, model);
+//   server.start();  ...  server.stop();
+#pragma once
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "engine/vit_encoder.hpp"
+#include "engine/world_model.hpp"
+#include "robot/sim/simulator.hpp"
+#include "server/goal_store.hpp"
+#include "server/http/config.hpp"
+#include "server/navigator.hpp"
+
+namespace relnwm::server {
+
+struct StreamsConfig {
+  double camera_hz = 10;     // camera frames to viewers per second (and the JPEG for camera.jpg)
+  int jpeg_quality = 80;
+  double state_hz = 5;       // state messages per second (and on every change)
+  int energy_history = 300;  // (time, energy) points kept
+  int path_points = 2000;    // driven poses kept
+  double path_step_m = 0.05; // a new path point after this much motion
+  template <class V>
+  void visit(V& v) {
+    v("camera_hz", camera_hz, "camera frames streamed to each viewer per second");
+    v("jpeg_quality", jpeg_quality, "JPEG quality of the camera stream (1-100)");
+    v("state_hz", state_hz, "state messages per second (besides one on every change)");
+    v("energy_history", energy_history, "points of the energy history in the state");
+    v("path_points", path_points, "points of the driven path in the state");
+    v("path_step_m", path_step_m, "a new path point after this much motion (m)");
+  }
+  void validate() const;
+};
+
+/// The embedded simulator as the robot (mode "sim").
+struct SimLinkConfig {
+  std::uint64_t seed = 7;  // the world
+  double camera_hz = 10;   // rendered frames per second
+  double physics_hz = 50;
+  robot::sim::SimConfig sim;
+  template <class V>
+  void visit(V& v) {
+    v("seed", seed, "procedural world seed");
+    v("camera_hz", camera_hz, "camera frames rendered per second");
+    v("physics_hz", physics_hz, "control updates per second");
+    sim.visit(v);
+  }
+};
+
+struct ServeConfig {
+  std::string mode = "sim";
+  std::string model = "demo/model.safetensors";  // relative paths: to the config file's folder
+  std::string encoder_weights;                   // empty: the deterministic random ViT-S/16 of seed 0
+  std::string token_file;                        // empty: ~/.local/state/relnwm/token
+  double control_lease_s = 15;
+  int plan_threads = 0;                          // POST /api/v1/plan (0: every core)
+  http::HttpConfig http;
+  NavigatorConfig navigator;
+  GoalStoreConfig goals;
+  StreamsConfig streams;
+  SimLinkConfig sim;
+  template <class V>
+  void visit(V& v) {
+    v("mode", mode, "robot link: sim (the embedded simulator; g1 and sim-dds come with the DDS link)");
+    v("model", model, "world model (.safetensors); relative to this file's folder");
+    v("encoder_weights", encoder_weights,
+      "encoder weights (.safetensors); empty: the deterministic random ViT-S/16 of seed 0 (the demo's, not DINOv3)");
+    v("token_file", token_file, "where a generated control token is kept (empty: ~/.local/state/relnwm/token)");
+    v("control_lease_s", control_lease_s, "the control lock's lease; a lapsed lease stops the robot (s)");
+    v("plan_threads", plan_threads, "threads of POST /api/v1/plan (0: every core)");
+    v("http", http, "HTTP and WebSocket server");
+    v("navigator", navigator, "navigator and planner");
+    v("goals", goals, "goal uploads");
+    v("streams", streams, "live streams");
+    v("sim", sim, "the embedded simulator (mode sim)");
+  }
+  void validate() const;
+};
+
+class OnboardServer {
+ public:
+  /// `encoder` and `model` must outlive the server. Throws relnwm::Error when they do not fit.
+  OnboardServer(ServeConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model);
+  ~OnboardServer();
+  OnboardServer(const OnboardServer&) = delete;
+  OnboardServer& operator=(const OnboardServer&) = delete;
+  /// Starts the robot link, the navigator, the streams, then listens (throws naming the address).
+  void start();
+  /// Stops listening, halts the robot, stops every thread. Not from a handler.
+  void stop();
+  int port() const;
+  const std::string& token() const;
+  struct Impl;
+
+ private:
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace relnwm::server

@@ -1,0 +1,544 @@
+// `relnwm serve` end to end: the real binary on an ephemeral loopback port (the embedded
+// simulator, a small random encoder and a random world model made by the binary itself: not a
+// trained model), driven by real HTTP and WebSocket clients (tests/server/http/test_client.hpp).
+#include <fcntl.h>
+#include <poll.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <regex>
+#include <set>
+
+#include "tests/server/cli_util.hpp"
+#include "tests/server/http/test_client.hpp"
+
+namespace relnwm {
+namespace {
+
+using test::Headers;
+using test::HttpConn;
+using test::Json;
+using test::poll;
+using test::Reply;
+using test::WsClient;
+using namespace std::chrono_literals;
+namespace fs = std::filesystem;
+
+constexpr const char* kToken = "serve-test-token-0123456789";
+
+// The small encoder and the random model, made once for every test.
+struct Models {
+  test::TempDir dir;
+  std::string encoder, model;
+  Models() {
+    encoder = small_weights(dir, 1);  // id dinov3_vits16_random_seed1, embed 32
+    std::ofstream(dir.file("model.json")) << R"({"state_dim": 32, "dim": 32, "heads": 2, "depth": 1,
+                                                "encoder_id": "dinov3_vits16_random_seed1"})";
+    model = dir.file("model.safetensors");
+    const auto r = run("model init --out " + model + " --config " + dir.file("model.json"));
+    EXPECT_EQ(r.code, 0) << r.err;
+  }
+};
+const Models& models() {
+  static Models m;
+  return m;
+}
+
+/// The server process: started with a config, stopped with SIGTERM by the destructor.
+class Serve {
+ public:
+  explicit Serve(const Json& overrides = Json::object(), std::vector<std::string> extra_args = {"--token", kToken},
+                 std::vector<std::string> env = {}) {
+    Json cfg = {{"mode", "sim"},
+                {"model", models().model},
+                {"encoder_weights", models().encoder},
+                {"token_file", dir_.file("token")},
+                {"http", {{"static_dir", std::string(RELNWM_SOURCE_DIR) + "/web"}, {"threads", 3}}},
+                {"navigator", {{"planner", {{"samples", 16}, {"iterations", 1}}}, {"threads", 1}}},
+                {"plan_threads", 1},
+                {"sim", {{"seed", 3}}}};
+    cfg.merge_patch(overrides);
+    std::ofstream(dir_.file("config.json")) << cfg.dump(2);
+    std::vector<std::string> args = {RELNWM_BINARY, "serve", "--config", dir_.file("config.json"), "--port", "0"};
+    args.insert(args.end(), extra_args.begin(), extra_args.end());
+    int out[2];
+    EXPECT_EQ(pipe(out), 0);
+    pid_ = fork();
+    if (pid_ == 0) {
+      dup2(out[1], 1);
+      const int err = open(dir_.file("stderr").c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+      dup2(err, 2);
+      close(out[0]);
+      for (const auto& e : env) putenv(const_cast<char*>(e.c_str()));
+      std::vector<char*> argv;
+      for (auto& a : args) argv.push_back(a.data());
+      argv.push_back(nullptr);
+      execv(argv[0], argv.data());
+      _exit(127);
+    }
+    close(out[1]);
+    out_ = out[0];
+    // read stdout until the listening line (or the process ends)
+    const std::regex listening("listening on http://127\\.0\\.0\\.1:([0-9]+)/");
+    const auto end = test::Clock::now() + 60s;
+    std::smatch m;
+    while (test::Clock::now() < end) {
+      pollfd p{out_, POLLIN, 0};
+      if (::poll(&p, 1, 200) <= 0) continue;
+      char buf[4096];
+      const ssize_t n = read(out_, buf, sizeof buf);
+      if (n <= 0) break;
+      stdout_.append(buf, static_cast<std::size_t>(n));
+      if (std::regex_search(stdout_, m, listening)) {
+        port_ = std::stoi(m[1]);
+        return;
+      }
+    }
+    ADD_FAILURE() << "relnwm serve did not start; stdout:\n" << stdout_ << "\nstderr:\n" << slurp(dir_.file("stderr"));
+  }
+  ~Serve() { stop(); }
+
+  /// SIGTERM, then the exit code (SIGKILL after 15 s: a failure).
+  int stop() {
+    if (pid_ <= 0) return code_;
+    kill(pid_, SIGTERM);
+    int status = 0;
+    for (int i = 0; i < 1500 && waitpid(pid_, &status, WNOHANG) == 0; ++i) usleep(10000);
+    if (waitpid(pid_, &status, WNOHANG) == 0) {
+      kill(pid_, SIGKILL);
+      waitpid(pid_, &status, 0);
+      ADD_FAILURE() << "relnwm serve ignored SIGTERM for 15 s";
+    }
+    char buf[4096];
+    for (ssize_t n; (n = read(out_, buf, sizeof buf)) > 0;) stdout_.append(buf, static_cast<std::size_t>(n));
+    close(out_);
+    pid_ = -1;
+    code_ = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+    return code_;
+  }
+
+  int port() const { return port_; }
+  pid_t pid() const { return pid_; }
+  const std::string& out() const { return stdout_; }
+  std::string err() const { return slurp(dir_.file("stderr")); }
+  const test::TempDir& dir() const { return dir_; }
+
+  Reply call(const std::string& method, const std::string& target, const std::string& body = "", Headers headers = {},
+             bool token = true) {
+    HttpConn c(port_);
+    if (token) headers.emplace_back("Authorization", std::string("Bearer ") + kToken);
+    return c.request(method, target, body, headers);
+  }
+  Reply get(const std::string& target) { return call("GET", target); }
+  Json state() {
+    const auto r = get("/api/v1/state");
+    EXPECT_EQ(r.status, 200) << r.body;
+    return Json::parse(r.body);
+  }
+  bool healthy() { return test::get(port_, "/healthz").status == 200; }
+  /// The newest camera frame (JPEG), polling until there is one.
+  std::string camera() {
+    Reply r;
+    EXPECT_TRUE(poll([&] { return (r = get("/api/v1/camera.jpg")).status == 200; }, 20s)) << r.body;
+    return r.body;
+  }
+
+ private:
+  test::TempDir dir_;
+  pid_t pid_ = -1;
+  int out_ = -1;
+  int port_ = 0;
+  int code_ = -1;
+  std::string stdout_;
+};
+
+std::string jpeg_header_ok(const std::string& b) { return b.substr(0, 2) == "\xff\xd8" ? "jpeg" : "not jpeg"; }
+
+std::string multipart(const std::vector<std::tuple<std::string, std::string, std::string>>& parts,
+                      const std::string& boundary = "relnwmtestboundary") {
+  std::string body;
+  for (const auto& [name, type, data] : parts) {
+    body += "--" + boundary + "\r\nContent-Disposition: form-data; name=\"" + name + "\"";
+    if (!type.empty()) body += "; filename=\"" + name + ".bin\"\r\nContent-Type: " + type;
+    body += "\r\n\r\n" + data + "\r\n";
+  }
+  return body + "--" + boundary + "--\r\n";
+}
+Headers multipart_headers() { return {{"Content-Type", "multipart/form-data; boundary=relnwmtestboundary"}}; }
+
+TEST(Serve, StartsPrintsTheUrlAndStopsOnSigterm) {
+  Serve s;
+  ASSERT_GT(s.port(), 0);
+  EXPECT_TRUE(s.healthy());
+  EXPECT_NE(s.out().find("control token from --token"), std::string::npos) << s.out();
+  EXPECT_EQ(s.out().find(kToken), std::string::npos) << "a given token is never printed";
+  EXPECT_EQ(s.stop(), 0) << s.err();
+  EXPECT_NE(s.out().find("serve: stopped"), std::string::npos) << s.out();
+}
+
+TEST(Serve, GeneratesATokenOnceAndKeepsIt) {
+  std::string token;
+  test::TempDir home;
+  const std::string xdg = "XDG_STATE_HOME=" + home.path().string(), no_env = "RELNWM_TOKEN=";
+  {
+    Serve s(Json{{"token_file", ""}}, {}, {xdg, no_env});
+    const std::regex printed("generated a control token, kept in (\\S+) \\(printed this once\\): ([0-9a-f]{32})");
+    std::smatch m;
+    ASSERT_TRUE(std::regex_search(s.out(), m, printed)) << s.out();
+    EXPECT_EQ(m[1], home.path().string() + "/relnwm/token");
+    token = m[2];
+    EXPECT_EQ(fs::status(m[1].str()).permissions() & fs::perms::all, fs::perms::owner_read | fs::perms::owner_write);
+    EXPECT_NE(s.out().find("#token=" + token), std::string::npos);
+    HttpConn c(s.port());
+    EXPECT_EQ(c.request("GET", "/api/v1/state", "", {{"Authorization", "Bearer " + token}}).status, 200);
+  }
+  Serve again(Json{{"token_file", ""}}, {}, {xdg, no_env});
+  EXPECT_EQ(again.out().find(token), std::string::npos) << "printed once only:\n" << again.out();
+  EXPECT_NE(again.out().find("control token from " + home.path().string() + "/relnwm/token"), std::string::npos) << again.out();
+  HttpConn c(again.port());
+  EXPECT_EQ(c.request("GET", "/api/v1/state", "", {{"Authorization", "Bearer " + token}}).status, 200);
+}
+
+TEST(Serve, RefusesAModelOfAnotherEncoder) {
+  test::TempDir d;
+  std::ofstream(d.file("c.json")) << Json{{"model", models().model}}.dump();  // default encoder: ViT-S seed 0
+  const auto r = run("serve --config " + d.file("c.json") + " --port 0 --token " + kToken);
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("dinov3_vits16_random_seed1"), std::string::npos) << r.err;
+  std::ofstream(d.file("bad.json")) << R"({"model": "m", "navigatr": {}})";
+  const auto u = run("serve --config " + d.file("bad.json") + " --port 0");
+  EXPECT_NE(u.code, 0);
+  EXPECT_NE(u.err.find("navigatr"), std::string::npos) << u.err;
+}
+
+TEST(Serve, GoalsNavigationAndThePlan) {
+  Serve s;
+  const std::string frame = s.camera();
+  EXPECT_EQ(jpeg_header_ok(frame), "jpeg");
+  const Json st0 = s.state();
+  EXPECT_EQ(st0["mode"], "idle");
+  EXPECT_EQ(st0["link"]["kind"], "sim");
+  EXPECT_EQ(st0["goal"]["id"], nullptr);
+  EXPECT_EQ(s.call("POST", "/api/v1/navigation/start").status, 409) << "no goal yet";
+
+  // a raw PNG body, and a multipart upload stored but not activated
+  const std::string room = slurp(kRoom);
+  const auto up = s.call("POST", "/api/v1/goal", room, {{"Content-Type", "image/png"}});
+  ASSERT_EQ(up.status, 201) << up.body;
+  const Json g1 = up.json();
+  EXPECT_EQ(g1["format"], "png");
+  EXPECT_EQ(g1["width"], 640);
+  EXPECT_EQ(g1["active"], true);
+  const auto up2 = s.call("POST", "/api/v1/goal?activate=false", multipart({{"image", "image/jpeg", frame}}),
+                          multipart_headers());
+  ASSERT_EQ(up2.status, 201) << up2.body;
+  EXPECT_EQ(up2.json()["active"], false);
+  const auto list = s.get("/api/v1/goals").json();
+  ASSERT_EQ(list["goals"].size(), 2u);
+  EXPECT_EQ(list["active"], g1["id"]);
+  const auto thumb = s.get(g1["thumbnail_url"]);
+  EXPECT_EQ(thumb.status, 200);
+  EXPECT_EQ(thumb.headers.at("content-type"), "image/jpeg");
+  EXPECT_EQ(s.get(g1["image_url"]).status, 200);
+  EXPECT_EQ(s.get("/api/v1/goals/g99/thumbnail.jpg").status, 404);
+
+  const auto start = s.call("POST", "/api/v1/navigation/start");
+  ASSERT_EQ(start.status, 200) << start.body;
+  Reply plan;
+  ASSERT_TRUE(poll([&] { return (plan = s.get("/api/v1/plan")).status == 200; }, 60s)) << plan.body;
+  const Json p = plan.json();
+  EXPECT_EQ(p["frame"], "odom");
+  EXPECT_EQ(p["candidates"].size(), 16u);
+  EXPECT_EQ(p["trajectory"].size(), 8u);
+  EXPECT_FALSE(p["waypoints"].empty());
+  EXPECT_GT(p["timings"]["plan_ms"].get<double>(), 0);
+  // the robot moves along its waypoints: the driven path grows
+  ASSERT_TRUE(poll([&] { return s.state()["path"].size() >= 2; }, 30s)) << s.state().dump();
+  const Json st = s.state();
+  EXPECT_EQ(st["mode"], "navigating") << st.dump();
+  EXPECT_EQ(st["goal"]["id"], g1["id"]);
+  EXPECT_FALSE(st["energy_history"].empty());
+
+  EXPECT_EQ(s.call("POST", "/api/v1/navigation/pause").json()["mode"], "paused");
+  EXPECT_EQ(s.call("POST", "/api/v1/navigation/resume").json()["mode"], "navigating");
+  // deleting the active goal stops the robot
+  const std::string id1 = g1["id"], id2 = up2.json()["id"];
+  const auto del = s.call("DELETE", "/api/v1/goals/" + id1);
+  EXPECT_EQ(del.status, 204) << del.body;
+  const Json after = s.state();
+  EXPECT_EQ(after["mode"], "stopped");
+  EXPECT_EQ(after["goal"]["id"], nullptr);
+  EXPECT_EQ(s.call("DELETE", "/api/v1/goals/" + id1).status, 404);
+  // a stored goal from the gallery
+  const auto act = s.call("POST", "/api/v1/goals/" + id2 + "/activate");
+  ASSERT_EQ(act.status, 200) << act.body;
+  EXPECT_EQ(act.json()["active"], true);
+  EXPECT_EQ(s.get("/api/v1/goals").json()["active"], id2);
+  EXPECT_EQ(s.call("DELETE", "/api/v1/goals/" + id2).status, 204);
+  EXPECT_TRUE(s.get("/api/v1/goals").json()["goals"].empty());
+
+  // from the camera: the current view, so the navigator arrives at once
+  const auto cam = s.call("POST", "/api/v1/goal/from-camera");
+  ASSERT_EQ(cam.status, 201) << cam.body;
+  EXPECT_EQ(cam.json()["source"], "camera");
+  const auto metrics = s.get("/metrics");
+  EXPECT_NE(metrics.body.find("relnwm_plan_seconds_bucket"), std::string::npos);
+  EXPECT_NE(metrics.body.find("relnwm_camera_frames_total"), std::string::npos);
+  EXPECT_EQ(s.stop(), 0) << s.err();
+}
+
+TEST(Serve, EstopLatchesForAnyClientAndIsReleasedByTheController) {
+  Serve s;
+  s.camera();
+  ASSERT_EQ(s.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}}).status, 201);
+  const auto lease = s.call("POST", "/api/v1/control", R"({"name": "alice"})").json()["lease"].get<std::string>();
+  ASSERT_EQ(s.call("POST", "/api/v1/navigation/start", "", {{"X-Relnwm-Lease", lease}}).status, 200);
+  // bob holds no lease and may still stop the robot
+  const auto e = s.call("POST", "/api/v1/estop");
+  ASSERT_EQ(e.status, 200) << e.body;
+  EXPECT_EQ(e.json()["estop"], true);
+  EXPECT_EQ(e.json()["mode"], "stopped");
+  const auto refused = s.call("POST", "/api/v1/navigation/start", "", {{"X-Relnwm-Lease", lease}});
+  EXPECT_EQ(refused.status, 409);
+  EXPECT_NE(refused.json()["detail"].get<std::string>().find("e-stop"), std::string::npos) << refused.body;
+  EXPECT_EQ(s.call("POST", "/api/v1/estop/release").status, 409) << "release needs the lock";
+  const auto rel = s.call("POST", "/api/v1/estop/release", "", {{"X-Relnwm-Lease", lease}});
+  ASSERT_EQ(rel.status, 200) << rel.body;
+  EXPECT_EQ(rel.json()["estop"], false);
+  EXPECT_EQ(s.call("POST", "/api/v1/navigation/start", "", {{"X-Relnwm-Lease", lease}}).status, 200);
+  EXPECT_NE(s.get("/metrics").body.find("relnwm_estops_total 1"), std::string::npos);
+}
+
+TEST(Serve, OneControllerAtATimeAndALapsedLeaseStopsTheRobot) {
+  Serve s(Json{{"control_lease_s", 2.0}});
+  s.camera();
+  const auto a = s.call("POST", "/api/v1/control", R"({"name": "alice"})");
+  ASSERT_EQ(a.status, 200) << a.body;
+  const std::string lease = a.json()["lease"];
+  EXPECT_EQ(s.state()["control"]["holder"], "alice");
+  const auto b = s.call("POST", "/api/v1/control", R"({"name": "bob"})");
+  EXPECT_EQ(b.status, 409);
+  EXPECT_NE(b.json()["detail"].get<std::string>().find("alice"), std::string::npos) << b.body;
+  EXPECT_EQ(s.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}}).status, 409);
+  EXPECT_EQ(s.call("POST", "/api/v1/control", R"({"name": "bob", "colour": 1})").status, 400);
+  EXPECT_EQ(s.call("POST", "/api/v1/control", "{nope").status, 400);
+  ASSERT_EQ(s.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}, {"X-Relnwm-Lease", lease}}).status,
+            201);
+  ASSERT_EQ(s.call("POST", "/api/v1/navigation/start", "", {{"X-Relnwm-Lease", lease}}).status, 200);
+  // alice's link goes away: no renewal, and the robot stops
+  ASSERT_TRUE(poll([&] { return s.state()["mode"] == "stopped"; }, 20s)) << s.state().dump();
+  EXPECT_NE(s.state()["reason"].get<std::string>().find("lease"), std::string::npos) << s.state()["reason"];
+  EXPECT_FALSE(s.state()["control"]["held"]);
+  // bob takes over by force while carol holds it
+  const auto c = s.call("POST", "/api/v1/control", R"({"name": "carol"})").json()["lease"].get<std::string>();
+  const auto f = s.call("POST", "/api/v1/control", R"({"name": "bob", "force": true})");
+  ASSERT_EQ(f.status, 200);
+  EXPECT_EQ(s.call("POST", "/api/v1/navigation/stop", "", {{"X-Relnwm-Lease", c}}).status, 409);
+  EXPECT_EQ(s.call("DELETE", "/api/v1/control", "", {{"X-Relnwm-Lease", c}}).status, 409);
+  EXPECT_EQ(s.call("DELETE", "/api/v1/control", "", {{"X-Relnwm-Lease", f.json()["lease"]}}).status, 204);
+  EXPECT_FALSE(s.state()["control"]["held"]);
+}
+
+// A PNG header that claims width x height (IHDR with a valid CRC), then IEND: a decompression bomb.
+std::string png_claiming(std::uint32_t w, std::uint32_t h) {
+  auto be = [](std::uint32_t v) { return std::string{char(v >> 24), char(v >> 16), char(v >> 8), char(v)}; };
+  auto crc = [](const std::string& s) {
+    std::uint32_t c = 0xffffffffu;
+    for (unsigned char ch : s) {
+      c ^= ch;
+      for (int k = 0; k < 8; ++k) c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
+    }
+    return c ^ 0xffffffffu;
+  };
+  auto chunk = [&](const std::string& type, const std::string& data) {
+    return be(static_cast<std::uint32_t>(data.size())) + type + data + be(crc(type + data));
+  };
+  return std::string("\x89PNG\r\n\x1a\n", 8) + chunk("IHDR", be(w) + be(h) + std::string("\x08\x02\x00\x00\x00", 5)) +
+         chunk("IDAT", std::string("\x78\x9c\x03\x00\x00\x00\x00\x01", 8)) + chunk("IEND", "");
+}
+
+TEST(Serve, BadInputIsRefusedAndTheServerKeepsServing) {
+  Serve s;
+  const std::string frame = s.camera();
+  struct Case {
+    std::string what, method, target, body;
+    Headers headers;
+    int status;
+    bool token = true;
+  };
+  const std::vector<Case> cases = {
+      {"truncated JPEG", "POST", "/api/v1/goal", frame.substr(0, frame.size() / 2), {{"Content-Type", "image/jpeg"}}, 400},
+      {"0 bytes", "POST", "/api/v1/goal", "", {{"Content-Type", "image/jpeg"}}, 400},
+      {"text sent as an image", "POST", "/api/v1/goal", "hello, I am not a picture", {{"Content-Type", "image/jpeg"}}, 400},
+      {"text/plain body", "POST", "/api/v1/goal", "hello", {{"Content-Type", "text/plain"}}, 400},
+      {"20000x20000 PNG", "POST", "/api/v1/goal", png_claiming(20000, 20000), {{"Content-Type", "image/png"}}, 400},
+      {"multipart without a file", "POST", "/api/v1/goal", multipart({{"note", "", "hi"}}), multipart_headers(), 400},
+      {"broken multipart", "POST", "/api/v1/goal", "--relnwmtestboundary\r\nnonsense", multipart_headers(), 400},
+      {"malformed JSON", "POST", "/api/v1/control", "{\"name\": ", {{"Content-Type", "application/json"}}, 400},
+      {"missing token", "GET", "/api/v1/state", "", {}, 401, false},
+      {"wrong token", "GET", "/api/v1/state", "", {{"Authorization", "Bearer wrong-token-0123456789"}}, 401, false},
+      {"missing token on a command", "POST", "/api/v1/navigation/start", "", {}, 401, false},
+      {"traversal", "GET", "/../CMakeLists.txt", "", {}, 400, false},
+      {"encoded traversal", "GET", "/%2e%2e/%2e%2e/etc/passwd", "", {}, 400, false},
+      {"unknown route", "GET", "/api/v1/nothing", "", {}, 404},
+      {"unknown static file", "GET", "/nothing.html", "", {}, 404, false},
+      {"wrong method", "DELETE", "/api/v1/state", "", {}, 405},
+      {"unknown goal", "POST", "/api/v1/goals/g42/activate", "", {}, 404},
+      {"plan without multipart", "POST", "/api/v1/plan", "{}", {{"Content-Type", "application/json"}}, 400},
+  };
+  for (const auto& c : cases) {
+    const Reply r = s.call(c.method, c.target, c.body, c.headers, c.token);
+    EXPECT_EQ(r.status, c.status) << c.what << ": " << r.body;
+    if (r.status >= 400 && c.status != 405 && r.headers.count("content-type") &&
+        r.headers.at("content-type") == "application/json") {
+      const Json j = Json::parse(r.body);
+      EXPECT_TRUE(j.contains("error") && j.contains("detail")) << c.what << ": " << r.body;
+    }
+    EXPECT_TRUE(s.healthy()) << "after " << c.what;
+  }
+  {  // an oversized body: refused from its Content-Length, before it is sent
+    HttpConn c(s.port());
+    c.write_raw(std::string("POST /api/v1/goal HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer ") + kToken +
+                "\r\nContent-Type: image/jpeg\r\nContent-Length: " + std::to_string(11 << 20) + "\r\n\r\n");
+    EXPECT_EQ(c.read().status, 413);
+    EXPECT_TRUE(s.healthy());
+  }
+  EXPECT_TRUE(s.get("/api/v1/goals").json()["goals"].empty()) << "no bad upload was kept";
+  const auto bomb = s.call("POST", "/api/v1/goal", png_claiming(20000, 20000), {{"Content-Type", "image/png"}});
+  EXPECT_NE(bomb.json()["detail"].get<std::string>().find("20000x20000"), std::string::npos) << bomb.body;
+  EXPECT_EQ(s.stop(), 0);
+}
+
+TEST(Serve, PlanFromImagesMovesNothing) {
+  Serve s;
+  const std::string frame = s.camera();
+  const std::string room = slurp(kRoom);
+  const Json before = s.state();
+  const auto r = s.call("POST", "/api/v1/plan",
+                        multipart({{"context", "image/jpeg", frame}, {"context", "image/jpeg", frame},
+                                   {"context", "image/jpeg", frame}, {"context", "image/jpeg", frame},
+                                   {"goal", "image/png", room}, {"config", "", R"({"samples": 8, "elites": 4, "seed": 5})"}}),
+                        multipart_headers());
+  ASSERT_EQ(r.status, 200) << r.body;
+  const Json p = r.json();
+  EXPECT_EQ(p["frame"], "robot");
+  EXPECT_EQ(p["candidates"].size(), 8u);
+  EXPECT_EQ(p["trajectory"].size(), 8u);
+  EXPECT_GT(p["timings"]["encode_ms"].get<double>(), 0);
+  EXPECT_EQ(s.state()["mode"], "idle");
+  for (const char* k : {"x", "y", "yaw"})
+    EXPECT_NEAR(s.state()["pose"][k].get<double>(), before["pose"][k].get<double>(), 1e-3) << "the robot did not move";
+  // the same request again gives the same plan (seeded)
+  const auto again = s.call("POST", "/api/v1/plan",
+                            multipart({{"context", "image/jpeg", frame}, {"context", "image/jpeg", frame},
+                                       {"context", "image/jpeg", frame}, {"context", "image/jpeg", frame},
+                                       {"goal", "image/png", room}, {"config", "", R"({"samples": 8, "elites": 4, "seed": 5})"}}),
+                            multipart_headers());
+  EXPECT_EQ(again.json()["trajectory"], p["trajectory"]);
+  const auto three = s.call("POST", "/api/v1/plan",
+                            multipart({{"context", "image/jpeg", frame}, {"context", "image/jpeg", frame},
+                                       {"context", "image/jpeg", frame}, {"goal", "image/png", room}}),
+                            multipart_headers());
+  EXPECT_EQ(three.status, 400);
+  EXPECT_NE(three.body.find("T = 4"), std::string::npos) << three.body;
+  EXPECT_EQ(s.call("POST", "/api/v1/plan", multipart({{"context", "image/jpeg", frame}}), multipart_headers()).status, 400);
+  const auto badcfg = s.call("POST", "/api/v1/plan",
+                             multipart({{"goal", "image/png", room}, {"config", "", R"({"samples": "many"})"}}),
+                             multipart_headers());
+  EXPECT_EQ(badcfg.status, 400) << badcfg.body;
+}
+
+// Every route in docs/api.md's table is served (OpenAPI is generated from the router), and back.
+TEST(Serve, OpenApiMatchesTheDocumentedRoutes) {
+  Serve s;
+  const Json doc = s.get("/api/v1/openapi.json").json();
+  std::set<std::string> served, documented;
+  for (const auto& [path, ops] : doc["paths"].items())
+    for (const auto& [method, op] : ops.items()) {
+      std::string m = method;
+      for (auto& ch : m) ch = static_cast<char>(std::toupper(static_cast<unsigned char>(ch)));
+      served.insert(m + " " + path);
+    }
+  std::ifstream md(std::string(RELNWM_SOURCE_DIR) + "/docs/api.md");
+  const std::regex row(R"(^\| (GET|POST|DELETE|PUT) \| `([^`]+)` \|)");
+  for (std::string line; std::getline(md, line);) {
+    std::smatch m;
+    if (std::regex_search(line, m, row)) documented.insert(m[1].str() + " " + m[2].str());
+  }
+  EXPECT_GT(documented.size(), 20u);
+  for (const auto& r : documented) EXPECT_TRUE(served.count(r)) << "documented, not served: " << r;
+  for (const auto& r : served) EXPECT_TRUE(documented.count(r)) << "served, not in docs/api.md: " << r;
+}
+
+long rss_kb(pid_t pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  for (std::string line; std::getline(in, line);)
+    if (line.rfind("VmRSS:", 0) == 0) return std::stol(line.substr(6));
+  return -1;
+}
+
+TEST(Serve, WebSocketStreamsCommandsAndAPausedClient) {
+  Serve s(Json{{"streams", {{"camera_hz", 10}}}});
+  s.camera();
+  WsClient paused(s.port());
+  ASSERT_EQ(paused.authenticate(kToken)["type"], "auth");  // and never reads again
+  WsClient live(s.port());
+  ASSERT_EQ(live.authenticate(kToken)["type"], "auth");
+  live.start_reader();
+  auto count = [](const std::vector<WsClient::Msg>& ms, const std::string& type) {
+    int n = 0;
+    for (const auto& m : ms)
+      if (type == "camera" ? m.binary : !m.binary && Json::parse(m.data).value("type", "") == type) ++n;
+    return n;
+  };
+  ASSERT_TRUE(live.wait_for([&](const auto& ms) { return count(ms, "camera") >= 3 && count(ms, "state") >= 2; }, 20s));
+  for (const auto& m : live.messages())
+    if (m.binary) EXPECT_EQ(jpeg_header_ok(m.data), "jpeg");
+
+  // commands over the socket: the replies are lossless and in order
+  ASSERT_EQ(s.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}}).status, 201);
+  live.send(R"({"type": "command", "id": 1, "op": "start"})");
+  live.send(R"({"type": "command", "id": 2, "op": "ping"})");
+  live.send(R"({"type": "command", "id": 3, "op": "fly"})");
+  auto reply_in = [](const std::vector<WsClient::Msg>& ms, int id) -> Json {
+    for (const auto& m : ms)
+      if (!m.binary) {
+        const Json j = Json::parse(m.data);
+        if (j.value("type", "") == "reply" && j["id"] == id) return j;
+      }
+    return nullptr;
+  };
+  auto reply = [&](int id) { return reply_in(live.messages(), id); };
+  ASSERT_TRUE(live.wait_for([&](const auto& ms) { return !reply_in(ms, 1).is_null() && !reply_in(ms, 3).is_null(); }, 30s));
+  EXPECT_EQ(reply(1)["ok"], true) << reply(1).dump();
+  EXPECT_EQ(reply(2)["ok"], true);
+  EXPECT_EQ(reply(3)["ok"], false);
+  ASSERT_TRUE(live.wait_for([&](const auto& ms) { return count(ms, "plan") >= 1; }, 60s));
+
+  // the paused client neither slows the live one nor grows the server
+  const long rss0 = rss_kb(s.pid());
+  const int frames0 = count(live.messages(), "camera");
+  const auto t0 = test::Clock::now();
+  std::this_thread::sleep_for(3s);  // a measurement window, not a wait for an event
+  const double secs = test::seconds_since(t0);
+  const int frames = count(live.messages(), "camera") - frames0;
+  EXPECT_GE(frames, static_cast<int>(0.6 * 10 * secs)) << "the live client got " << frames << " frames in " << secs << " s";
+  const long rss1 = rss_kb(s.pid());
+  EXPECT_LT(rss1 - rss0, 20 * 1024) << "RSS " << rss0 << " -> " << rss1 << " kB";
+  const auto metrics = s.get("/metrics").body;
+  EXPECT_NE(metrics.find("relnwm_ws_dropped_messages_total{channel=\"camera\"}"), std::string::npos);
+
+  live.send(R"({"type": "command", "id": 4, "op": "estop"})");
+  ASSERT_TRUE(live.wait_for([&](const auto& ms) { return !reply_in(ms, 4).is_null(); }, 10s));
+  EXPECT_EQ(reply(4)["ok"], true);
+  ASSERT_TRUE(poll([&] { return s.state()["estop"] == true; }, 10s));
+  EXPECT_EQ(s.state()["mode"], "stopped");
+}
+
+}  // namespace
+}  // namespace relnwm
