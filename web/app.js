@@ -149,7 +149,7 @@ function renderState() {
   document.body.dataset.estop = String(!!s.estop);
   document.body.dataset.stateTime = String(s.time);   // the server clock of the newest state
   $('reason').textContent = s.reason || '–';
-  $('energy').textContent = s.goal ? fmt(s.goal.energy, 3) : 'no goal';
+  $('energy').textContent = s.goal?.id ? fmt(s.goal.energy, 3) : 'no goal';
   $('pose').textContent = s.pose ? `x ${fmt(s.pose.x)} m, y ${fmt(s.pose.y)} m, yaw ${fmt(s.pose.yaw * 180 / Math.PI, 0)}°` : '–';
   $('plans').textContent = `${s.plans ?? 0} (history ${s.history_frames ?? 0} frames)`;
   renderTimings();
@@ -159,7 +159,7 @@ function renderState() {
   linkEl.classList.toggle('bad', !l.ok);
 
   const m = s.mode;
-  $('start').disabled = !['idle', 'paused', 'arrived', 'stopped', 'fault'].includes(m) || !s.goal || s.estop;
+  $('start').disabled = !['idle', 'paused', 'arrived', 'stopped', 'fault'].includes(m) || !s.goal?.id || s.estop;
   $('pause').disabled = m !== 'navigating';
   $('resume').disabled = m !== 'paused' || s.estop;
   $('stop').disabled = !['navigating', 'paused'].includes(m);

@@ -29,7 +29,7 @@ class HttpErr extends Error { constructor(status, error, detail) { super(detail)
 
 function state() {
   return { type: 'state', time: now(), mode: nav.mode, estop: nav.estop, reason: nav.reason, pose: nav.pose,
-    goal: active ? { id: active, energy: nav.energy.at(-1)?.[1] ?? null } : null,
+    goal: { id: active, energy: active ? nav.energy.at(-1)?.[1] ?? null : null },
     history_frames: 4, plans: nav.plans, timings: { plan_ms: 12, encode_ms: 3 },
     link: { kind: 'mock', ok: true, camera_age_s: 0.05, odometry_age_s: 0.02, collisions: 0 },
     control: lock && lock.expires > Date.now() ? { held: true, holder: lock.holder, expires_in_s: (lock.expires - Date.now()) / 1000 } : { held: false },
