@@ -25,7 +25,8 @@ function serverConfig(dir) {
     model: path.join(dir, 'model.safetensors'),
     encoder_weights: '',
     http: { static_dir: path.join(root, 'web') },
-    navigator: { planner: { samples: 16, iterations: 1 } },
+    // generous watchdogs: this tests the UI on a shared CI machine, not the navigator's real-time budget
+    navigator: { planner: { samples: 16, iterations: 1 }, plan_timeout_s: 60, camera_timeout_s: 30, odometry_timeout_s: 30 },
     sim: { seed: 3 },
   };
 }
@@ -344,8 +345,8 @@ test('the /ws protocol from node (ws): token message, auth, state, an e-stop com
     const reply = await until('the reply to command 7', () => got.find((m) => m.type === 'reply' && m.id === 7), { timeoutMs: 10000 });
     assert.equal(reply.ok, true, JSON.stringify(reply));
     if (reply.state) assert.equal(reply.state.estop, true);   // api.md promises the state; the estop reply may omit it
-    const st = await (await api('/api/v1/state')).json();
-    assert.equal(st.estop, true);
+    // applied by the navigator right after the reply: poll
+    await until('estop latched at GET /api/v1/state', async () => (await (await api('/api/v1/state')).json()).estop === true, { timeoutMs: 10000 });
     const rel = await api('/api/v1/estop/release', { method: 'POST' });
     assert.equal(rel.status, 200, await rel.text());
   } finally {
