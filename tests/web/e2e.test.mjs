@@ -27,7 +27,10 @@ function serverConfig(dir) {
     http: { static_dir: path.join(root, 'web') },
     // generous watchdogs: this tests the UI on a shared CI machine, not the navigator's real-time budget
     navigator: { planner: { samples: 16, iterations: 1 }, plan_timeout_s: 60, camera_timeout_s: 30, odometry_timeout_s: 30 },
-    sim: { seed: 3 },
+    // 5 Hz camera (rendered and streamed): still ≥ the model's 4 Hz, and half the CPU of the default
+    // 10 Hz, so a loaded 2-core machine keeps the history ring filled (a gap > 2.5 steps empties it)
+    sim: { seed: 3, camera_hz: 5 },
+    streams: { camera_hz: 5 },
   };
 }
 const MODEL_CONFIG = { encoder_id: 'dinov3_vits16_random_seed0' };
