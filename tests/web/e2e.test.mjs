@@ -174,6 +174,12 @@ test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t
     assert.ok(Number(planIndex) >= 1);
     await shot('plan.png');
 
+    // Pause and resume.
+    await page.click('#pause');
+    await until('mode paused', async () => (await page.textContent('#mode')) === 'paused', { timeoutMs: 15000 });
+    await page.click('#resume');
+    await until('mode navigating again', async () => (await page.textContent('#mode')) === 'navigating', { timeoutMs: 15000 });
+
     // E-stop: the mode becomes stopped and the stop latches, in the UI and at the API.
     await page.click('#estop');
     await until('mode stopped with e-stop latched', async () =>
