@@ -16,6 +16,7 @@ add_library(relnwm_server
   cli/args.cpp
   cli/dispatch.cpp
   cli/cmd_bench.cpp
+  cli/cmd_bench_viewers.cpp
   cli/cmd_dataset.cpp
   cli/cmd_encode.cpp
   cli/cmd_eval.cpp
@@ -31,7 +32,7 @@ add_library(relnwm_server
   goal_store.cpp
   image_planner.cpp
   navigator.cpp)
-target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot relnwm_http PRIVATE OpenMP::OpenMP_CXX)
+target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot relnwm_http PRIVATE OpenMP::OpenMP_CXX Boost::boost)
 # Without the simulator, `relnwm sim` and `relnwm bench sim` say so.
 if(TARGET relnwm_sim)
   target_sources(relnwm_server PRIVATE eval/navigate_eval.cpp navigator_service.cpp onboard_server.cpp sim_robot.cpp)

@@ -232,6 +232,7 @@ struct OnboardServer::Impl {
       for (const auto& w : p->waypoints) wps.push_back({{"t", w.t}, {"x", w.pose.x}, {"y", w.pose.y}, {"yaw", w.pose.theta}});
       j["waypoints"] = std::move(wps);
       j["timings"]["encode_ms"] = p->encode_ms;
+      j["published"] = now();
       auto msg = std::make_shared<const std::string>(j.dump());
       {
         std::lock_guard g(mu);
@@ -683,5 +684,6 @@ void OnboardServer::stop() {
 }
 int OnboardServer::port() const { return impl_->http.port(); }
 const std::string& OnboardServer::token() const { return impl_->http.token(); }
+double OnboardServer::now() const { return impl_->now(); }
 
 }  // namespace relnwm::server

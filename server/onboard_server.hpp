@@ -98,6 +98,8 @@ class OnboardServer {
   void stop();
   int port() const;
   const std::string& token() const;
+  /// Seconds since the server was made: the clock of every time in the API.
+  double now() const;
   struct Impl;
 
  private:

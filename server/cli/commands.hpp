@@ -11,6 +11,7 @@ int cmd_serve(std::span<const std::string> args);
 int cmd_encode(std::span<const std::string> args);
 int cmd_encoder(std::span<const std::string> args);
 int cmd_bench(std::span<const std::string> args);
+int bench_viewers(std::span<const std::string> args);  // relnwm bench viewers
 int cmd_model(std::span<const std::string> args);
 int cmd_plan(std::span<const std::string> args);
 int cmd_dataset(std::span<const std::string> args);
