@@ -1,7 +1,7 @@
 # relnwm on Debian 12, headless: builds and runs the test suite (default) or the demo.
 #   docker build -f docker/Dockerfile -t relnwm .
 #   docker run --rm relnwm                      # all tests, as CI runs them
-#   docker run --rm relnwm bash docker/demo.sh  # the main job
+#   docker run --rm -p 127.0.0.1:8080:8080 relnwm bash docker/demo.sh --bind 0.0.0.0  # the main job
 FROM debian:12
 ENV DEBIAN_FRONTEND=noninteractive
 WORKDIR /src

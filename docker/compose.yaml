@@ -10,6 +10,9 @@ services:
     build:
       context: ..
       dockerfile: docker/Dockerfile
-    command: ["bash", "docker/demo.sh"]
+    # inside the container the server must listen on every interface; the host sees it on loopback only
+    command: ["bash", "docker/demo.sh", "--bind", "0.0.0.0"]
+    ports:
+      - "127.0.0.1:8080:8080"
     environment:
-      - RELNWM_ENCODER_WEIGHTS
+      - RELNWM_TOKEN

@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
-# Installs every dependency, builds, and runs the main job: encodes the bundled room photo with the
-# DINOv3 ViT-S/16 encoder. Uses the official weights when RELNWM_ENCODER_WEIGHTS points at them;
-# otherwise the deterministic random weights the project makes itself (not a trained model).
+# Installs every dependency, builds, and runs the main job: the onboard server on the embedded
+# simulator (config/default.json) with the shipped demo world model. Open the URL it prints
+# (http://127.0.0.1:8080/#token=...) in a browser. Extra arguments go to `relnwm serve`
+# (e.g. --port 9000, --bind 0.0.0.0 in a container). Ctrl-C stops it (the robot is halted first).
+# The encoder is the deterministic random ViT-S/16 the demo model was trained on (the official
+# DINOv3 weights can be neither shipped nor downloaded here); see README, "Official DINOv3 weights".
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
@@ -9,10 +12,4 @@ bash docker/install-deps.sh
 cmake --preset default
 cmake --build --preset default --target relnwm
 
-weights="${RELNWM_ENCODER_WEIGHTS:-}"
-if [ -z "$weights" ]; then
-  weights=build/dinov3-vits16-random-seed0.safetensors
-  [ -f "$weights" ] || ./build/relnwm encoder init --seed 0 --out "$weights"
-  echo "demo: using random encoder weights ($weights); set RELNWM_ENCODER_WEIGHTS to the official model.safetensors"
-fi
-./build/relnwm encode tests/fixtures/room.png --weights "$weights" --pool 2 --out build/room-features.safetensors "$@"
+exec ./build/relnwm serve --config config/default.json "$@"
