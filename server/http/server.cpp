@@ -224,6 +224,9 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
     if (closing_) return send_close();  // stop() came during the handshake
     if (authed_) {
       send_auth_ok();
+    } else if (impl_.cfg.open_read_routes) {  // a read-only viewer: broadcasts now, commands after a token
+      queue_reply(std::make_shared<const std::string>(
+          Json{{"type", "auth"}, {"ok", false}, {"read_only", true}, {"client", id_}}.dump()));
     } else {
       auth_timer_.expires_after(seconds(impl_.cfg.ws_auth_timeout_s));
       auth_timer_.async_wait([self = shared_from_this()](beast::error_code e) {
@@ -257,8 +260,13 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
       // Until authenticated only {"token": "..."} is accepted; anything else closes the client.
       Json j;
       if (text) j = Json::parse(msg, nullptr, false);
-      if (!text || !j.is_object() || j.size() != 1 || !j.contains("token") || !j["token"].is_string())
-        return close(websocket::close_code::policy_error, "authenticate first: {\"token\": \"...\"}");
+      if (!text || !j.is_object() || j.size() != 1 || !j.contains("token") || !j["token"].is_string()) {
+        if (!impl_.cfg.open_read_routes)
+          return close(websocket::close_code::policy_error, "authenticate first: {\"token\": \"...\"}");
+        queue_reply(std::make_shared<const std::string>(
+            Json{{"type", "error"}, {"error", "read-only"}, {"detail", "send {\"token\": \"...\"} to send commands"}}.dump()));
+        return do_read();
+      }
       if (constant_time_equal(j["token"].get<std::string>(), impl_.token)) {
         authed_ = true;
         authed_stat_ = true;
@@ -292,7 +300,7 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
   }
 
   void queue_broadcast(int channel, std::shared_ptr<const std::string> data) {
-    if (!authed_ || closing_) return;
+    if ((!authed_ && !impl_.cfg.open_read_routes) || closing_) return;
     auto& slot = slots_[channel];
     if (slot) {  // newest wins: the pending one is dropped
       queued_bytes_ -= slot->data->size();

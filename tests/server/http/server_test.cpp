@@ -360,6 +360,31 @@ TEST_F(Server, WsAllowListedOrigin) {
   ASSERT_EQ(c.authenticate(kToken)["type"], "auth");
 }
 
+TEST_F(Server, WsReadOnlyViewersWithOpenReadRoutes) {
+  cfg_.open_read_routes = true;
+  start();
+  WsClient viewer(port_);
+  const Json hello = Json::parse(viewer.read().data);
+  EXPECT_EQ(hello["type"], "auth");
+  EXPECT_EQ(hello["ok"], false);
+  EXPECT_EQ(hello["read_only"], true);
+  viewer.send(R"({"type": "command", "op": "start"})");  // commands need the token: an error, not a close
+  EXPECT_EQ(Json::parse(viewer.read().data)["error"], "read-only");
+  server_->broadcast(Channel::state, R"({"type":"state","n":1})");
+  EXPECT_EQ(Json::parse(viewer.read().data)["n"], 1);
+  ASSERT_EQ(viewer.authenticate(kToken)["ok"], true);  // a token later upgrades it
+  viewer.send("hello");
+  EXPECT_EQ(Json::parse(viewer.read().data)["type"], "reply");
+}
+
+TEST_F(Server, WsWithoutOpenReadRoutesGetsNothingBeforeAuth) {
+  start();
+  WsClient c(port_);
+  server_->broadcast(Channel::state, R"({"type":"state"})");
+  c.send(R"({"type": "command"})");
+  EXPECT_EQ(c.read_until_closed(), 1008);
+}
+
 TEST_F(Server, WsBroadcastReachesEveryClient) {
   start();
   WsClient a(port_), b(port_);
