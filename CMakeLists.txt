@@ -45,6 +45,13 @@ find_package(Threads REQUIRED)
 find_package(Boost 1.74 REQUIRED)  # header-only: Beast and Asio (server/http)
 
 # ---- optional components: ON when their dependency is found ---------------------------------
+find_package(OpenSSL QUIET)
+option(RELNWM_WITH_TLS "HTTPS/WSS in the server (OpenSSL)" ${OPENSSL_FOUND})
+if(RELNWM_WITH_TLS AND NOT OPENSSL_FOUND)
+  message(FATAL_ERROR "RELNWM_WITH_TLS=ON but OpenSSL was not found (apt-get install libssl-dev)")
+endif()
+message(STATUS "relnwm: TLS (OpenSSL) ${RELNWM_WITH_TLS}")
+
 find_package(Torch QUIET)
 option(RELNWM_WITH_TRAINER "Build the libtorch trainer and reference" ${Torch_FOUND})
 if(RELNWM_WITH_TRAINER AND NOT Torch_FOUND)

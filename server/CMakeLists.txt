@@ -10,6 +10,10 @@ add_library(relnwm_http
   http/server.cpp
   http/static_files.cpp)
 target_link_libraries(relnwm_http PUBLIC relnwm_core PRIVATE Boost::boost Threads::Threads)
+if(RELNWM_WITH_TLS)
+  target_link_libraries(relnwm_http PRIVATE OpenSSL::SSL OpenSSL::Crypto)
+  target_compile_definitions(relnwm_http PRIVATE RELNWM_WITH_TLS=1)
+endif()
 
 # relnwm_server: the application and its command line.
 add_library(relnwm_server

@@ -72,6 +72,10 @@ relnwm_gtest(http_tests PREFIX http.
           server/http/multipart_test.cpp server/http/openapi_test.cpp server/http/router_test.cpp server/http/server_test.cpp
           server/http/static_files_test.cpp
   LIBS relnwm_http Boost::boost Threads::Threads)
+if(RELNWM_WITH_TLS)
+  target_sources(http_tests PRIVATE server/http/tls_test.cpp)
+  target_link_libraries(http_tests PRIVATE OpenSSL::SSL OpenSSL::Crypto)
+endif()
 
 # The command line, exercised by running the real binary.
 relnwm_gtest(cli_tests PREFIX cli.

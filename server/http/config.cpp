@@ -6,6 +6,8 @@ namespace relnwm::server::http {
 
 void HttpConfig::validate() const {
   if (bind_address.empty()) throw Error("bind_address: must not be empty");
+  if (tls_cert_file.empty() != tls_key_file.empty())
+    throw Error("tls_cert_file and tls_key_file: give both (HTTPS) or neither (HTTP)");
   if (port < 0 || port > 65535) throw Error("port: must be in [0, 65535]");
   if (threads < 1 || threads > 64) throw Error("threads: must be in [1, 64]");
   if (body_limit < 1) throw Error("body_limit: must be >= 1");

@@ -29,6 +29,8 @@ struct HttpConfig {
   double ws_auth_timeout_s = 10;  // a WebSocket client must authenticate within this time
   double ws_idle_timeout_s = 30;  // ping after this much silence, close after as much again
   double shutdown_timeout_s = 3;  // stop(): sessions still open after this are cut
+  std::string tls_cert_file;      // PEM certificate chain; with tls_key_file: HTTPS and WSS only
+  std::string tls_key_file;       // PEM private key
 
   template <class V>
   void visit(V& v) {
@@ -51,6 +53,8 @@ struct HttpConfig {
     v("ws_auth_timeout_s", ws_auth_timeout_s, "a WebSocket client must authenticate within this time (s)");
     v("ws_idle_timeout_s", ws_idle_timeout_s, "WebSocket keep-alive: ping after this silence, close after as much again (s)");
     v("shutdown_timeout_s", shutdown_timeout_s, "graceful shutdown deadline (s)");
+    v("tls_cert_file", tls_cert_file, "PEM certificate chain: serve HTTPS and WSS only (needs a build with OpenSSL)");
+    v("tls_key_file", tls_key_file, "PEM private key of tls_cert_file");
   }
   void validate() const;
 };

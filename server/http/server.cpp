@@ -8,6 +8,11 @@
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
 #include <boost/beast/websocket.hpp>
+#if RELNWM_WITH_TLS
+#include <boost/asio/ssl.hpp>
+#include <boost/beast/ssl.hpp>
+#include <boost/beast/websocket/ssl.hpp>
+#endif
 #include <chrono>
 #include <condition_variable>
 #include <deque>
@@ -60,7 +65,25 @@ struct SessionBase {
   virtual void shutdown() = 0;  // from any thread
 };
 
-class WsSession;
+// A WebSocket session as the server's tables see it, whatever its stream (TCP or TLS).
+struct WsBase : SessionBase {
+  virtual ClientId id() const = 0;
+  virtual void post_broadcast(int channel, std::shared_ptr<const std::string> data) = 0;
+  virtual void post_reply(std::shared_ptr<const std::string> data) = 0;
+  virtual WsClientStats stats() const = 0;
+};
+
+#if RELNWM_WITH_TLS
+using TlsStream = beast::ssl_stream<beast::tcp_stream>;
+#endif
+template <class Stream>
+constexpr bool is_tls() {
+#if RELNWM_WITH_TLS
+  return std::is_same_v<Stream, TlsStream>;
+#else
+  return false;
+#endif
+}
 
 }  // namespace
 
@@ -100,12 +123,12 @@ struct HttpServer::Impl {
     }
     cv.notify_all();
   }
-  void add_ws(ClientId id, std::weak_ptr<WsSession> s) {
+  void add_ws(ClientId id, std::weak_ptr<WsBase> s) {
     std::lock_guard lock(mutex);
     ws[id] = std::move(s);
   }
-  std::vector<std::shared_ptr<WsSession>> ws_snapshot() const {
-    std::vector<std::shared_ptr<WsSession>> out;
+  std::vector<std::shared_ptr<WsBase>> ws_snapshot() const {
+    std::vector<std::shared_ptr<WsBase>> out;
     std::lock_guard lock(mutex);
     for (const auto& [id, w] : ws)
       if (auto s = w.lock()) out.push_back(std::move(s));
@@ -128,7 +151,10 @@ struct HttpServer::Impl {
   mutable std::mutex mutex;
   std::condition_variable cv;
   std::map<std::uint64_t, std::weak_ptr<SessionBase>> sessions;  // every connection
-  std::map<ClientId, std::weak_ptr<WsSession>> ws;                // the WebSocket ones
+  std::map<ClientId, std::weak_ptr<WsBase>> ws;                   // the WebSocket ones
+#if RELNWM_WITH_TLS
+  std::unique_ptr<net::ssl::context> tls;  // set when the config names a certificate
+#endif
   std::atomic<std::uint64_t> next_id{1};
   std::atomic<bool> stopping{false};
   bool started = false, stopped = false;
@@ -159,10 +185,11 @@ Response handle_static(const Impl& impl, const Request& req) {
 
 // ---- WebSocket session ----------------------------------------------------------------------
 
-class WsSession : public SessionBase, public std::enable_shared_from_this<WsSession> {
+template <class Stream>
+class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<Stream>> {
  public:
-  WsSession(Impl& impl, tcp::socket&& socket, std::string remote, bool authed)
-      : impl_(impl), ws_(std::move(socket)), auth_timer_(ws_.get_executor()), delay_timer_(ws_.get_executor()),
+  WsSession(Impl& impl, Stream&& stream, std::string remote, bool authed)
+      : impl_(impl), ws_(std::move(stream)), auth_timer_(ws_.get_executor()), delay_timer_(ws_.get_executor()),
         close_timer_(ws_.get_executor()), id_(impl.next_id++), remote_(std::move(remote)), authed_(authed) {
     authed_stat_ = authed;
   }
@@ -171,13 +198,13 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
     impl_.remove_session(id_);
   }
 
-  ClientId id() const { return id_; }
+  ClientId id() const override { return id_; }
   net::any_io_executor executor() { return ws_.get_executor(); }
 
   template <class Req>
   void run(Req req) {
-    impl_.add_session(id_, weak_from_this());
-    impl_.add_ws(id_, std::static_pointer_cast<WsSession>(shared_from_this()));
+    impl_.add_session(id_, this->weak_from_this());
+    impl_.add_ws(id_, std::static_pointer_cast<WsBase>(this->shared_from_this()));
     impl_.ws_gauge->add(1);
     beast::get_lowest_layer(ws_).expires_never();
     websocket::stream_base::timeout t;
@@ -188,27 +215,27 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
     ws_.set_option(websocket::stream_base::decorator(
         [](websocket::response_type& res) { res.set(bhttp::field::server, "relnwm"); }));
     ws_.read_message_max(impl_.cfg.ws_message_max);
-    ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, shared_from_this()));
+    ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, this->shared_from_this()));
   }
 
   void shutdown() override {
-    net::post(ws_.get_executor(), [self = shared_from_this()] {
+    net::post(ws_.get_executor(), [self = this->shared_from_this()] {
       self->close(websocket::close_code::going_away, "server shutting down");
     });
   }
 
-  void post_broadcast(int channel, std::shared_ptr<const std::string> data) {
-    net::post(ws_.get_executor(), [self = shared_from_this(), channel, data = std::move(data)]() mutable {
+  void post_broadcast(int channel, std::shared_ptr<const std::string> data) override {
+    net::post(ws_.get_executor(), [self = this->shared_from_this(), channel, data = std::move(data)]() mutable {
       self->queue_broadcast(channel, std::move(data));
     });
   }
-  void post_reply(std::shared_ptr<const std::string> data) {
-    net::post(ws_.get_executor(), [self = shared_from_this(), data = std::move(data)]() mutable {
+  void post_reply(std::shared_ptr<const std::string> data) override {
+    net::post(ws_.get_executor(), [self = this->shared_from_this(), data = std::move(data)]() mutable {
       self->queue_reply(std::move(data));
     });
   }
 
-  WsClientStats stats() const {
+  WsClientStats stats() const override {
     return {id_, authed_stat_.load(), queued_msgs_.load(), queued_bytes_.load(), sent_.load(), dropped_.load()};
   }
 
@@ -229,7 +256,7 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
           Json{{"type", "auth"}, {"ok", false}, {"read_only", true}, {"client", id_}}.dump()));
     } else {
       auth_timer_.expires_after(seconds(impl_.cfg.ws_auth_timeout_s));
-      auth_timer_.async_wait([self = shared_from_this()](beast::error_code e) {
+      auth_timer_.async_wait([self = this->shared_from_this()](beast::error_code e) {
         if (!e && !self->authed_) self->close(websocket::close_code::policy_error, "authentication timeout");
       });
     }
@@ -241,7 +268,7 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
         Json{{"type", "auth"}, {"ok", true}, {"client", id_}}.dump()));
   }
 
-  void do_read() { ws_.async_read(buffer_, beast::bind_front_handler(&WsSession::on_read, shared_from_this())); }
+  void do_read() { ws_.async_read(buffer_, beast::bind_front_handler(&WsSession::on_read, this->shared_from_this())); }
 
   void on_read(beast::error_code ec, std::size_t) {
     if (ec) {  // closed by the peer, by us, a timeout or an error: the session ends
@@ -277,7 +304,7 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
       }
       impl_.auth_failures->inc();
       delay_timer_.expires_after(impl_.throttle.on_failure(remote_));
-      delay_timer_.async_wait([self = shared_from_this()](beast::error_code) {
+      delay_timer_.async_wait([self = this->shared_from_this()](beast::error_code) {
         self->close(websocket::close_code::policy_error, "wrong token");
       });
       return;  // no more reads: the close follows the delay
@@ -350,7 +377,7 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
     writing_ = true;
     in_flight_ = std::move(next.data);
     ws_.binary(next.binary);
-    ws_.async_write(net::buffer(*in_flight_), beast::bind_front_handler(&WsSession::on_write, shared_from_this()));
+    ws_.async_write(net::buffer(*in_flight_), beast::bind_front_handler(&WsSession::on_write, this->shared_from_this()));
   }
 
   void on_write(beast::error_code ec, std::size_t) {
@@ -383,7 +410,7 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
     auth_timer_.cancel();
     if (accepted_ && !writing_) send_close();  // else on_accept or on_write sends it
     close_timer_.expires_after(std::min(seconds(2), seconds(impl_.cfg.shutdown_timeout_s / 2)));
-    close_timer_.async_wait([self = shared_from_this()](beast::error_code e) {
+    close_timer_.async_wait([self = this->shared_from_this()](beast::error_code e) {
       if (!e) beast::get_lowest_layer(self->ws_).close();
     });
   }
@@ -392,7 +419,7 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
     if (close_sent_) return;
     close_sent_ = true;
     writing_ = true;
-    ws_.async_close(close_reason_, [self = shared_from_this()](beast::error_code ec) {
+    ws_.async_close(close_reason_, [self = this->shared_from_this()](beast::error_code ec) {
       self->writing_ = false;
       if (ec) {
         self->close_timer_.cancel();
@@ -402,7 +429,7 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
   }
 
   Impl& impl_;
-  websocket::stream<beast::tcp_stream> ws_;
+  websocket::stream<Stream> ws_;
   beast::flat_buffer buffer_;
   net::steady_timer auth_timer_, delay_timer_, close_timer_;
   ClientId id_;
@@ -420,25 +447,36 @@ class WsSession : public SessionBase, public std::enable_shared_from_this<WsSess
 
 // ---- HTTP session ---------------------------------------------------------------------------
 
-class HttpSession : public SessionBase, public std::enable_shared_from_this<HttpSession> {
+template <class Stream>
+class HttpSession : public SessionBase, public std::enable_shared_from_this<HttpSession<Stream>> {
  public:
-  HttpSession(Impl& impl, tcp::socket&& socket)
-      : impl_(impl), stream_(std::move(socket)), delay_timer_(stream_.get_executor()), id_(impl.next_id++) {
+  HttpSession(Impl& impl, Stream&& stream)
+      : impl_(impl), stream_(std::move(stream)), delay_timer_(stream_.get_executor()), id_(impl.next_id++) {
     beast::error_code ec;
-    const auto ep = stream_.socket().remote_endpoint(ec);
+    const auto ep = tcp_().socket().remote_endpoint(ec);
     remote_ = ec ? std::string("?") : ep.address().to_string();
   }
   ~HttpSession() override { impl_.remove_session(id_); }
 
   void run() {
-    impl_.add_session(id_, weak_from_this());
-    net::dispatch(stream_.get_executor(), beast::bind_front_handler(&HttpSession::do_read, shared_from_this()));
+    impl_.add_session(id_, this->weak_from_this());
+    if constexpr (is_tls<Stream>()) {
+      net::dispatch(stream_.get_executor(), [self = this->shared_from_this()] {
+        self->tcp_().expires_after(seconds(self->impl_.cfg.header_timeout_s));
+        self->stream_.async_handshake(net::ssl::stream_base::server, [self](beast::error_code ec) {
+          if (ec) return self->tcp_().close();  // not TLS, or a bad handshake: nothing to answer
+          self->do_read();
+        });
+      });
+    } else {
+      net::dispatch(stream_.get_executor(), beast::bind_front_handler(&HttpSession::do_read, this->shared_from_this()));
+    }
   }
 
   void shutdown() override {
-    net::post(stream_.get_executor(), [self = shared_from_this()] {
+    net::post(stream_.get_executor(), [self = this->shared_from_this()] {
       self->stopping_ = true;
-      if (self->reading_header_ || self->lingering_) self->stream_.cancel();  // idle: close now
+      if (self->reading_header_ || self->lingering_) self->tcp_().cancel();  // idle: close now
       self->delay_timer_.cancel();                        // a delayed 401 goes out at once
     });
   }
@@ -449,10 +487,10 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     parser_.emplace();
     parser_->header_limit(impl_.cfg.header_limit);
     parser_->body_limit(impl_.cfg.body_limit);
-    stream_.expires_after(seconds(impl_.cfg.header_timeout_s));
+    tcp_().expires_after(seconds(impl_.cfg.header_timeout_s));
     reading_header_ = true;
     bhttp::async_read_header(stream_, buffer_, *parser_,
-                             beast::bind_front_handler(&HttpSession::on_header, shared_from_this()));
+                             beast::bind_front_handler(&HttpSession::on_header, this->shared_from_this()));
   }
 
   void on_header(beast::error_code ec, std::size_t) {
@@ -464,8 +502,8 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     if (parser_->is_done()) return on_request();
     if (beast::iequals(req[bhttp::field::expect], "100-continue")) {
       auto cont = std::make_shared<bhttp::response<bhttp::empty_body>>(bhttp::status::continue_, req.version());
-      stream_.expires_after(seconds(impl_.cfg.write_timeout_s));
-      bhttp::async_write(stream_, *cont, [self = shared_from_this(), cont](beast::error_code e, std::size_t) {
+      tcp_().expires_after(seconds(impl_.cfg.write_timeout_s));
+      bhttp::async_write(stream_, *cont, [self = this->shared_from_this(), cont](beast::error_code e, std::size_t) {
         if (e) return self->do_close();
         self->read_body();
       });
@@ -475,8 +513,8 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
   }
 
   void read_body() {
-    stream_.expires_after(seconds(impl_.cfg.read_timeout_s));
-    bhttp::async_read(stream_, buffer_, *parser_, [self = shared_from_this()](beast::error_code ec, std::size_t) {
+    tcp_().expires_after(seconds(impl_.cfg.read_timeout_s));
+    bhttp::async_read(stream_, buffer_, *parser_, [self = this->shared_from_this()](beast::error_code ec, std::size_t) {
       if (ec) return self->on_read_error(ec);
       self->on_request();
     });
@@ -557,7 +595,7 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
       // A wrong token: answer late, later with every consecutive failure, without holding a thread.
       impl_.auth_failures->inc();
       delay_timer_.expires_after(impl_.throttle.on_failure(remote_));
-      delay_timer_.async_wait([self = shared_from_this(), r = std::move(r), keep_alive, head](beast::error_code) mutable {
+      delay_timer_.async_wait([self = this->shared_from_this(), r = std::move(r), keep_alive, head](beast::error_code) mutable {
         self->send(std::move(r), keep_alive, head);
       });
       return;
@@ -592,9 +630,9 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     const int cls = r.status / 100;
     if (cls >= 1 && cls <= 5) impl_.by_class[cls - 1]->inc();
     impl_.duration->observe(std::chrono::duration<double>(std::chrono::steady_clock::now() - started_).count());
-    stream_.expires_after(seconds(impl_.cfg.write_timeout_s));
+    tcp_().expires_after(seconds(impl_.cfg.write_timeout_s));
     res_ = res;
-    bhttp::async_write(stream_, *res, [self = shared_from_this(), close = !res->keep_alive()](beast::error_code ec, std::size_t) {
+    bhttp::async_write(stream_, *res, [self = this->shared_from_this(), close = !res->keep_alive()](beast::error_code ec, std::size_t) {
       self->res_.reset();
       if (ec) return self->do_close();
       if (close) return self->linger();
@@ -619,7 +657,7 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
         impl_.auth_failures->inc();
         Response r = Response::error(401, "unauthorized", "wrong relnwm_token cookie");
         delay_timer_.expires_after(impl_.throttle.on_failure(remote_));
-        delay_timer_.async_wait([self = shared_from_this(), r = std::move(r)](beast::error_code) mutable {
+        delay_timer_.async_wait([self = this->shared_from_this(), r = std::move(r)](beast::error_code) mutable {
           self->send(std::move(r), false, false);
         });
         return;
@@ -627,12 +665,12 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
       impl_.throttle.on_success(remote_);
     }
     impl_.by_class[0]->inc();  // 101 Switching Protocols
-    std::make_shared<WsSession>(impl_, stream_.release_socket(), remote_, authed)->run(parser_->release());
+    std::make_shared<WsSession<Stream>>(impl_, std::move(stream_), remote_, authed)->run(parser_->release());
   }
 
   void do_close() {
     beast::error_code ec;
-    stream_.socket().shutdown(tcp::socket::shutdown_send, ec);
+    tcp_().socket().shutdown(tcp::socket::shutdown_send, ec);
   }
 
   // After a response that ends the connection (an error, Connection: close), read and discard what
@@ -641,18 +679,20 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
   void linger() {
     do_close();
     lingering_ = true;
-    stream_.expires_after(std::chrono::seconds(1));
+    tcp_().expires_after(std::chrono::seconds(1));
     drain();
   }
   void drain() {
-    stream_.async_read_some(net::buffer(discard_), [self = shared_from_this()](beast::error_code ec, std::size_t n) {
+    stream_.async_read_some(net::buffer(discard_), [self = this->shared_from_this()](beast::error_code ec, std::size_t n) {
       self->drained_ += n;
       if (!ec && self->drained_ < (1u << 20) && !self->stopping_) self->drain();
     });
   }
 
+  beast::tcp_stream& tcp_() { return beast::get_lowest_layer(stream_); }
+
   Impl& impl_;
-  beast::tcp_stream stream_;
+  Stream stream_;
   beast::flat_buffer buffer_;
   std::optional<bhttp::request_parser<bhttp::string_body>> parser_;
   net::steady_timer delay_timer_;
@@ -695,7 +735,13 @@ struct Listener : std::enable_shared_from_this<Listener> {
       log::warn("http_accept_failed").kv("error", ec.message());
     } else if (!impl.stopping) {
       socket.set_option(tcp::no_delay(true), ec);
-      std::make_shared<HttpSession>(impl, std::move(socket))->run();
+#if RELNWM_WITH_TLS
+      if (impl.tls) {
+        std::make_shared<HttpSession<TlsStream>>(impl, TlsStream(std::move(socket), *impl.tls))->run();
+        return do_accept();
+      }
+#endif
+      std::make_shared<HttpSession<beast::tcp_stream>>(impl, beast::tcp_stream(std::move(socket)))->run();
     }
     do_accept();
   }
@@ -716,6 +762,21 @@ struct Listener : std::enable_shared_from_this<Listener> {
 HttpServer::HttpServer(HttpConfig config) : impl_(std::make_unique<Impl>(std::move(config))) {
   impl_->cfg.validate();
   Impl& impl = *impl_;
+  if (!impl.cfg.tls_cert_file.empty()) {
+#if RELNWM_WITH_TLS
+    impl.tls = std::make_unique<net::ssl::context>(net::ssl::context::tls_server);
+    impl.tls->set_options(net::ssl::context::default_workarounds | net::ssl::context::no_sslv2 |
+                          net::ssl::context::no_sslv3 | net::ssl::context::no_tlsv1 | net::ssl::context::no_tlsv1_1 |
+                          net::ssl::context::single_dh_use);
+    beast::error_code ec;
+    impl.tls->use_certificate_chain_file(impl.cfg.tls_cert_file, ec);
+    if (ec) throw Error("http: tls_cert_file " + impl.cfg.tls_cert_file + ": " + ec.message());
+    impl.tls->use_private_key_file(impl.cfg.tls_key_file, net::ssl::context::pem, ec);
+    if (ec) throw Error("http: tls_key_file " + impl.cfg.tls_key_file + ": " + ec.message());
+#else
+    throw Error("http: tls_cert_file is set but this build has no TLS (install libssl-dev and reconfigure)");
+#endif
+  }
   impl.router.add("GET", "/healthz", Access::open, "liveness: {\"status\": \"ok\"}",
                   [](const Request&) { return Response::json({{"status", "ok"}}); });
   impl.router.add("GET", "/metrics", Access::read, "Prometheus metrics (text format 0.0.4)", [&impl](const Request&) {
@@ -750,7 +811,11 @@ void HttpServer::start() {
   impl.started = true;
   impl.listener->do_accept();
   for (int i = 0; i < impl.cfg.threads; ++i) impl.threads.emplace_back([&impl] { impl.ioc.run(); });
-  log::info("http_listening").kv("address", impl.cfg.bind_address).kv("port", impl.bound_port).kv("threads", impl.cfg.threads);
+  log::info("http_listening")
+      .kv("address", impl.cfg.bind_address)
+      .kv("port", impl.bound_port)
+      .kv("threads", impl.cfg.threads)
+      .kv("tls", impl.cfg.tls_cert_file.empty() ? "off" : "on");
 }
 
 void HttpServer::stop() {
@@ -784,7 +849,7 @@ void HttpServer::broadcast(Channel channel, std::string message) {
 }
 
 bool HttpServer::send_reply(ClientId client, std::string message) {
-  std::shared_ptr<WsSession> s;
+  std::shared_ptr<WsBase> s;
   {
     std::lock_guard lock(impl_->mutex);
     const auto it = impl_->ws.find(client);

@@ -3,6 +3,8 @@
 #pragma once
 #include <sys/socket.h>
 
+#include <utility>  // before Boost.Asio 1.74 (std::exchange in C++20 mode)
+
 #include <boost/asio.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
