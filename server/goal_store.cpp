@@ -41,11 +41,13 @@ std::shared_ptr<const Goal> GoalStore::add(std::span<const std::uint8_t> bytes, 
   return keep(std::move(g));
 }
 
-std::shared_ptr<const Goal> GoalStore::add_frame(const robot::RgbImage& frame, double now) {
+std::shared_ptr<const Goal> GoalStore::add_frame(const robot::RgbImage& frame, double now, const std::string& source,
+                                                 std::optional<std::array<double, 3>> place) {
   Goal g;
   g.image = frame;
-  g.source = "camera";
-  g.format = "camera";
+  g.source = source;
+  g.format = source;
+  g.place = place;
   g.created = now;
   return keep(std::move(g));
 }

@@ -8,6 +8,7 @@
 //   goals.get(g.id)->image                       // RgbImage for Navigator::set_goal
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <memory>
 #include <mutex>
@@ -57,11 +58,12 @@ CheckedImage decode_upload(std::span<const std::uint8_t> bytes, const GoalStoreC
 
 struct Goal {
   std::string id;      // "g1", "g2", ...: never reused
-  std::string source;  // "upload" or "camera"
+  std::string source;  // "upload", "camera" or "sim" (a view the simulator rendered)
   std::string format;  // jpeg, png, webp, or "camera"
   double created = 0;  // the caller's clock (seconds)
   robot::RgbImage image;
   std::vector<std::uint8_t> thumbnail;  // JPEG
+  std::optional<std::array<double, 3>> place;  // where it was taken (x, y, yaw; odometry frame) when known
 };
 
 class GoalStore {
@@ -69,8 +71,9 @@ class GoalStore {
   explicit GoalStore(GoalStoreConfig config = {}) : config_(config) {}
   /// Checks, decodes and keeps an uploaded image (JPEG, PNG or WebP).
   std::shared_ptr<const Goal> add(std::span<const std::uint8_t> bytes, double now);
-  /// Keeps a camera frame as a goal.
-  std::shared_ptr<const Goal> add_frame(const robot::RgbImage& frame, double now);
+  /// Keeps a camera frame (source "camera") or a rendered view ("sim", with its place) as a goal.
+  std::shared_ptr<const Goal> add_frame(const robot::RgbImage& frame, double now, const std::string& source = "camera",
+                                        std::optional<std::array<double, 3>> place = std::nullopt);
   std::shared_ptr<const Goal> get(const std::string& id) const;
   /// Oldest first.
   std::vector<std::shared_ptr<const Goal>> list() const;

@@ -243,6 +243,7 @@ struct OnboardServer::Impl {
     record(s);
     http.broadcast(http::Channel::state, state_json().dump());
   }
+  std::atomic<std::uint64_t> sample_seed{0};
   std::string last_fault_reason;            // navigator thread only
   std::shared_ptr<const PlanRecord> last_plan;  // navigator thread only
 
@@ -375,6 +376,7 @@ struct OnboardServer::Impl {
             {"height", g.image.height},
             {"created", g.created},
             {"active", g.id == active_goal},
+            {"place", g.place ? Json{{"x", (*g.place)[0]}, {"y", (*g.place)[1]}, {"yaw", (*g.place)[2]}} : Json(nullptr)},
             {"thumbnail_url", "/api/v1/goals/" + g.id + "/thumbnail.jpg"},
             {"image_url", "/api/v1/goals/" + g.id + "/image.jpg"}};
   }
@@ -470,6 +472,32 @@ struct OnboardServer::Impl {
             const auto f = robot.latest_frame();
             if (!f) throw HttpError(503, "no camera frame yet");
             const auto g = goals.add_frame(f->image, now());
+            activate(g);
+            return Response::json(goal_json(*g), 201);
+          });
+    r.add("POST", "/api/v1/goal/sample", Access::control,
+          "sim: a view of a free place 2-5 m of free path away, rendered by the simulator, as the goal (?min_m, ?max_m)",
+          [this](const Request& q) {
+            require_lock(lease_of(q));
+            auto number = [&](const char* key, double def) {
+              const auto it = q.query.find(key);
+              if (it == q.query.end()) return def;
+              try {
+                return std::stod(it->second);
+              } catch (const std::exception&) {
+                throw HttpError(400, "bad request", std::string(key) + ": not a number");
+              }
+            };
+            const double lo = number("min_m", 2.0), hi = number("max_m", 5.0);
+            if (!(lo >= 0 && hi >= lo)) throw HttpError(400, "bad request", "need 0 <= min_m <= max_m");
+            std::pair<engine::Pose2, robot::RgbImage> view;
+            try {
+              view = robot.sample_goal_view(lo, hi, ++sample_seed);
+            } catch (const Error& e) {
+              throw HttpError(409, "no such place", e.what());
+            }
+            const auto g = goals.add_frame(view.second, now(), "sim",
+                                           std::array<double, 3>{view.first.x, view.first.y, view.first.theta});
             activate(g);
             return Response::json(goal_json(*g), 201);
           });

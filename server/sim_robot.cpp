@@ -2,6 +2,8 @@
 
 #include <cmath>
 
+#include "engine/rng.hpp"
+
 #include "server/eval/navigate_eval.hpp"
 
 namespace relnwm::server {
@@ -29,6 +31,9 @@ void SimRobot::start() {
 void SimRobot::stop() {
   if (!running_.exchange(false)) return;
   if (thread_.joinable()) thread_.join();
+  std::lock_guard lock(mu_);  // nobody waits forever on a task that will never run
+  for (auto& [task, done] : tasks_) done.set_exception(std::make_exception_ptr(Error("the simulated robot has stopped")));
+  tasks_.clear();
 }
 
 std::shared_ptr<const StampedFrame> SimRobot::latest_frame() const {
@@ -51,6 +56,34 @@ void SimRobot::halt() {
   waypoints_.clear();
 }
 
+std::pair<engine::Pose2, robot::RgbImage> SimRobot::sample_goal_view(double min_m, double max_m, std::uint64_t seed) {
+  std::pair<engine::Pose2, robot::RgbImage> out;
+  auto task = [&](sim::Simulator& s) {
+    const auto& grid = s.world().grid;
+    const double radius = s.config().robot.radius;
+    const sim::Pose2 from = s.pose();
+    engine::Rng rng(seed, engine::Rng::stream_of("sample_goal"));
+    for (int attempt = 0; attempt < 1000; ++attempt) {
+      const sim::Pose2 g = grid.sample_free_pose(rng, std::max(0.5, radius));
+      const double d = grid.geodesic_distance(from.x, from.y, g.x, g.y, radius);
+      if (d >= min_m && d <= max_m) {
+        out = {{g.x, g.y, g.yaw}, sim::to_rgb_image(s.render_at(g))};
+        return;
+      }
+    }
+    throw Error("no free place " + std::to_string(min_m) + "-" + std::to_string(max_m) + " m of free path from the robot");
+  };
+  std::future<void> done;
+  {
+    std::lock_guard lock(mu_);
+    if (!running_.load()) throw Error("the simulated robot is not running");
+    tasks_.emplace_back(task, std::promise<void>());
+    done = tasks_.back().second.get_future();
+  }
+  done.get();
+  return out;
+}
+
 void SimRobot::loop() {
   const double dt = 1.0 / options_.physics_hz, frame_period = 1.0 / options_.camera_hz;
   double next_frame = seconds_since(epoch_);
@@ -59,10 +92,20 @@ void SimRobot::loop() {
     const double now = seconds_since(epoch_);
     const sim::Pose2 p = sim_->pose();
     std::vector<Waypoint> w;
+    std::deque<std::pair<std::function<void(sim::Simulator&)>, std::promise<void>>> tasks;
     {
       std::lock_guard lock(mu_);
       w = waypoints_;
       pose_ = {{p.x, p.y, p.yaw}, now};
+      tasks.swap(tasks_);
+    }
+    for (auto& [task, done] : tasks) {
+      try {
+        task(*sim_);
+        done.set_value();
+      } catch (...) {
+        done.set_exception(std::current_exception());
+      }
     }
     if (now >= next_frame) {  // render on this thread: it owns the OpenGL context
       auto f = std::make_shared<StampedFrame>();

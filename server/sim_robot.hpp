@@ -9,6 +9,9 @@
 #pragma once
 
 #include <atomic>
+#include <deque>
+#include <functional>
+#include <future>
 #include <chrono>
 #include <memory>
 #include <mutex>
@@ -54,6 +57,10 @@ class SimRobot {
   /// Stand still until the next follow().
   void halt();
   int collisions() const { return collisions_.load(); }
+  /// A view of a free place `min_m`..`max_m` of free path from the robot, rendered on the
+  /// simulator's thread (it owns the OpenGL context): a goal photo for the demo. Throws
+  /// relnwm::Error when the world has no such place.
+  std::pair<engine::Pose2, robot::RgbImage> sample_goal_view(double min_m, double max_m, std::uint64_t seed);
   const robot::sim::World& world() const { return sim_->world(); }
 
  private:
@@ -68,6 +75,7 @@ class SimRobot {
   std::shared_ptr<const StampedFrame> frame_;
   std::optional<std::pair<engine::Pose2, double>> pose_;
   std::vector<Waypoint> waypoints_;
+  std::deque<std::pair<std::function<void(robot::sim::Simulator&)>, std::promise<void>>> tasks_;  // under mu_
 };
 
 }  // namespace relnwm::server

@@ -282,6 +282,16 @@ TEST(Serve, GoalsNavigationAndThePlan) {
   EXPECT_EQ(s.call("DELETE", "/api/v1/goals/" + id2).status, 204);
   EXPECT_TRUE(s.get("/api/v1/goals").json()["goals"].empty());
 
+  // a view the simulator renders 2-5 m away, with its place
+  const auto sample = s.call("POST", "/api/v1/goal/sample");
+  ASSERT_EQ(sample.status, 201) << sample.body;
+  EXPECT_EQ(sample.json()["source"], "sim");
+  const Json place = sample.json()["place"], pose = s.state()["pose"];
+  const double d = std::hypot(place["x"].get<double>() - pose["x"].get<double>(), place["y"].get<double>() - pose["y"].get<double>());
+  EXPECT_LE(d, 5.01) << sample.body;
+  EXPECT_EQ(s.call("POST", "/api/v1/goal/sample?min_m=abc").status, 400);
+  EXPECT_EQ(s.call("POST", "/api/v1/goal/sample?min_m=900&max_m=1000").status, 409);
+
   // from the camera: the current view, so the navigator arrives at once
   const auto cam = s.call("POST", "/api/v1/goal/from-camera");
   ASSERT_EQ(cam.status, 201) << cam.body;
