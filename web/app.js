@@ -157,6 +157,7 @@ function renderState() {
   const linkEl = $('link');
   linkEl.textContent = `${l.kind ?? '?'} ${l.ok ? 'ok' : 'NOT OK'}, camera ${fmt(l.camera_age_s)} s, odometry ${fmt(l.odometry_age_s)} s, collisions ${l.collisions ?? 0}`;
   linkEl.classList.toggle('bad', !l.ok);
+  $('goal-sample').hidden = l.kind !== 'sim';
 
   const m = s.mode;
   $('start').disabled = !['idle', 'paused', 'arrived', 'stopped', 'fault'].includes(m) || !s.goal?.id || s.estop;
@@ -249,7 +250,7 @@ let goalsLoading = null, goalsFetchedAt = -Infinity;
 function refreshGoals() {
   if (goalsLoading) return goalsLoading;
   goalsFetchedAt = performance.now();
-  goalsLoading = api.get('/api/v1/goals').then((g) => { goals = g; renderGallery(); })
+  goalsLoading = api.get('/api/v1/goals').then((g) => { goals = g; renderGallery(); scheduleDraw(); })
     .catch((e) => { if (e.status !== 401) say(errorText(e)); })
     .finally(() => { goalsLoading = null; });
   return goalsLoading;
@@ -340,6 +341,11 @@ drop.addEventListener('drop', (ev) => {
   drop.classList.remove('over');
   uploadGoal(ev.dataTransfer.files[0]);
 });
+$('goal-sample').addEventListener('click', () => act(async () => {
+  await ensureControl();
+  await api.post('/api/v1/goal/sample');
+  await refreshGoals();
+}));
 $('goal-from-camera').addEventListener('click', () => act(async () => {
   await ensureControl();
   await api.post('/api/v1/goal/from-camera');
@@ -370,7 +376,8 @@ function scheduleDraw() {
     const map = $('topdown');
     const { ctx, w, h } = fitCanvas(map);
     const drawn = plan && plan.frame !== 'robot' ? plan : null;
-    drawTopDown(ctx, w, h, { pose: state?.pose ?? null, path: state?.path ?? [], plan: drawn });
+    const place = goals.goals.find((g) => g.id === goals.active)?.place ?? null;
+    drawTopDown(ctx, w, h, { pose: state?.pose ?? null, path: state?.path ?? [], plan: drawn, goalPlace: place });
     if (drawn) map.dataset.planIndex = String(drawn.index);
     const chart = fitCanvas($('energy-chart'));
     drawEnergyChart(chart.ctx, chart.w, chart.h, state?.energy_history ?? []);

@@ -64,9 +64,10 @@ export function energyRange(candidates) {
   return lo <= hi ? [lo, hi] : [0, 0];
 }
 
-/** Every point the view should fit: the plan's poses, the waypoints and the last `pathTail` path points. */
-export function scenePoints({ plan, path }, pathTail = 200) {
+/** Every point the view should fit: a sim goal's place, the plan's poses, the waypoints and the last `pathTail` path points. */
+export function scenePoints({ plan, path, goalPlace }, pathTail = 200) {
   const pts = [];
+  if (goalPlace) pts.push([goalPlace.x, goalPlace.y]);
   if (plan && plan.frame !== 'robot') {
     for (const p of plan.trajectory || []) pts.push(p);
     for (const c of plan.candidates || []) for (const p of c.trajectory || []) pts.push(p);
@@ -91,9 +92,9 @@ function polyline(ctx, view, poses) {
  * Draws the scene {pose, path, plan} on a 2D context of size (width, height) in CSS pixels.
  * A plan in the robot frame (POST /api/v1/plan) is not drawn here. Returns the view used.
  */
-export function drawTopDown(ctx, width, height, { pose, path = [], plan = null }) {
+export function drawTopDown(ctx, width, height, { pose, path = [], plan = null, goalPlace = null }) {
   const center = pose ? [pose.x, pose.y] : null;
-  const view = fitView(center, scenePoints({ plan, path }), width, height);
+  const view = fitView(center, scenePoints({ plan, path, goalPlace }), width, height);
   const css = getComputedStyle(ctx.canvas);
   const fg = css.getPropertyValue('--fg').trim() || '#ddd';
   const grid = css.getPropertyValue('--grid').trim() || 'rgba(128,128,128,0.25)';
@@ -141,6 +142,17 @@ export function drawTopDown(ctx, width, height, { pose, path = [], plan = null }
       const [u, v] = worldToCanvas(view, w.x, w.y);
       ctx.beginPath(); ctx.arc(u, v, 4, 0, 2 * Math.PI); ctx.fill();
     }
+  }
+
+  if (goalPlace) {   // where a sim goal photo was taken: a ring with its heading
+    const [u, v] = worldToCanvas(view, goalPlace.x, goalPlace.y);
+    ctx.strokeStyle = '#2ea44f';
+    ctx.lineWidth = 3;
+    ctx.beginPath(); ctx.arc(u, v, 9, 0, 2 * Math.PI); ctx.stroke();
+    ctx.beginPath(); ctx.moveTo(u, v);
+    ctx.lineTo(u + 16 * Math.cos(goalPlace.yaw), v - 16 * Math.sin(goalPlace.yaw)); ctx.stroke();
+    ctx.fillStyle = '#2ea44f';
+    ctx.fillText('goal', u + 12, v - 10);
   }
 
   if (path.length > 1) {

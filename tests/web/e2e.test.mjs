@@ -213,10 +213,22 @@ test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t
     await page.click('#goal-from-camera');
     await until('two goals, the new one active', async () => (await page.locator('#gallery li').count()) === 2 &&
       (await page.locator('#gallery li').nth(1).getAttribute('class')) === 'active');
+    let expected = 2;
+    if (!process.env.RELNWM_WEB_MOCK) {   // the simulator renders a goal view of a free place
+      assert.ok(await page.isVisible('#goal-sample'), 'the sample button in sim mode');
+      await page.click('#goal-sample');
+      expected = 3;
+      await until('a sampled goal, active', async () => (await page.locator('#gallery li').count()) === 3 &&
+        (await page.locator('#gallery li').nth(2).getAttribute('class')) === 'active', { timeoutMs: 30000 });
+      const g = await (await api('/api/v1/goals')).json();
+      assert.equal(g.goals[2].source, 'sim');
+    }
     await page.locator('#gallery li').nth(0).locator('button.thumb').click();
     await until('the first goal active again', async () => (await page.locator('#gallery li').nth(0).getAttribute('class')) === 'active');
-    await page.locator('#gallery li').nth(1).locator('button.delete').click();
-    await until('one goal left', async () => (await page.locator('#gallery li').count()) === 1);
+    for (let n = expected; n > 1; n--) {
+      await page.locator('#gallery li').nth(1).locator('button.delete').click();
+      await until(`${n - 1} goals left`, async () => (await page.locator('#gallery li').count()) === n - 1);
+    }
     const goalsNow = await (await api('/api/v1/goals')).json();
     assert.equal(goalsNow.goals.length, 1);
     assert.equal(goalsNow.active, goalsNow.goals[0].id);

@@ -79,6 +79,7 @@ test('scenePoints: odometry-frame plans and the path tail; robot-frame plans are
   assert.equal(pts.length, 3 + 10);
   assert.deepEqual(pts.slice(0, 3).map((p) => [p[0], p[1]]), [[1, 2], [3, 4], [5, 6]]);
   assert.equal(scenePoints({ plan: { ...plan, frame: 'robot' }, path: [] }).length, 0);
+  assert.deepEqual(scenePoints({ plan: null, path: [], goalPlace: { x: 7, y: 8, yaw: 0 } }), [[7, 8]]);
 });
 
 test('chartRanges and reconnect backoff', () => {
