@@ -140,7 +140,9 @@ if(NODE_EXECUTABLE)
   add_test(NAME web.unit COMMAND ${NODE_EXECUTABLE} --test ${CMAKE_CURRENT_SOURCE_DIR}/web/topdown.test.mjs)
   if(RELNWM_WITH_SIM AND EXISTS /usr/bin/chromium)
     add_test(NAME web.e2e COMMAND ${NODE_EXECUTABLE} --test ${CMAKE_CURRENT_SOURCE_DIR}/web/e2e.test.mjs)
-    set_tests_properties(web.e2e PROPERTIES TIMEOUT 300 ENVIRONMENT
+    # RUN_SERIAL: the sim renders and encodes in real time; beside another heavy test on two cores
+    # the navigator's history ring can starve (about 20 s alone)
+    set_tests_properties(web.e2e PROPERTIES TIMEOUT 300 RUN_SERIAL TRUE ENVIRONMENT
       "RELNWM_BINARY=$<TARGET_FILE:relnwm>;RELNWM_ARTIFACTS_DIR=${CMAKE_BINARY_DIR}/test-artifacts/web")
   endif()
 endif()
