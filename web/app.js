@@ -103,21 +103,24 @@ function connect() {
 
 // ---- camera -----------------------------------------------------------------------------------
 
-let cameraUrl = null, cameraFrames = 0, cameraT0 = performance.now(), cameraFps = 0;
+// Frames can arrive faster than they decode: every URL that was replaced is revoked once a newer
+// frame has loaded (or failed), so none leaks.
+let replacedUrls = [], cameraUrl = null, cameraFrames = 0, fpsFrames = 0, fpsT0 = performance.now();
 socket.addEventListener('camera', (ev) => {
   const img = $('camera');
-  const url = URL.createObjectURL(ev.detail);
-  const previous = cameraUrl;
-  cameraUrl = url;
-  img.onload = img.onerror = () => { if (previous) URL.revokeObjectURL(previous); };
-  img.src = url;
+  if (cameraUrl) replacedUrls.push(cameraUrl);
+  cameraUrl = URL.createObjectURL(ev.detail);
+  img.onload = img.onerror = () => {
+    for (const u of replacedUrls) URL.revokeObjectURL(u);
+    replacedUrls = [];
+  };
+  img.src = cameraUrl;
   img.dataset.frames = String(++cameraFrames);
   const now = performance.now();
-  if (now - cameraT0 > 2000) {
-    cameraFps = (cameraFrames - (Number(img.dataset.framesAt) || 0)) / ((now - cameraT0) / 1000);
-    img.dataset.framesAt = String(cameraFrames);
-    cameraT0 = now;
-    $('camera-info').textContent = `${cameraFps.toFixed(1)} fps`;
+  if (now - fpsT0 > 2000) {
+    $('camera-info').textContent = `${((cameraFrames - fpsFrames) / ((now - fpsT0) / 1000)).toFixed(1)} fps`;
+    fpsFrames = cameraFrames;
+    fpsT0 = now;
   }
 });
 

@@ -126,7 +126,10 @@ test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t
   const page = await context.newPage();
   const pageErrors = [];
   page.on('pageerror', (e) => pageErrors.push(e.message));
-  page.on('console', (m) => { if (m.type() === 'error') pageErrors.push(`console: ${m.text()}`); });
+  page.on('console', (m) => {
+    // (a probe of a revoked blob URL below fails to load on purpose)
+    if (m.type() === 'error' && !m.location()?.url?.startsWith('blob:')) pageErrors.push(`console: ${m.text()}`);
+  });
   const shot = (name) => page.screenshot({ path: path.join(artifacts, name), fullPage: false });
   try {
     await page.goto(`${baseUrl}/#token=${TOKEN}`);
@@ -168,6 +171,12 @@ test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t
       const img = document.getElementById('camera');
       return img.src !== s && img.src.startsWith('blob:');
     }, firstSrc));
+    await until('the replaced frame\'s blob URL revoked', () => page.evaluate((u) => new Promise((resolve) => {
+      const probe = new Image();   // (fetch would be refused by the page's CSP, connect-src 'self')
+      probe.onload = () => resolve(false);
+      probe.onerror = () => resolve(true);
+      probe.src = u;
+    }), firstSrc));
 
     // A plan drawn on the top-down canvas.
     const planIndex = await until('a plan drawn on the canvas', () => page.getAttribute('#topdown', 'data-plan-index'), { timeoutMs: 120000 });
