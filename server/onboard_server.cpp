@@ -639,6 +639,10 @@ struct OnboardServer::Impl {
       http.send_reply(client, Json{{"type", "reply"}, {"ok", false}, {"error", "malformed JSON"}}.dump());
       return;
     }
+    if (m.is_object() && m.size() == 1 && m.contains("token")) {  // already authenticated (cookie): say so again
+      http.send_reply(client, Json{{"type", "auth"}, {"ok", true}, {"client", client}}.dump());
+      return;
+    }
     const Json id = m.is_object() && m.contains("id") ? m["id"] : Json(nullptr);
     auto fail = [&](const std::string& error, const std::string& detail) {
       http.send_reply(client, Json{{"type", "reply"}, {"id", id}, {"ok", false}, {"error", error}, {"detail", detail}}.dump());

@@ -1,7 +1,6 @@
 // Browser end-to-end test of the operator UI against the real server (`relnwm serve`, sim mode):
 // upload a goal, start, see camera frames and a plan, e-stop, phone-sized layout.
 //   RELNWM_BINARY=build/relnwm node --test tests/web/e2e.test.mjs          (ctest: web.e2e)
-//   RELNWM_WEB_MOCK=1 node --test tests/web/e2e.test.mjs   (against tests/web/mock-server.mjs)
 // Screenshots go to $RELNWM_ARTIFACTS_DIR (default ./test-artifacts/web).
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
@@ -59,20 +58,14 @@ let tmp, server, serverLog = '', baseUrl, browser;
 
 function startServer() {
   tmp = fs.mkdtempSync(path.join(os.tmpdir(), 'relnwm-web-e2e-'));
-  let cmd, args;
-  if (process.env.RELNWM_WEB_MOCK) {
-    cmd = process.execPath;
-    args = [path.join(here, 'mock-server.mjs'), '--port', '0', '--token', TOKEN, '--static', path.join(root, 'web')];
-  } else {
-    const bin = process.env.RELNWM_BINARY;
-    assert.ok(bin && fs.existsSync(bin), `RELNWM_BINARY must name the relnwm binary (got '${bin ?? ''}')`);
-    fs.writeFileSync(path.join(tmp, 'model.json'), JSON.stringify(MODEL_CONFIG));
-    execFileSync(bin, ['model', 'init', '--out', path.join(tmp, 'model.safetensors'), '--config', path.join(tmp, 'model.json')],
-      { stdio: ['ignore', 'inherit', 'inherit'] });
-    fs.writeFileSync(path.join(tmp, 'config.json'), JSON.stringify(serverConfig(tmp), null, 2));
-    cmd = bin;
-    args = ['serve', '--config', path.join(tmp, 'config.json'), '--port', '0', '--token', TOKEN];
-  }
+  const bin = process.env.RELNWM_BINARY;
+  assert.ok(bin && fs.existsSync(bin), `RELNWM_BINARY must name the relnwm binary (got '${bin ?? ''}')`);
+  fs.writeFileSync(path.join(tmp, 'model.json'), JSON.stringify(MODEL_CONFIG));
+  execFileSync(bin, ['model', 'init', '--out', path.join(tmp, 'model.safetensors'), '--config', path.join(tmp, 'model.json')],
+    { stdio: ['ignore', 'inherit', 'inherit'] });
+  fs.writeFileSync(path.join(tmp, 'config.json'), JSON.stringify(serverConfig(tmp), null, 2));
+  const cmd = bin;
+  const args = ['serve', '--config', path.join(tmp, 'config.json'), '--port', '0', '--token', TOKEN];
   server = spawn(cmd, args, { stdio: ['ignore', 'pipe', 'pipe'], env: { ...process.env, RELNWM_TOKEN: '' } });
   server.stderr.on('data', (d) => { serverLog += d; });
   return new Promise((resolve, reject) => {
@@ -222,16 +215,14 @@ test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t
     await page.click('#goal-from-camera');
     await until('two goals, the new one active', async () => (await page.locator('#gallery li').count()) === 2 &&
       (await page.locator('#gallery li').nth(1).getAttribute('class')) === 'active');
-    let expected = 2;
-    if (!process.env.RELNWM_WEB_MOCK) {   // the simulator renders a goal view of a free place
-      assert.ok(await page.isVisible('#goal-sample'), 'the sample button in sim mode');
-      await page.click('#goal-sample');
-      expected = 3;
-      await until('a sampled goal, active', async () => (await page.locator('#gallery li').count()) === 3 &&
-        (await page.locator('#gallery li').nth(2).getAttribute('class')) === 'active', { timeoutMs: 30000 });
-      const g = await (await api('/api/v1/goals')).json();
-      assert.equal(g.goals[2].source, 'sim');
-    }
+    // the simulator renders a goal view of a free place
+    assert.ok(await page.isVisible('#goal-sample'), 'the sample button in sim mode');
+    await page.click('#goal-sample');
+    const expected = 3;
+    await until('a sampled goal, active', async () => (await page.locator('#gallery li').count()) === 3 &&
+      (await page.locator('#gallery li').nth(2).getAttribute('class')) === 'active', { timeoutMs: 30000 });
+    const g = await (await api('/api/v1/goals')).json();
+    assert.equal(g.goals[2].source, 'sim');
     await page.locator('#gallery li').nth(0).locator('button.thumb').click();
     await until('the first goal active again', async () => (await page.locator('#gallery li').nth(0).getAttribute('class')) === 'active');
     for (let n = expected; n > 1; n--) {
