@@ -31,6 +31,7 @@ void StreamsConfig::validate() const {
   if (!(camera_hz > 0 && camera_hz <= 60)) throw Error("streams.camera_hz must be in (0, 60]");
   if (jpeg_quality < 1 || jpeg_quality > 100) throw Error("streams.jpeg_quality must be in 1..100");
   if (!(state_hz > 0 && state_hz <= 60)) throw Error("streams.state_hz must be in (0, 60]");
+  if (!(history_hz > 0 && history_hz <= state_hz)) throw Error("streams.history_hz must be in (0, state_hz]");
   if (energy_history < 1 || path_points < 1) throw Error("streams.energy_history and streams.path_points must be >= 1");
   if (!(path_step_m > 0)) throw Error("streams.path_step_m must be > 0");
 }
@@ -163,7 +164,9 @@ struct OnboardServer::Impl {
   double now() const { return seconds_since(epoch); }
 
   // ---- state ----
-  Json state_json() {
+  // The state object; `histories`: with the path and the energy history (GET /api/v1/state always,
+  // the stream at streams.history_hz: they are most of its bytes).
+  Json state_json(bool histories = true) {
     const double t = now();
     const NavigatorStatus s = nav.status();
     Json j;
@@ -190,6 +193,7 @@ struct OnboardServer::Impl {
     std::lock_guard g(mu);
     j["goal"] = {{"id", active_goal.empty() ? Json(nullptr) : Json(active_goal)},
                  {"energy", s.goal_energy ? Json(*s.goal_energy) : Json(nullptr)}};
+    if (!histories) return j;
     Json eh = Json::array();
     for (const auto& [ts, e] : energy_history) eh.push_back(Json::array({ts, e}));
     j["energy_history"] = std::move(eh);
@@ -241,7 +245,7 @@ struct OnboardServer::Impl {
       http.broadcast(http::Channel::plan, *msg);
     }
     record(s);
-    http.broadcast(http::Channel::state, state_json().dump());
+    http.broadcast(http::Channel::state, state_json(false).dump());  // the change; the histories follow at history_hz
   }
   std::atomic<std::uint64_t> sample_seed{0};
   std::string last_fault_reason;            // navigator thread only
@@ -250,7 +254,8 @@ struct OnboardServer::Impl {
   void streams_loop() {
     const auto camera_period = std::chrono::duration<double>(1.0 / cfg.streams.camera_hz);
     const auto state_period = std::chrono::duration<double>(1.0 / cfg.streams.state_hz);
-    auto next_camera = Clock::now(), next_state = Clock::now();
+    const auto history_period = std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(1.0 / cfg.streams.history_hz));
+    auto next_camera = Clock::now(), next_state = Clock::now(), next_history = Clock::now();
     std::unique_lock run_lock(run_mu);
     while (running) {
       const auto t = Clock::now();
@@ -273,7 +278,9 @@ struct OnboardServer::Impl {
         next_state += std::chrono::duration_cast<Clock::duration>(state_period);
         if (next_state < t) next_state = t;
         record(nav.status());
-        http.broadcast(http::Channel::state, state_json().dump());
+        const bool histories = t >= next_history;
+        if (histories) next_history = std::max(next_history + history_period, t);
+        http.broadcast(http::Channel::state, state_json(histories).dump());
         if (lock.take_expired(now())) post([this] { lease_lapsed(); });
       }
       run_cv.wait_until(run_lock, std::min(next_camera, next_state));

@@ -25,6 +25,7 @@ struct StreamsConfig {
   double camera_hz = 10;     // camera frames to viewers per second (and the JPEG for camera.jpg)
   int jpeg_quality = 80;
   double state_hz = 5;       // state messages per second (and on every change)
+  double history_hz = 1;     // state messages per second that carry the path and energy history
   int energy_history = 300;  // (time, energy) points kept
   int path_points = 2000;    // driven poses kept
   double path_step_m = 0.05; // a new path point after this much motion
@@ -33,6 +34,7 @@ struct StreamsConfig {
     v("camera_hz", camera_hz, "camera frames streamed to each viewer per second");
     v("jpeg_quality", jpeg_quality, "JPEG quality of the camera stream (1-100)");
     v("state_hz", state_hz, "state messages per second (besides one on every change)");
+    v("history_hz", history_hz, "state messages per second that also carry the path and the energy history");
     v("energy_history", energy_history, "points of the energy history in the state");
     v("path_points", path_points, "points of the driven path in the state");
     v("path_step_m", path_step_m, "a new path point after this much motion (m)");

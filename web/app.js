@@ -130,7 +130,11 @@ const fmt = (v, digits = 2) => (v === null || v === undefined || !Number.isFinit
 
 socket.addEventListener('state', (ev) => {
   const prevGoal = state?.goal?.id ?? null;
+  // the histories come in some state messages only (streams.history_hz): keep the last ones
+  const prev = state;
   state = ev.detail;
+  if (!('path' in state)) state.path = prev?.path ?? [];
+  if (!('energy_history' in state)) state.energy_history = prev?.energy_history ?? [];
   checkLease();
   renderState();
   const goalId = state.goal?.id ?? null;
