@@ -27,7 +27,7 @@ struct HttpConfig {
   std::uint64_t ws_message_max = 1024 * 1024;  // largest message a WebSocket client may send
   int ws_reply_queue_max = 256;   // queued replies per client; one more closes that client
   double ws_auth_timeout_s = 10;  // a WebSocket client must authenticate within this time
-  double ws_idle_timeout_s = 30;  // ping after this much silence, close after as much again
+  double ws_idle_timeout_s = 30;  // a ping every this often; a peer silent for twice as long is closed
   double shutdown_timeout_s = 3;  // stop(): sessions still open after this are cut
   std::string tls_cert_file;      // PEM certificate chain; with tls_key_file: HTTPS and WSS only
   std::string tls_key_file;       // PEM private key
@@ -51,7 +51,7 @@ struct HttpConfig {
     v("ws_message_max", ws_message_max, "largest WebSocket message a client may send (bytes)");
     v("ws_reply_queue_max", ws_reply_queue_max, "replies queued per WebSocket client; overflow closes the client");
     v("ws_auth_timeout_s", ws_auth_timeout_s, "a WebSocket client must authenticate within this time (s)");
-    v("ws_idle_timeout_s", ws_idle_timeout_s, "WebSocket keep-alive: ping after this silence, close after as much again (s)");
+    v("ws_idle_timeout_s", ws_idle_timeout_s, "WebSocket keep-alive: a ping every this often; a client silent for twice as long is closed (s)");
     v("shutdown_timeout_s", shutdown_timeout_s, "graceful shutdown deadline (s)");
     v("tls_cert_file", tls_cert_file, "PEM certificate chain: serve HTTPS and WSS only (needs a build with OpenSSL)");
     v("tls_key_file", tls_key_file, "PEM private key of tls_cert_file");

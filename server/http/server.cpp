@@ -190,7 +190,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
  public:
   WsSession(Impl& impl, Stream&& stream, std::string remote, bool authed)
       : impl_(impl), ws_(std::move(stream)), auth_timer_(ws_.get_executor()), delay_timer_(ws_.get_executor()),
-        close_timer_(ws_.get_executor()), id_(impl.next_id++), remote_(std::move(remote)), authed_(authed) {
+        close_timer_(ws_.get_executor()), ping_timer_(ws_.get_executor()), id_(impl.next_id++), remote_(std::move(remote)), authed_(authed) {
     authed_stat_ = authed;
   }
   ~WsSession() override {
@@ -207,11 +207,18 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     impl_.add_ws(id_, std::static_pointer_cast<WsBase>(this->shared_from_this()));
     impl_.ws_gauge->add(1);
     beast::get_lowest_layer(ws_).expires_never();
+    // Keep-alive is ours: a ping every ws_idle_timeout_s sent through the write queue between
+    // messages, and a peer not heard from (any frame, pongs included) for two periods is cut.
+    // Beast 1.74's keep_alive_pings can interleave its ping with a write in flight and corrupt the
+    // stream (boostorg/beast#2692; Chromium then reports a masked frame), and its idle timeout
+    // without them restarts only when a whole message arrives (a viewer that only listens would
+    // be closed).
     websocket::stream_base::timeout t;
     t.handshake_timeout = seconds(impl_.cfg.header_timeout_s);
-    t.idle_timeout = seconds(impl_.cfg.ws_idle_timeout_s);
-    t.keep_alive_pings = true;
+    t.idle_timeout = websocket::stream_base::none();
+    t.keep_alive_pings = false;
     ws_.set_option(t);
+    ws_.control_callback([this](websocket::frame_type, beast::string_view) { heard_ = std::chrono::steady_clock::now(); });
     ws_.set_option(websocket::stream_base::decorator(
         [](websocket::response_type& res) { res.set(bhttp::field::server, "relnwm"); }));
     ws_.read_message_max(impl_.cfg.ws_message_max);
@@ -248,6 +255,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   void on_accept(beast::error_code ec) {
     if (ec) return;
     accepted_ = true;
+    arm_ping();
     if (closing_) return send_close();  // stop() came during the handshake
     if (authed_) {
       send_auth_ok();
@@ -277,8 +285,10 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
       auth_timer_.cancel();
       delay_timer_.cancel();
       close_timer_.cancel();
+      ping_timer_.cancel();
       return;
     }
+    heard_ = std::chrono::steady_clock::now();
     std::string msg = beast::buffers_to_string(buffer_.data());
     buffer_.consume(buffer_.size());
     const bool text = ws_.got_text();
@@ -354,8 +364,39 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     do_write();
   }
 
+  void arm_ping() {
+    ping_timer_.expires_after(seconds(impl_.cfg.ws_idle_timeout_s));
+    ping_timer_.async_wait([self = this->shared_from_this()](beast::error_code e) {
+      if (e || self->closing_) return;
+      if (std::chrono::steady_clock::now() - self->heard_ > seconds(2 * self->impl_.cfg.ws_idle_timeout_s)) {
+        self->closing_ = true;  // a dead or stuck peer: no close handshake, it would not answer
+        self->drop_queues();
+        beast::get_lowest_layer(self->ws_).close();
+        return;
+      }
+      self->ping_due_ = true;
+      self->do_write();
+      self->arm_ping();
+    });
+  }
+
   void do_write() {
     if (writing_ || closing_) return;
+    if (ping_due_) {  // a control frame, in turn with the messages
+      ping_due_ = false;
+      writing_ = true;
+      ws_.async_ping({}, [self = this->shared_from_this()](beast::error_code e) {
+        self->writing_ = false;
+        if (e) {
+          self->closing_ = true;
+          self->drop_queues();
+          return;
+        }
+        if (self->closing_) return self->send_close();
+        self->do_write();
+      });
+      return;
+    }
     Out next;
     if (!replies_.empty()) {  // replies first: they are few and the client waits for them
       next = std::move(replies_.front());
@@ -408,6 +449,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     close_reason_ = websocket::close_reason(code, reason);
     drop_queues();
     auth_timer_.cancel();
+    ping_timer_.cancel();
     if (accepted_ && !writing_) send_close();  // else on_accept or on_write sends it
     close_timer_.expires_after(std::min(seconds(2), seconds(impl_.cfg.shutdown_timeout_s / 2)));
     close_timer_.async_wait([self = this->shared_from_this()](beast::error_code e) {
@@ -431,7 +473,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   Impl& impl_;
   websocket::stream<Stream> ws_;
   beast::flat_buffer buffer_;
-  net::steady_timer auth_timer_, delay_timer_, close_timer_;
+  net::steady_timer auth_timer_, delay_timer_, close_timer_, ping_timer_;
   ClientId id_;
   std::string remote_;
   bool authed_;
@@ -439,7 +481,8 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   std::deque<Out> replies_;
   std::shared_ptr<const std::string> in_flight_;
   int next_channel_ = 0;
-  bool accepted_ = false, writing_ = false, closing_ = false, close_sent_ = false;
+  bool accepted_ = false, writing_ = false, closing_ = false, close_sent_ = false, ping_due_ = false;
+  std::chrono::steady_clock::time_point heard_ = std::chrono::steady_clock::now();  // the peer's last frame
   websocket::close_reason close_reason_;
   std::atomic<bool> authed_stat_{false};
   std::atomic<std::uint64_t> queued_msgs_{0}, queued_bytes_{0}, sent_{0}, dropped_{0};

@@ -508,7 +508,9 @@ TEST(Serve, WebSocketStreamsCommandsAndAPausedClient) {
   };
   ASSERT_TRUE(live.wait_for([&](const auto& ms) { return count(ms, "camera") >= 3 && count(ms, "state") >= 2; }, 20s));
   for (const auto& m : live.messages())
-    if (m.binary) EXPECT_EQ(jpeg_header_ok(m.data), "jpeg");
+    if (m.binary) {
+      EXPECT_EQ(jpeg_header_ok(m.data), "jpeg");
+    }
 
   // commands over the socket: the replies are lossless and in order
   ASSERT_EQ(s.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}}).status, 201);

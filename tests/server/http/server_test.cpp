@@ -360,6 +360,34 @@ TEST_F(Server, WsAllowListedOrigin) {
   ASSERT_EQ(c.authenticate(kToken)["type"], "auth");
 }
 
+// Keep-alive pings go through the session's write queue: with pings every 20 ms while large and
+// small messages stream, every message arrives whole (Beast's own pings could interleave with a
+// write in flight), and a client that stops answering is closed after two idle periods.
+TEST_F(Server, WsKeepAlivePingsNeverCorruptMessages) {
+  cfg_.ws_idle_timeout_s = 0.1;
+  start();
+  WsClient c(port_);
+  ASSERT_EQ(c.authenticate(kToken)["type"], "auth");
+  c.start_reader();
+  for (int i = 0; i < 300; ++i) {
+    const std::string pad((i % 3 == 0) ? 200000 : 10, 'x');
+    server_->broadcast(i % 2 ? Channel::state : Channel::plan, Json{{"type", "m"}, {"i", i}, {"pad", pad}}.dump());
+    if (i % 50 == 0) std::this_thread::sleep_for(100ms);  // let pings fall between and inside messages
+  }
+  ASSERT_TRUE(c.wait_for([](const auto& ms) { return !ms.empty() && Json::parse(ms.back().data).value("i", -1) >= 298; },
+                         10s));
+  for (const auto& m : c.messages()) {
+    const Json j = Json::parse(m.data, nullptr, false);
+    ASSERT_FALSE(j.is_discarded()) << "a corrupted message";
+  }
+  EXPECT_GT(c.pings(), 0);
+  WsClient silent(port_);  // authenticates, then never reads: no pongs
+  ASSERT_EQ(silent.authenticate(kToken)["type"], "auth");
+  ASSERT_TRUE(poll([&] { return server_->ws_clients().size() == 1; }, 5000ms)) << "the silent client is still connected";
+  server_->broadcast(Channel::state, R"({"type":"m","i":1000})");  // the answering one is still served
+  EXPECT_TRUE(c.wait_for([](const auto& ms) { return Json::parse(ms.back().data).value("i", -1) == 1000; }, 5000ms));
+}
+
 TEST_F(Server, WsReadOnlyViewersWithOpenReadRoutes) {
   cfg_.open_read_routes = true;
   start();

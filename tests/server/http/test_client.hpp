@@ -9,6 +9,7 @@
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
 #include <boost/beast/websocket.hpp>
+#include <atomic>
 #include <chrono>
 #include <condition_variable>
 #include <functional>
@@ -104,6 +105,9 @@ class WsClient {
       for (const auto& [k, v] : headers) req.set(k, v);
     }));
     ws_.read_message_max(64 * 1024 * 1024);
+    ws_.control_callback([this](websocket::frame_type kind, beast::string_view) {
+      if (kind == websocket::frame_type::ping) ++pings_;
+    });
     ws_.handshake(response_, "127.0.0.1:" + std::to_string(port), "/ws");
   }
   ~WsClient() {
@@ -163,6 +167,8 @@ class WsClient {
     return msgs_;
   }
   const websocket::response_type& response() const { return response_; }
+  /// Pings received (answered by Beast while reading).
+  int pings() const { return pings_.load(); }
 
  private:
   net::io_context ioc_;
@@ -173,6 +179,7 @@ class WsClient {
   std::condition_variable cv_;
   std::vector<Msg> msgs_;
   bool done_ = false;
+  std::atomic<int> pings_{0};
 };
 
 template <class Pred>
