@@ -85,3 +85,31 @@ TEST(NavigatorService, PlansMoveTheRobotAndTheEstopHaltsIt) {
 
 }  // namespace
 }  // namespace relnwm::server
+
+namespace relnwm::server {
+namespace {
+
+// A plan reaches the robot a plan's time after its frame: waypoints whose times are all past
+// still move the robot (from now, at the planned pace), instead of leaving it standing.
+TEST(SimRobot, LateWaypointsStillMoveTheRobot) {
+  const auto epoch = Clock::now();
+  robot::sim::SimConfig sc;
+  sc.camera.samples = 0;
+  SimRobot robot(sc, 3, {.camera_hz = 4.0}, epoch);
+  robot.start();
+  ASSERT_TRUE(eventually([&] { return robot.latest_pose().has_value(); }, 5.0));
+  const engine::Pose2 start = robot.latest_pose()->first;
+  const double now = seconds_since(epoch);
+  // two steps of 0.25 s, 5 cm each, straight ahead, stamped as if planned 2 s ago
+  std::vector<Waypoint> w;
+  for (int k = 1; k <= 2; ++k) w.push_back({now - 2.0 + 0.25 * k, engine::compose(start, {0.05 * k, 0, 0})});
+  robot.follow(w);
+  EXPECT_TRUE(eventually([&] {
+    const auto p = robot.latest_pose()->first;
+    return std::hypot(p.x - start.x, p.y - start.y) > 0.05;
+  }, 5.0)) << "the robot did not move";
+  robot.stop();
+}
+
+}  // namespace
+}  // namespace relnwm::server
