@@ -150,9 +150,7 @@ int bench_viewers(std::span<const std::string> argv) {
   if (!std::filesystem::exists(cfg.model)) throw Error("model " + cfg.model + " does not exist (pass --model)");
   const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(cfg.model));
   const engine::WorldModel model(mc, mw);
-  const engine::VitEncoder encoder = cfg.encoder_weights.empty()
-                                         ? engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0))
-                                         : engine::VitEncoder::load(cfg.encoder_weights);
+  const engine::VitEncoder encoder = server_encoder(cfg.encoder_weights, mc, cfg.model);
   server::OnboardServer srv(cfg, encoder, model);
   srv.start();
   const int port = srv.port();

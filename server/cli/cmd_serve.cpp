@@ -71,6 +71,15 @@ std::string control_token(const ParsedArgs& a, const server::ServeConfig& cfg, c
 }  // namespace
 #endif
 
+engine::VitEncoder server_encoder(const std::string& weights, const engine::WorldModelConfig& mc, const std::string& model_path) {
+  const std::string encoder_id = weights.empty() ? "dinov3_vits16_random_seed0" : encoder_id_of(weights);
+  if (encoder_id != mc.encoder_id)
+    throw Error(model_path + ": the model was made for encoder '" + mc.encoder_id + "' but the encoder is '" + encoder_id + "'" +
+                (weights.empty() ? " (the default random ViT; set encoder_weights)" : ""));
+  return weights.empty() ? engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0))
+                         : engine::VitEncoder::load(weights);
+}
+
 int cmd_serve(std::span<const std::string> argv) {
   ArgParser p("serve [--config FILE] [--port P] [--bind ADDR] [--token T] [--model M]",
               "The onboard server: the robot link, the navigator, the HTTP API v1, the live WebSocket streams\n"
@@ -116,13 +125,7 @@ int cmd_serve(std::span<const std::string> argv) {
 
   const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(cfg.model));
   const engine::WorldModel model(mc, mw);
-  const std::string encoder_id = cfg.encoder_weights.empty() ? "dinov3_vits16_random_seed0" : encoder_id_of(cfg.encoder_weights);
-  if (encoder_id != mc.encoder_id)
-    throw Error(cfg.model + ": the model was made for encoder '" + mc.encoder_id + "' but the encoder is '" + encoder_id + "'" +
-                (cfg.encoder_weights.empty() ? " (the default random ViT; set encoder_weights)" : ""));
-  const engine::VitEncoder encoder = cfg.encoder_weights.empty()
-                                         ? engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0))
-                                         : engine::VitEncoder::load(cfg.encoder_weights);
+  const engine::VitEncoder encoder = server_encoder(cfg.encoder_weights, mc, cfg.model);
 
   // SIGINT/SIGTERM go to sigwait() below: block them before any thread starts (threads inherit it)
   sigset_t signals;

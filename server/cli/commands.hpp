@@ -5,6 +5,11 @@
 #include <span>
 #include <string>
 
+namespace relnwm::engine {
+class VitEncoder;
+struct WorldModelConfig;
+}  // namespace relnwm::engine
+
 namespace relnwm::cli {
 
 int cmd_serve(std::span<const std::string> args);
@@ -30,5 +35,8 @@ int default_threads();
 /// The encoder identifier a weights file carries (`relnwm.encoder_id`, as `encoder init` writes it),
 /// else "dinov3_vits16" (the official files carry no relnwm metadata). Caches and models record it.
 std::string encoder_id_of(const std::string& weights);
+/// The encoder of a server config (`weights` empty: the deterministic random ViT-S/16 of seed 0, the
+/// demo's), refused with an Error naming both when the model `mc` (from `model_path`) was made for another.
+engine::VitEncoder server_encoder(const std::string& weights, const engine::WorldModelConfig& mc, const std::string& model_path);
 
 }  // namespace relnwm::cli
