@@ -7,6 +7,15 @@ namespace relnwm::server {
 
 using Clock = std::chrono::steady_clock;
 
+std::vector<Waypoint> start_now_if_late(std::vector<Waypoint> waypoints, double now) {
+  if (waypoints.empty()) return waypoints;
+  const double step = waypoints.size() > 1 ? waypoints[1].t - waypoints[0].t : 0.25;
+  const double lag = now - (waypoints[0].t - step);  // how late the motion's start is
+  if (lag > 0)
+    for (auto& w : waypoints) w.t += lag;
+  return waypoints;
+}
+
 NavigatorService::NavigatorService(NavigatorConfig config, const engine::VitEncoder& encoder,
                                    const engine::WorldModel& model, SimRobot& robot, Clock::time_point epoch,
                                    double tick_hz)
@@ -104,7 +113,7 @@ void NavigatorService::loop() {
     for (std::size_t i = 0; i < commands.size(); ++i)
       results[i] ? commands[i].second.set_exception(results[i]) : commands[i].second.set_value();
     const MotionCommand c = nav_.tick(seconds_since(epoch_));
-    if (c.kind == MotionCommand::Kind::follow && !estop_pending_.load()) robot_.follow(c.waypoints);
+    if (c.kind == MotionCommand::Kind::follow && !estop_pending_.load()) robot_.follow(start_now_if_late(c.waypoints, seconds_since(epoch_)));
     if (c.kind == MotionCommand::Kind::stop) robot_.halt();
     if (nav_.status().mode != NavMode::navigating && c.kind != MotionCommand::Kind::stop) robot_.halt();
     const NavigatorStatus s = nav_.status();

@@ -21,6 +21,11 @@
 
 namespace relnwm::server {
 
+/// A plan reaches the robot a plan's time after the frame it started from, so on a real-time link
+/// its waypoints (frame stamp + k steps) can all be past by then. Shifted so that the motion starts
+/// at `now` at the planned pace; waypoints that are not late are returned as they are.
+std::vector<Waypoint> start_now_if_late(std::vector<Waypoint> waypoints, double now);
+
 class NavigatorService {
  public:
   using Command = std::function<void(Navigator&, double now)>;

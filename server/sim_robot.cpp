@@ -47,15 +47,6 @@ std::optional<std::pair<engine::Pose2, double>> SimRobot::latest_pose() const {
 }
 
 void SimRobot::follow(std::vector<Waypoint> waypoints) {
-  // A plan arrives a plan's time after the frame it started from, so on the robot its waypoints'
-  // times (frame stamp + k steps) can all be past: then the motion starts now, at the planned pace,
-  // instead of never (each waypoint would be "already due").
-  if (!waypoints.empty()) {
-    const double step = waypoints.size() > 1 ? waypoints[1].t - waypoints[0].t : 0.25;
-    const double lag = seconds_since(epoch_) - (waypoints[0].t - step);
-    if (lag > 0)
-      for (auto& w : waypoints) w.t += lag;
-  }
   std::lock_guard lock(mu_);
   waypoints_ = std::move(waypoints);
 }

@@ -52,8 +52,7 @@ class SimRobot {
 
   std::shared_ptr<const StampedFrame> latest_frame() const;
   std::optional<std::pair<engine::Pose2, double>> latest_pose() const;
-  /// Follow these waypoints (odometry frame, navigator clock) from now on; late ones (the plan
-  /// took longer than their times) are shifted so that the motion starts now at the planned pace.
+  /// Follow these waypoints (odometry frame, navigator clock) from now on.
   void follow(std::vector<Waypoint> waypoints);
   /// Stand still until the next follow().
   void halt();

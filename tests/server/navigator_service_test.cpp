@@ -89,26 +89,18 @@ TEST(NavigatorService, PlansMoveTheRobotAndTheEstopHaltsIt) {
 namespace relnwm::server {
 namespace {
 
-// A plan reaches the robot a plan's time after its frame: waypoints whose times are all past
-// still move the robot (from now, at the planned pace), instead of leaving it standing.
-TEST(SimRobot, LateWaypointsStillMoveTheRobot) {
-  const auto epoch = Clock::now();
-  robot::sim::SimConfig sc;
-  sc.camera.samples = 0;
-  SimRobot robot(sc, 3, {.camera_hz = 4.0}, epoch);
-  robot.start();
-  ASSERT_TRUE(eventually([&] { return robot.latest_pose().has_value(); }, 5.0));
-  const engine::Pose2 start = robot.latest_pose()->first;
-  const double now = seconds_since(epoch);
-  // two steps of 0.25 s, 5 cm each, straight ahead, stamped as if planned 2 s ago
-  std::vector<Waypoint> w;
-  for (int k = 1; k <= 2; ++k) w.push_back({now - 2.0 + 0.25 * k, engine::compose(start, {0.05 * k, 0, 0})});
-  robot.follow(w);
-  EXPECT_TRUE(eventually([&] {
-    const auto p = robot.latest_pose()->first;
-    return std::hypot(p.x - start.x, p.y - start.y) > 0.05;
-  }, 5.0)) << "the robot did not move";
-  robot.stop();
+// A plan reaches the robot a plan's time after its frame: waypoints that are all past are shifted
+// to start now at the planned pace (else the follower finds each "already due" and stands still).
+TEST(NavigatorService, LateWaypointsStartNow) {
+  const std::vector<Waypoint> planned = {{10.25, {0.05, 0, 0}}, {10.5, {0.1, 0, 0}}};
+  const auto late = start_now_if_late(planned, 11.0);  // the plan took a second
+  ASSERT_EQ(late.size(), 2u);
+  EXPECT_DOUBLE_EQ(late[0].t, 11.25);
+  EXPECT_DOUBLE_EQ(late[1].t, 11.5);
+  EXPECT_DOUBLE_EQ(late[1].pose.x, 0.1);  // where, unchanged
+  const auto on_time = start_now_if_late(planned, 10.0);
+  EXPECT_DOUBLE_EQ(on_time[0].t, 10.25);
+  EXPECT_TRUE(start_now_if_late({}, 5.0).empty());
 }
 
 }  // namespace
