@@ -1,8 +1,10 @@
-# relnwm_core: errors, logging, JSON configuration. Shared by every module.
+# relnwm_core: errors, logging, JSON configuration, planar poses (se2: the robot side needs them
+# too). Shared by every module.
 add_library(relnwm_core
   core/config.cpp
   core/error.cpp
-  core/log.cpp)
+  core/log.cpp
+  se2.cpp)
 target_link_libraries(relnwm_core PUBLIC relnwm_options nlohmann_json::nlohmann_json)
 
 # relnwm_engine: pure computation on Eigen. No sockets, cameras or OpenCV.
@@ -14,7 +16,6 @@ add_library(relnwm_engine
   kernels.cpp
   preprocess.cpp
   safetensors.cpp
-  se2.cpp
   vit_encoder.cpp
   vit_weights.cpp
   world_model.cpp

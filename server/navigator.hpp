@@ -22,6 +22,7 @@
 #include "engine/vit_encoder.hpp"
 #include "engine/world_model.hpp"
 #include "engine/world_model_rollout.hpp"
+#include "robot/frame.hpp"
 #include "robot/image_io.hpp"
 
 namespace relnwm::server {
@@ -60,11 +61,7 @@ struct NavigatorConfig {
   void validate() const;
 };
 
-/// A pose the robot should reach at time t (seconds, the navigator's clock), odometry frame.
-struct Waypoint {
-  double t = 0;
-  engine::Pose2 pose;
-};
+using robot::Waypoint;
 
 /// What the motion layer should do after a tick.
 struct MotionCommand {

@@ -11,8 +11,6 @@ namespace relnwm::server {
 namespace sim = robot::sim;
 using Clock = std::chrono::steady_clock;
 
-double seconds_since(Clock::time_point epoch) { return std::chrono::duration<double>(Clock::now() - epoch).count(); }
-
 SimRobot::SimRobot(const sim::SimConfig& config, std::uint64_t seed, SimRobotOptions options, Clock::time_point epoch)
     : sim_(std::make_unique<sim::Simulator>(config, seed)), options_(options), epoch_(epoch) {
   if (!(options_.camera_hz > 0 && options_.physics_hz >= options_.camera_hz))

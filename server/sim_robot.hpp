@@ -25,18 +25,12 @@
 
 namespace relnwm::server {
 
-/// Seconds on the steady clock since `epoch`: the one time base of the robot link and the navigator.
-double seconds_since(std::chrono::steady_clock::time_point epoch);
+using robot::seconds_since;
+using robot::StampedFrame;
 
 struct SimRobotOptions {
   double camera_hz = 10.0;   // frames rendered per second of wall time
   double physics_hz = 50.0;  // control updates per second (each advances the physics by 1/physics_hz)
-};
-
-struct StampedFrame {
-  robot::RgbImage image;
-  std::vector<std::uint8_t> rgb8;  // the same frame, 8-bit (for JPEG streams)
-  double stamp = 0;
 };
 
 class SimRobot {

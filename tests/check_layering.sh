@@ -15,10 +15,10 @@ check() {  # folder, forbidden regex, reason[, allowed regex: exceptions to the 
   fi
 }
 check engine 'robot/|server/|opencv|boost|dds/|mujoco' "engine/ must stay pure computation"
-# engine/rng.hpp is the one exception: header-only and dependency-free, it is the portable
-# generator the simulator's worlds need to be the same on every machine.
-check robot 'server/|engine/(train/|[a-z0-9_]+\.hpp)' "robot/ may use engine/core (and engine/rng.hpp) only, never server/" \
-  'engine/rng\.hpp'
+# Two exceptions, both dependency-free: engine/rng.hpp, the portable generator the simulator's worlds
+# need to be the same on every machine, and engine/se2.hpp, planar poses (built into relnwm_core).
+check robot 'server/|engine/(train/|[a-z0-9_]+\.hpp)' "robot/ may use engine/core (and engine/rng.hpp, engine/se2.hpp) only, never server/" \
+  'engine/(rng|se2)\.hpp'
 check engine/core 'engine/[a-z0-9_]+\.hpp' "engine/core must not include the rest of engine"
 # The HTTP core (relnwm_http) knows no navigator, robot or engine: it links relnwm_core only.
 check server/http 'server/(cli|eval|navigator)|robot/|engine/(train/|[a-z0-9_]+\.hpp)' "server/http may use engine/core only"

@@ -1,0 +1,31 @@
+// What every robot link hands the navigator: camera frames and poses stamped on one clock (seconds
+// on the steady clock since the link's epoch), and the waypoints it is asked to follow.
+#pragma once
+
+#include <chrono>
+#include <cstdint>
+#include <vector>
+
+#include "engine/se2.hpp"
+#include "robot/image_io.hpp"
+
+namespace relnwm::robot {
+
+/// Seconds on the steady clock since `epoch`: the one time base of the robot link and the navigator.
+inline double seconds_since(std::chrono::steady_clock::time_point epoch) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - epoch).count();
+}
+
+struct StampedFrame {
+  RgbImage image;
+  std::vector<std::uint8_t> rgb8;  // the same frame, 8-bit (for JPEG streams)
+  double stamp = 0;
+};
+
+/// A pose the robot should reach at time t (seconds, the link's clock), odometry frame.
+struct Waypoint {
+  double t = 0;
+  engine::Pose2 pose;
+};
+
+}  // namespace relnwm::robot
