@@ -85,6 +85,9 @@ if(NOT CycloneDDS_FOUND)
   message(STATUS "relnwm: Cyclone DDS not found (apt-get install cyclonedds-dev cyclonedds-tools): DDS disabled")
 endif()
 message(STATUS "relnwm: robot I/O over DDS (Cyclone) ${RELNWM_WITH_DDS}")
+if(RELNWM_WITH_DDS)
+  enable_language(C)  # idlc generates C
+endif()
 
 # ---- modules (dependencies point one way: engine, robot <- server; engine <- engine/train) ----
 add_subdirectory(engine)

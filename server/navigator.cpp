@@ -176,6 +176,10 @@ void Navigator::resume(double now) {
 
 void Navigator::stop(const std::string& reason) { enter(NavMode::stopped, reason); }
 
+void Navigator::fault(const std::string& reason) {
+  if (mode_ == NavMode::navigating || mode_ == NavMode::paused) enter(NavMode::fault, "robot link: " + reason);
+}
+
 void Navigator::estop() {
   estop_ = true;
   enter(NavMode::stopped, "e-stop");

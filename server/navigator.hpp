@@ -116,6 +116,9 @@ class Navigator {
   void stop(const std::string& reason = "operator stop");
   /// Always allowed: stops now and latches until release_estop().
   void estop();
+  /// The robot link failed (a dead peer, stale sensors): navigating or paused → fault with the
+  /// reason; the next tick returns a stop. Other modes are kept.
+  void fault(const std::string& reason);
   void release_estop();
 
   // ---- sensors ----

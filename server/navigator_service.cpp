@@ -6,6 +6,7 @@
 namespace relnwm::server {
 
 using Clock = std::chrono::steady_clock;
+using robot::seconds_since;
 
 std::vector<Waypoint> start_now_if_late(std::vector<Waypoint> waypoints, double now) {
   if (waypoints.empty()) return waypoints;
@@ -17,7 +18,7 @@ std::vector<Waypoint> start_now_if_late(std::vector<Waypoint> waypoints, double 
 }
 
 NavigatorService::NavigatorService(NavigatorConfig config, const engine::VitEncoder& encoder,
-                                   const engine::WorldModel& model, SimRobot& robot, Clock::time_point epoch,
+                                   const engine::WorldModel& model, robot::RobotLink& robot, Clock::time_point epoch,
                                    double tick_hz)
     : nav_(std::move(config), encoder, model), robot_(robot), epoch_(epoch), tick_hz_(tick_hz) {
   if (!(tick_hz_ > 0)) throw Error("navigator service: tick_hz must be > 0");
@@ -53,7 +54,7 @@ void NavigatorService::call(const Command& command) {
 
 void NavigatorService::estop() {
   estop_pending_.store(true);  // a plan finishing now must not move the robot again
-  robot_.halt();               // now, even while a plan is being computed
+  robot_.estop();              // now, even while a plan is being computed
   std::lock_guard lock(mu_);
   queue_.emplace_back(
       [this](Navigator& n, double) {
@@ -112,8 +113,15 @@ void NavigatorService::loop() {
     }
     for (std::size_t i = 0; i < commands.size(); ++i)
       results[i] ? commands[i].second.set_exception(results[i]) : commands[i].second.set_value();
+    // A link fault (a dead peer, stale sensors) ends navigation; the link has stopped the robot itself.
+    if (const std::string f = robot_.fault(); !f.empty()) nav_.fault(f);
     const MotionCommand c = nav_.tick(seconds_since(epoch_));
-    if (c.kind == MotionCommand::Kind::follow && !estop_pending_.load()) robot_.follow(start_now_if_late(c.waypoints, seconds_since(epoch_)));
+    if (c.kind == MotionCommand::Kind::follow && !estop_pending_.load()) {
+      if (const std::string f = robot_.fault(); !f.empty())
+        nav_.fault(f);  // it failed during the plan: the plan is not followed
+      else
+        robot_.follow(start_now_if_late(c.waypoints, seconds_since(epoch_)));
+    }
     if (c.kind == MotionCommand::Kind::stop) robot_.halt();
     if (nav_.status().mode != NavMode::navigating && c.kind != MotionCommand::Kind::stop) robot_.halt();
     const NavigatorStatus s = nav_.status();

@@ -16,8 +16,8 @@
 #include <mutex>
 #include <thread>
 
+#include "robot/robot_link.hpp"
 #include "server/navigator.hpp"
-#include "server/sim_robot.hpp"
 
 namespace relnwm::server {
 
@@ -34,7 +34,7 @@ class NavigatorService {
   using Listener = std::function<void(const NavigatorStatus&, const std::shared_ptr<const PlanRecord>&)>;
 
   NavigatorService(NavigatorConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model,
-                   SimRobot& robot, std::chrono::steady_clock::time_point epoch, double tick_hz = 20.0);
+                   robot::RobotLink& robot, std::chrono::steady_clock::time_point epoch, double tick_hz = 20.0);
   ~NavigatorService();
   NavigatorService(const NavigatorService&) = delete;
   NavigatorService& operator=(const NavigatorService&) = delete;
@@ -46,8 +46,8 @@ class NavigatorService {
   /// Runs `command` on the navigator thread before its next tick and waits for it; an exception
   /// it throws (relnwm::Error: a refused command) is rethrown here.
   void call(const Command& command);
-  /// The e-stop: latches at once (without waiting for a plan in progress: the robot is halted
-  /// from this thread, the navigator latches at its next tick).
+  /// The e-stop: latches at once (without waiting for a plan in progress: the robot is stopped
+  /// from this thread through RobotLink::estop, the navigator latches at its next tick).
   void estop();
 
   NavigatorStatus status() const;
@@ -57,7 +57,7 @@ class NavigatorService {
  private:
   void loop();
   Navigator nav_;
-  SimRobot& robot_;
+  robot::RobotLink& robot_;
   std::chrono::steady_clock::time_point epoch_;
   double tick_hz_;
   std::thread thread_;

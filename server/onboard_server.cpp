@@ -17,6 +17,9 @@
 #include "server/image_planner.hpp"
 #include "server/navigator_service.hpp"
 #include "server/sim_robot.hpp"
+#if RELNWM_WITH_DDS
+#include "robot/dds/dds_link.hpp"
+#endif
 
 namespace relnwm::server {
 
@@ -37,8 +40,13 @@ void StreamsConfig::validate() const {
 }
 
 void ServeConfig::validate() const {
+  if (mode != "sim" && mode != "sim-dds" && mode != "g1") throw Error("mode: '" + mode + "' is not one of sim, sim-dds, g1");
+#if !RELNWM_WITH_DDS
   if (mode != "sim")
-    throw Error("mode '" + mode + "': this build has the embedded simulator only (\"sim\"); the DDS robot link is not built");
+    throw Error("mode '" + mode + "': this build has no DDS robot link (install cyclonedds-dev cyclonedds-tools and reconfigure)");
+#endif
+  if (mode != "sim") dds.validate();
+  sim_peer.validate();
   if (model.empty()) throw Error("model: the world model file is required");
   if (!(control_lease_s > 0)) throw Error("control_lease_s must be > 0");
   if (plan_threads < 0) throw Error("plan_threads must be >= 0");
@@ -100,7 +108,10 @@ struct OnboardServer::Impl {
   const engine::VitEncoder& encoder;
   const engine::WorldModel& model;
   Clock::time_point epoch = Clock::now();
-  SimRobot robot;
+  std::unique_ptr<robot::RobotLink> link;
+  SimRobot* sim_robot = nullptr;  // mode sim: the link
+  robot::RobotLink& robot;
+  std::unique_ptr<SimViewRenderer> sim_views;  // mode sim-dds: goal views of the peer's world
   NavigatorService nav;
   GoalStore goals;
   ControlLock lock;
@@ -140,7 +151,8 @@ struct OnboardServer::Impl {
       : cfg(std::move(c)),
         encoder(e),
         model(m),
-        robot(cfg.sim.sim, cfg.sim.seed, {.camera_hz = cfg.sim.camera_hz, .physics_hz = cfg.sim.physics_hz}, epoch),
+        link(make_link(cfg, epoch, sim_robot)),
+        robot(*link),
         nav(cfg.navigator, e, m, robot, epoch),
         goals(cfg.goals),
         lock(cfg.control_lease_s),
@@ -156,12 +168,27 @@ struct OnboardServer::Impl {
         faults(http.metrics().counter("relnwm_faults_total", "times the navigator entered fault")),
         estops(http.metrics().counter("relnwm_estops_total", "e-stops received")),
         goal_energy(http.metrics().gauge("relnwm_goal_energy", "1 - cos(newest observation, goal)")) {
+    if (cfg.mode == "sim-dds") sim_views = std::make_unique<SimViewRenderer>(cfg.sim.sim, cfg.sim.seed);
     add_routes();
     http.on_ws_message([this](http::ClientId c, std::string_view m) { on_ws(c, m); });
     nav.set_listener([this](const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& p) { on_nav(s, p); });
   }
 
   double now() const { return seconds_since(epoch); }
+
+  static std::unique_ptr<robot::RobotLink> make_link(const ServeConfig& c, Clock::time_point epoch, SimRobot*& sim) {
+    if (c.mode == "sim") {
+      auto r = std::make_unique<SimRobot>(c.sim.sim, c.sim.seed,
+                                          SimRobotOptions{.camera_hz = c.sim.camera_hz, .physics_hz = c.sim.physics_hz}, epoch);
+      sim = r.get();
+      return r;
+    }
+#if RELNWM_WITH_DDS
+    return std::make_unique<robot::dds::DdsLink>(c.dds, epoch);
+#else
+    throw Error("mode '" + c.mode + "': this build has no DDS robot link");
+#endif
+  }
 
   // ---- state ----
   // The state object; `histories`: with the path and the energy history (GET /api/v1/state always,
@@ -182,12 +209,16 @@ struct OnboardServer::Impl {
     const auto frame = robot.latest_frame();
     const auto pose = robot.latest_pose();
     const double cam_age = frame ? t - frame->stamp : -1, odo_age = pose ? t - pose->second : -1;
-    j["link"] = {{"kind", "sim"},
-                 {"ok", frame && pose && cam_age < cfg.navigator.camera_timeout_s &&
-                            odo_age < cfg.navigator.odometry_timeout_s},
-                 {"camera_age_s", frame ? Json(cam_age) : Json(nullptr)},
-                 {"odometry_age_s", pose ? Json(odo_age) : Json(nullptr)},
-                 {"collisions", robot.collisions()}};
+    const std::string fault = robot.fault();
+    Json link = robot.describe();
+    link["mode"] = cfg.mode;
+    link["ok"] = fault.empty() && frame && pose && cam_age < cfg.navigator.camera_timeout_s &&
+                 odo_age < cfg.navigator.odometry_timeout_s;
+    link["fault"] = fault.empty() ? Json(nullptr) : Json(fault);
+    link["camera_age_s"] = frame ? Json(cam_age) : Json(nullptr);
+    link["odometry_age_s"] = pose ? Json(odo_age) : Json(nullptr);
+    link["collisions"] = robot.collisions();
+    j["link"] = std::move(link);
     const auto c = lock.snapshot(t);
     j["control"] = {{"held", c.held}, {"holder", c.holder}, {"expires_in_s", c.expires_in_s}, {"lease_s", lock.lease_s()}};
     std::lock_guard g(mu);
@@ -343,6 +374,14 @@ struct OnboardServer::Impl {
   }
 
   void navigation(const std::string& op) {
+    if (op == "start" || op == "resume") {  // the robot must be able to move first (the G1: its walk mode)
+      try {
+        robot.prepare_motion();
+      } catch (const Error& e) {
+        throw HttpError(409, "refused", std::string("the robot cannot move: ") + e.what());
+      }
+      if (const std::string f = robot.fault(); !f.empty()) throw HttpError(409, "refused", "robot link: " + f);
+    }
     if (op == "start") {
       const NavMode before = nav.status().mode;
       command([](Navigator& n, double t) { n.start(t); });
@@ -497,9 +536,17 @@ struct OnboardServer::Impl {
             };
             const double lo = number("min_m", 2.0), hi = number("max_m", 5.0);
             if (!(lo >= 0 && hi >= lo)) throw HttpError(400, "bad request", "need 0 <= min_m <= max_m");
+            if (!sim_robot && !sim_views)
+              throw HttpError(409, "no simulator", "mode " + cfg.mode + ": sampled goals need the simulator (mode sim or sim-dds)");
             std::pair<engine::Pose2, robot::RgbImage> view;
             try {
-              view = robot.sample_goal_view(lo, hi, ++sample_seed);
+              if (sim_robot) {
+                view = sim_robot->sample_goal_view(lo, hi, ++sample_seed);
+              } else {
+                const auto pose = robot.latest_pose();
+                if (!pose) throw Error("no odometry from the simulator yet");
+                view = sim_views->sample_goal_view(pose->first, lo, hi, ++sample_seed);
+              }
             } catch (const Error& e) {
               throw HttpError(409, "no such place", e.what());
             }

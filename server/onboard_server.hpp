@@ -14,6 +14,7 @@
 
 #include "engine/vit_encoder.hpp"
 #include "engine/world_model.hpp"
+#include "robot/dds/dds_config.hpp"
 #include "robot/sim/simulator.hpp"
 #include "server/goal_store.hpp"
 #include "server/http/config.hpp"
@@ -42,7 +43,7 @@ struct StreamsConfig {
   void validate() const;
 };
 
-/// The embedded simulator as the robot (mode "sim").
+/// The simulator (mode "sim": embedded; mode "sim-dds": what `relnwm sim serve-dds` runs).
 struct SimLinkConfig {
   std::uint64_t seed = 7;  // the world
   double camera_hz = 10;   // rendered frames per second
@@ -69,9 +70,11 @@ struct ServeConfig {
   GoalStoreConfig goals;
   StreamsConfig streams;
   SimLinkConfig sim;
+  robot::dds::DdsLinkConfig dds;
+  robot::dds::SimPeerConfig sim_peer;
   template <class V>
   void visit(V& v) {
-    v("mode", mode, "robot link: sim (the embedded simulator; g1 and sim-dds come with the DDS link)");
+    v("mode", mode, "robot link: sim (the embedded simulator) | sim-dds (`relnwm sim serve-dds` over DDS) | g1 (a Unitree G1 over DDS)");
     v("model", model, "world model (.safetensors); relative to this file's folder");
     v("encoder_weights", encoder_weights,
       "encoder weights (.safetensors); empty: the deterministic random ViT-S/16 of seed 0 (the demo's, not DINOv3)");
@@ -82,7 +85,9 @@ struct ServeConfig {
     v("navigator", navigator, "navigator and planner");
     v("goals", goals, "goal uploads");
     v("streams", streams, "live streams");
-    v("sim", sim, "the embedded simulator (mode sim)");
+    v("sim", sim, "the simulator (mode sim; and `relnwm sim serve-dds` for mode sim-dds)");
+    v("dds", dds, "the DDS robot link (modes g1 and sim-dds)");
+    v("sim_peer", sim_peer, "how `relnwm sim serve-dds` plays the G1 (mode sim-dds)");
   }
   void validate() const;
 };

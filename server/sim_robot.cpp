@@ -49,28 +49,31 @@ void SimRobot::follow(std::vector<Waypoint> waypoints) {
   waypoints_ = std::move(waypoints);
 }
 
+nlohmann::json SimRobot::describe() const {
+  return {{"kind", "sim"}, {"collisions", collisions_.load()}};
+}
+
 void SimRobot::halt() {
   std::lock_guard lock(mu_);
   waypoints_.clear();
 }
 
+std::pair<engine::Pose2, robot::RgbImage> sample_goal_view(sim::Simulator& s, const sim::Pose2& from, double min_m,
+                                                           double max_m, std::uint64_t seed) {
+  const auto& grid = s.world().grid;
+  const double radius = s.config().robot.radius;
+  engine::Rng rng(seed, engine::Rng::stream_of("sample_goal"));
+  for (int attempt = 0; attempt < 1000; ++attempt) {
+    const sim::Pose2 g = grid.sample_free_pose(rng, std::max(0.5, radius));
+    const double d = grid.geodesic_distance(from.x, from.y, g.x, g.y, radius);
+    if (d >= min_m && d <= max_m) return {{g.x, g.y, g.yaw}, sim::to_rgb_image(s.render_at(g))};
+  }
+  throw Error("no free place " + std::to_string(min_m) + "-" + std::to_string(max_m) + " m of free path from the robot");
+}
+
 std::pair<engine::Pose2, robot::RgbImage> SimRobot::sample_goal_view(double min_m, double max_m, std::uint64_t seed) {
   std::pair<engine::Pose2, robot::RgbImage> out;
-  auto task = [&](sim::Simulator& s) {
-    const auto& grid = s.world().grid;
-    const double radius = s.config().robot.radius;
-    const sim::Pose2 from = s.pose();
-    engine::Rng rng(seed, engine::Rng::stream_of("sample_goal"));
-    for (int attempt = 0; attempt < 1000; ++attempt) {
-      const sim::Pose2 g = grid.sample_free_pose(rng, std::max(0.5, radius));
-      const double d = grid.geodesic_distance(from.x, from.y, g.x, g.y, radius);
-      if (d >= min_m && d <= max_m) {
-        out = {{g.x, g.y, g.yaw}, sim::to_rgb_image(s.render_at(g))};
-        return;
-      }
-    }
-    throw Error("no free place " + std::to_string(min_m) + "-" + std::to_string(max_m) + " m of free path from the robot");
-  };
+  auto task = [&](sim::Simulator& s) { out = server::sample_goal_view(s, s.pose(), min_m, max_m, seed); };
   std::future<void> done;
   {
     std::lock_guard lock(mu_);
@@ -80,6 +83,20 @@ std::pair<engine::Pose2, robot::RgbImage> SimRobot::sample_goal_view(double min_
   }
   done.get();
   return out;
+}
+
+SimViewRenderer::SimViewRenderer(const sim::SimConfig& config, std::uint64_t seed)
+    : sim_(std::make_unique<sim::Simulator>(config, seed)), start_(sim_->pose()) {}
+
+SimViewRenderer::~SimViewRenderer() = default;
+
+std::pair<engine::Pose2, robot::RgbImage> SimViewRenderer::sample_goal_view(const engine::Pose2& odom, double min_m,
+                                                                           double max_m, std::uint64_t seed) {
+  const engine::Pose2 start{start_.x, start_.y, start_.yaw};
+  const engine::Pose2 w = engine::compose(start, odom);
+  std::lock_guard lock(mu_);
+  auto [place, image] = server::sample_goal_view(*sim_, {w.x, w.y, w.theta}, min_m, max_m, seed);
+  return {engine::between(start, place), std::move(image)};
 }
 
 void SimRobot::loop() {

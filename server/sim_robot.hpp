@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "robot/image_io.hpp"
+#include "robot/robot_link.hpp"
 #include "robot/sim/simulator.hpp"
 #include "server/navigator.hpp"
 
@@ -33,24 +34,25 @@ struct SimRobotOptions {
   double physics_hz = 50.0;  // control updates per second (each advances the physics by 1/physics_hz)
 };
 
-class SimRobot {
+class SimRobot final : public robot::RobotLink {
  public:
   SimRobot(const robot::sim::SimConfig& config, std::uint64_t seed, SimRobotOptions options = {},
            std::chrono::steady_clock::time_point epoch = std::chrono::steady_clock::now());
-  ~SimRobot();
+  ~SimRobot() override;
   SimRobot(const SimRobot&) = delete;
   SimRobot& operator=(const SimRobot&) = delete;
 
-  void start();
-  void stop();
+  void start() override;
+  void stop() override;
 
-  std::shared_ptr<const StampedFrame> latest_frame() const;
-  std::optional<std::pair<engine::Pose2, double>> latest_pose() const;
+  std::shared_ptr<const StampedFrame> latest_frame() const override;
+  std::optional<std::pair<engine::Pose2, double>> latest_pose() const override;
   /// Follow these waypoints (odometry frame, navigator clock) from now on.
-  void follow(std::vector<Waypoint> waypoints);
+  void follow(std::vector<Waypoint> waypoints) override;
   /// Stand still until the next follow().
-  void halt();
-  int collisions() const { return collisions_.load(); }
+  void halt() override;
+  nlohmann::json describe() const override;
+  int collisions() const override { return collisions_.load(); }
   /// A view of a free place `min_m`..`max_m` of free path from the robot, rendered on the
   /// simulator's thread (it owns the OpenGL context): a goal photo for the demo. Throws
   /// relnwm::Error when the world has no such place.
@@ -70,6 +72,29 @@ class SimRobot {
   std::optional<std::pair<engine::Pose2, double>> pose_;
   std::vector<Waypoint> waypoints_;
   std::deque<std::pair<std::function<void(robot::sim::Simulator&)>, std::promise<void>>> tasks_;  // under mu_
+};
+
+/// A view of a free place `min_m`..`max_m` of free path from `from`, rendered by `s`: a goal photo
+/// and its place (world frame). Throws relnwm::Error when the world has no such place.
+std::pair<engine::Pose2, robot::RgbImage> sample_goal_view(robot::sim::Simulator& s, const robot::sim::Pose2& from,
+                                                           double min_m, double max_m, std::uint64_t seed);
+
+/// The world of a `relnwm sim serve-dds` peer, rendered in the server (mode sim-dds): the same
+/// config and seed give the same world and start pose on any machine, and the peer's odometry is
+/// relative to that start, so the server can render goal views for a simulator in another process.
+class SimViewRenderer {
+ public:
+  SimViewRenderer(const robot::sim::SimConfig& config, std::uint64_t seed);
+  ~SimViewRenderer();
+  /// As sample_goal_view, from the robot at `odom` (the peer's odometry frame); the place is
+  /// returned in that frame too.
+  std::pair<engine::Pose2, robot::RgbImage> sample_goal_view(const engine::Pose2& odom, double min_m, double max_m,
+                                                             std::uint64_t seed);
+
+ private:
+  std::mutex mu_;  // one render at a time
+  std::unique_ptr<robot::sim::Simulator> sim_;
+  robot::sim::Pose2 start_;
 };
 
 }  // namespace relnwm::server

@@ -20,3 +20,9 @@ add_library(relnwm_sim
 target_link_libraries(relnwm_sim PUBLIC relnwm_robot relnwm_core PRIVATE mujoco::mujoco ${OSMESA_LIBRARY})
 # The same seed must give the same world text and grid everywhere: no fused multiply-add.
 set_source_files_properties(world.cpp occupancy.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
+
+# relnwm_sim_dds: the simulator as a DDS peer (`relnwm sim serve-dds`).
+if(TARGET relnwm_dds)
+  add_library(relnwm_sim_dds sim_dds_peer.cpp)
+  target_link_libraries(relnwm_sim_dds PUBLIC relnwm_sim relnwm_dds)
+endif()

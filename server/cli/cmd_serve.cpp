@@ -99,7 +99,7 @@ int cmd_serve(std::span<const std::string> argv) {
     return 0;
   }
 #if !RELNWM_WITH_SIM
-  throw Error("this build has no simulator (install libmujoco-dev libosmesa6-dev and reconfigure); the DDS robot link is not built");
+  throw Error("this build has no simulator (install libmujoco-dev libosmesa6-dev and reconfigure)");
 #else
   std::string config_path;
   if (a.has("config")) {
@@ -116,6 +116,7 @@ int cmd_serve(std::span<const std::string> argv) {
   cfg.model = resolve(cfg.model, base);
   cfg.encoder_weights = resolve(cfg.encoder_weights, base);
   cfg.http.static_dir = resolve(cfg.http.static_dir, base);
+  cfg.dds.cyclone_config = resolve(cfg.dds.cyclone_config, base);
   std::string token_source;
   bool generated = false;
   cfg.http.token = control_token(a, cfg, base, token_source, generated);

@@ -1,5 +1,7 @@
 // relnwm sim snapshot: PNG views of a procedural world (the chest camera at sampled free poses and
 // a top-down map of the occupancy grid with those poses) for a person to look at.
+// relnwm sim serve-dds: the simulator as a G1 on DDS (robot/sim/sim_dds_peer.hpp) until SIGINT or
+// SIGTERM, configured by the same file `relnwm serve` reads in mode sim-dds.
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -10,7 +12,20 @@
 #include "server/cli/commands.hpp"
 
 #if RELNWM_WITH_SIM
+#include <unistd.h>
+
+#include <csignal>
+#include <exception>
+#include <thread>
+
+#include "engine/core/log.hpp"
 #include "engine/rng.hpp"
+#include "server/onboard_server.hpp"
+#endif
+#if RELNWM_WITH_SIM && RELNWM_WITH_DDS
+#include "robot/sim/sim_dds_peer.hpp"
+#endif
+#if RELNWM_WITH_SIM
 #include "robot/image_io.hpp"
 #include "robot/sim/map_image.hpp"
 #include "robot/sim/simulator.hpp"
@@ -62,19 +77,86 @@ int snapshot(const ParsedArgs& a) {
   return 0;
 }
 
+int serve_dds(const ParsedArgs& a) {
+#if !RELNWM_WITH_DDS
+  (void)a;
+  throw Error("this build has no DDS (install cyclonedds-dev cyclonedds-tools and reconfigure)");
+#else
+  if (!a.has("config")) throw UsageError("sim serve-dds needs --config FILE (a serve config of mode sim-dds, e.g. config/sim-dds.json)");
+  const std::string path = a.get("config");
+  const auto cfg = config::from_json<server::ServeConfig>(config::load_file(path), "");
+  if (cfg.mode != "sim-dds")
+    throw Error(path + ": mode is '" + cfg.mode + "'; sim serve-dds plays the robot of a mode sim-dds config only");
+  cfg.validate();
+  sim::SimDdsPeerOptions o;
+  o.sim = cfg.sim.sim;
+  o.seed = cfg.sim.seed;
+  o.camera_hz = cfg.sim.camera_hz;
+  o.physics_hz = cfg.sim.physics_hz;
+  o.peer = cfg.sim_peer;
+  o.domain.domain_id = cfg.dds.domain_id;
+  if (!cfg.dds.cyclone_config.empty()) {
+    const std::filesystem::path c = cfg.dds.cyclone_config;
+    o.domain.config_xml = robot::dds::read_cyclone_config(
+        c.is_absolute() ? c.string() : (std::filesystem::absolute(path).parent_path() / c).lexically_normal().string());
+  }
+  o.loco_service = cfg.dds.loco.service;
+  o.odometry_topic = cfg.dds.odometry.topic;
+  o.camera_topic = cfg.dds.camera.topic;
+  if (cfg.dds.odometry.source != robot::dds::OdometryKind::sport_state || cfg.dds.camera.source != robot::dds::CameraKind::dds)
+    throw Error(path + ": sim serve-dds publishes SportModeState_ odometry and a DDS camera: dds.odometry.source must be "
+                       "sport_state and dds.camera.source dds");
+  sigset_t signals;  // blocked before any thread starts: they go to the waiter below
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  sim::SimDdsPeer peer(o);
+  std::atomic<bool> stop{false};
+  std::exception_ptr failure;
+  // The peer runs on a thread of its own and this (the main) thread waits for the signal: a
+  // process-directed signal goes to the main thread when it waits for it, never to a thread that a
+  // library made before the mask was set (OpenBLAS starts its pool at load, signals unblocked).
+  std::thread runner([&] {
+    try {
+      peer.run(stop);
+    } catch (...) {
+      failure = std::current_exception();
+    }
+    kill(getpid(), SIGTERM);  // wakes the wait below when the peer ends by itself
+  });
+  std::printf("sim serve-dds: world seed %llu on DDS domain %d (loco rt/api/%s, odometry %s, camera %s)\n",
+              static_cast<unsigned long long>(o.seed), o.domain.domain_id, o.loco_service.c_str(), o.odometry_topic.c_str(),
+              o.camera_topic.c_str());
+  std::fflush(stdout);
+  int sig = 0;
+  sigwait(&signals, &sig);
+  log::info("sim_dds_stopping").kv("signal", sig == SIGINT ? "SIGINT" : "SIGTERM");
+  stop.store(true);
+  runner.join();
+  if (failure) std::rethrow_exception(failure);
+  std::printf("sim serve-dds: stopped\n");
+  return 0;
+#endif
+}
+
 }  // namespace
 #endif
 
 int cmd_sim(std::span<const std::string> argv) {
-  ArgParser p("sim snapshot --seed S [--out DIR] [--family F] [--views N] [--config FILE.json]",
-              "Writes PNG views of the procedural world of a seed: the chest camera at N sampled free poses\n"
-              "(view_<i>.png) and a top-down map of the occupancy grid with those poses (map.png).");
-  p.positionals("snapshot", "the action", 1, 1)
+  ArgParser p("sim snapshot --seed S [--out DIR] [--family F] [--views N] [--config FILE.json]\n"
+              "       relnwm sim serve-dds --config FILE.json",
+              "snapshot: writes PNG views of the procedural world of a seed: the chest camera at N sampled free\n"
+              "poses (view_<i>.png) and a top-down map of the occupancy grid with those poses (map.png).\n"
+              "serve-dds: runs the simulator as a Unitree G1 on DDS (the loco API, rt/odommodestate, the camera as\n"
+              "CompressedImage) until SIGINT/SIGTERM, from a serve config of mode sim-dds (its sim, sim_peer and dds\n"
+              "sections): `relnwm serve` with the same file then drives it over DDS.");
+  p.positionals("snapshot|serve-dds", "the action", 1, 1)
       .option("seed", "S", "world seed", "0")
       .option("out", "DIR", "output directory", "sim-snapshot")
       .option("family", "F", "layout family: rooms | corridor | open | any (overrides the config)")
       .option("views", "N", "camera views (1..8)", "4")
-      .option("config", "FILE", "simulator configuration as JSON (world, robot, camera, ...)");
+      .option("config", "FILE", "snapshot: simulator configuration as JSON (world, robot, camera, ...); serve-dds: a serve config");
 #if RELNWM_WITH_SIM
   p.epilog("simulator fields (--config):\n" + config::describe<robot::sim::SimConfig>(""));
 #endif
@@ -83,9 +165,11 @@ int cmd_sim(std::span<const std::string> argv) {
     std::fputs(p.help_text().c_str(), stdout);
     return 0;
   }
-  if (a.positionals()[0] != "snapshot") throw UsageError("unknown action '" + a.positionals()[0] + "' (expected snapshot)");
+  const std::string action = a.positionals()[0];
+  if (action != "snapshot" && action != "serve-dds")
+    throw UsageError("unknown action '" + action + "' (expected snapshot or serve-dds)");
 #if RELNWM_WITH_SIM
-  return snapshot(a);
+  return action == "snapshot" ? snapshot(a) : serve_dds(a);
 #else
   throw Error("this build has no simulator (install libmujoco-dev libosmesa6-dev and reconfigure with -DRELNWM_WITH_SIM=ON)");
 #endif

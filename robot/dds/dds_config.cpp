@@ -1,0 +1,40 @@
+#include "robot/dds/dds_config.hpp"
+
+#include "engine/core/error.hpp"
+
+namespace relnwm::robot::dds {
+
+void LocoConfig::validate() const {
+  if (service.empty() || service.find('/') != std::string::npos)
+    throw Error("loco.service: must be a plain name such as \"sport\" (got \"" + service + "\")");
+  if (!(timeout_s > 0 && timeout_s <= 60)) throw Error("loco.timeout_s: must be in (0, 60]");
+}
+
+void DdsLinkConfig::validate() const {
+  if (odometry.topic.empty()) throw Error("dds.odometry.topic: must not be empty");
+  if (!(odometry.timeout_s > 0)) throw Error("dds.odometry.timeout_s: must be > 0");
+  if (camera.source == CameraKind::dds && camera.topic.empty()) throw Error("dds.camera.topic: must not be empty");
+  if (camera.max_bytes < 1024) throw Error("dds.camera.max_bytes: must be >= 1024");
+  if (!(camera.timeout_s > 0)) throw Error("dds.camera.timeout_s: must be > 0");
+  if (camera.source == CameraKind::opencv) camera.opencv.validate();
+  if (!loco_velocity && !ros.enabled)
+    throw Error("dds: no motion sink: enable loco_velocity (the G1 loco API) and/or ros.enabled (/way_point)");
+  loco.validate();
+  follower.validate();
+  if (!(control_hz >= 10 && control_hz <= 200)) throw Error("dds.control_hz: must be in [10, 200]");
+  if (!(command_duration_s >= 1.5 / control_hz && command_duration_s <= 2.0))
+    throw Error("dds.command_duration_s: must cover at least 1.5 control periods and be at most 2 s");
+  if (ros.enabled) {
+    if (ros.waypoint_topic.empty() || ros.path_topic.empty()) throw Error("dds.ros: topics must not be empty");
+    if (!(ros.rate_hz > 0 && ros.rate_hz <= 100)) throw Error("dds.ros.rate_hz: must be in (0, 100]");
+    if (!(ros.advance_radius_m > 0)) throw Error("dds.ros.advance_radius_m: must be > 0");
+  }
+}
+
+void SimPeerConfig::validate() const {
+  if (!(odometry_hz >= 50 && odometry_hz <= 1000)) throw Error("sim_peer.odometry_hz: must be in [50, 1000]");
+  if (jpeg_quality < 1 || jpeg_quality > 100) throw Error("sim_peer.jpeg_quality: must be in 1..100");
+  if (initial_fsm < 0) throw Error("sim_peer.initial_fsm: must be >= 0");
+}
+
+}  // namespace relnwm::robot::dds

@@ -1,0 +1,394 @@
+#include "robot/dds/dds_link.hpp"
+
+#include <cmath>
+#include <sstream>
+
+#include "engine/core/config.hpp"
+#include "engine/core/log.hpp"
+#include "robot/image_io.hpp"
+
+namespace relnwm::robot::dds {
+
+using Clock = std::chrono::steady_clock;
+
+namespace {
+
+std::string fixed(double v, int digits = 2) {
+  std::ostringstream s;
+  s.setf(std::ios::fixed);
+  s.precision(digits);
+  s << v;
+  return s.str();
+}
+
+bool walking(int fsm_id) { return fsm_id == fsm::walk || fsm_id == fsm::walk_waist || fsm_id == fsm::run; }
+
+std::string fsm_name(int id) {
+  switch (id) {
+    case fsm::zero_torque: return "zero torque";
+    case fsm::damp: return "damping";
+    case fsm::squat: return "squat";
+    case fsm::sit: return "sit";
+    case fsm::lock_stand: return "lock standing";
+    case fsm::walk: return "walk";
+    case fsm::walk_waist: return "walk (3-DoF waist)";
+    case fsm::run: return "run";
+    case 702: return "lie down / stand up";
+    case 706: return "squat / stand";
+    default: return "unknown";
+  }
+}
+
+}  // namespace
+
+DdsLink::DdsLink(DdsLinkConfig config, Clock::time_point epoch)
+    : config_((config.validate(), std::move(config))),
+      epoch_(epoch),
+      follower_(config_.follower),
+      sequencer_(config_.ros.advance_radius_m) {
+  DomainConfig dc{.domain_id = config_.domain_id, .config_xml = {}};
+  if (!config_.cyclone_config.empty()) dc.config_xml = read_cyclone_config(config_.cyclone_config);
+  participant_ = std::make_unique<Participant>(dc);
+  auto& p = *participant_;
+  const Qos sensor{.reliable = false, .depth = 1};  // matches a reliable or a best-effort publisher
+  if (config_.odometry.source == OdometryKind::sport_state) {
+    odometry_ = std::make_unique<Subscription<unitree_go_msg_dds__SportModeState_>>(
+        p, unitree_go_msg_dds__SportModeState__desc, config_.odometry.topic, sensor,
+        [this](const unitree_go_msg_dds__SportModeState_& s) { on_pose(pose_from_sport_state(s)); });
+  } else {
+    odometry_ = std::make_unique<Subscription<nav_msgs_msg_dds__Odometry_>>(
+        p, nav_msgs_msg_dds__Odometry__desc, config_.odometry.topic, sensor,
+        [this](const nav_msgs_msg_dds__Odometry_& o) { on_pose(pose_from_odometry(o)); });
+  }
+  if (config_.camera.source == CameraKind::dds) {
+    images_ = std::make_unique<Subscription<sensor_msgs_msg_dds__CompressedImage_>>(
+        p, sensor_msgs_msg_dds__CompressedImage__desc, config_.camera.topic, sensor,
+        [this](const sensor_msgs_msg_dds__CompressedImage_& m) { on_image(m); });
+  } else {
+    camera_ = std::make_unique<CameraSource>(config_.camera.opencv, epoch_);
+  }
+  if (config_.loco_velocity) loco_ = std::make_unique<LocoClient>(p, config_.loco);
+  if (config_.ros.enabled) {
+    const Qos ros{.reliable = true, .depth = 5};  // the CMU stack subscribes reliable, depth 5
+    waypoint_writer_ = std::make_unique<Writer<geometry_msgs_msg_dds__PointStamped_>>(
+        p, geometry_msgs_msg_dds__PointStamped__desc, config_.ros.waypoint_topic, ros);
+    path_writer_ = std::make_unique<Writer<nav_msgs_msg_dds__Path_>>(p, nav_msgs_msg_dds__Path__desc,
+                                                                    config_.ros.path_topic, ros);
+  }
+}
+
+DdsLink::~DdsLink() { stop(); }
+
+void DdsLink::start() {
+  if (running_.exchange(true)) return;
+  if (camera_) camera_->start();
+  control_ = std::thread([this] { control_loop(); });
+}
+
+void DdsLink::stop() {
+  if (!running_.exchange(false)) return;
+  if (control_.joinable()) control_.join();
+  {
+    std::lock_guard lock(motion_mu_);
+    follower_.clear();
+    if (loco_ && moving_) {  // the last word to the robot: stand still, and wait to hear it was taken
+      try {
+        const LocoReply r = loco_->call_async(loco_api::set_velocity, LocoClient::velocity_parameter(0, 0, 0, 1.0)).get();
+        log::Line(log::Level::info, "dds_stop_move").kv("code", r.code);
+      } catch (const std::exception& e) {
+        log::Line(log::Level::warn, "dds_stop_move_failed").kv("error", e.what());
+      }
+      moving_ = false;
+    }
+    if (sequencer_.waypoints().size()) hold_position();
+  }
+  if (camera_) camera_->stop();
+}
+
+std::shared_ptr<const StampedFrame> DdsLink::latest_frame() const {
+  if (camera_) return camera_->latest();
+  std::lock_guard lock(mu_);
+  return frame_;
+}
+
+std::optional<std::pair<engine::Pose2, double>> DdsLink::latest_pose() const {
+  std::lock_guard lock(mu_);
+  return pose_;
+}
+
+void DdsLink::on_pose(const engine::Pose2& pose) {
+  std::lock_guard lock(mu_);
+  pose_ = {pose, seconds_since(epoch_)};
+  ++odometry_samples_;
+}
+
+void DdsLink::on_image(const sensor_msgs_msg_dds__CompressedImage_& m) {
+  const std::size_t n = m.data._length;
+  auto drop = [&](const std::string& why) {
+    std::lock_guard lock(mu_);
+    ++images_dropped_;
+    if (image_error_ != why) log::Line(log::Level::warn, "dds_image_dropped").kv("topic", config_.camera.topic).kv("error", why);
+    image_error_ = why;
+  };
+  if (n > static_cast<std::size_t>(config_.camera.max_bytes))
+    return drop("an image of " + std::to_string(n) + " bytes exceeds camera.max_bytes (" +
+                std::to_string(config_.camera.max_bytes) + ")");
+  if (n == 0 || m.data._buffer == nullptr) return drop("an empty image");
+  auto f = std::make_shared<StampedFrame>();
+  try {
+    f->image = decode_image({m.data._buffer, n}, config_.camera.topic);
+  } catch (const Error& e) {
+    return drop(e.what());
+  }
+  f->rgb8.resize(f->image.data.size());
+  for (std::size_t i = 0; i < f->rgb8.size(); ++i)
+    f->rgb8[i] = static_cast<std::uint8_t>(std::lround(std::clamp(f->image.data[i], 0.0f, 1.0f) * 255.0f));
+  f->stamp = seconds_since(epoch_);
+  std::lock_guard lock(mu_);
+  frame_ = std::move(f);
+  image_error_.clear();
+  ++frames_;
+}
+
+void DdsLink::follow(std::vector<Waypoint> waypoints) {
+  std::lock_guard lock(motion_mu_);
+  {
+    std::lock_guard l(mu_);
+    motion_fault_.clear();
+  }
+  if (config_.ros.enabled) {
+    publish_path(waypoints);
+    sequencer_.set(waypoints);
+    holding_ = false;
+  }
+  if (loco_) follower_.set_path(std::move(waypoints));
+  last_follow_ = seconds_since(epoch_);
+}
+
+void DdsLink::send_stop(const char* why) {
+  follower_.clear();
+  follower_.reset_velocity();
+  if (loco_) {
+    try {
+      note_loco(loco_->call_async(loco_api::set_velocity, LocoClient::velocity_parameter(0, 0, 0, 1.0)));
+    } catch (const Error& e) {
+      std::lock_guard lock(mu_);
+      loco_error_ = e.what();
+    }
+    std::lock_guard lock(mu_);
+    ++stop_commands_;
+  }
+  moving_ = false;
+  if (config_.ros.enabled) hold_position();
+  log::Line(log::Level::info, "dds_stop").kv("why", why);
+}
+
+void DdsLink::halt() {
+  std::lock_guard lock(motion_mu_);
+  const bool active = follower_.has_path() || moving_ || (config_.ros.enabled && !holding_ && !sequencer_.waypoints().empty());
+  if (active) send_stop("halt");
+}
+
+void DdsLink::estop() {
+  std::lock_guard lock(motion_mu_);
+  send_stop("e-stop");
+  if (loco_ && config_.damp_on_estop) {
+    try {
+      note_loco(loco_->call_async(loco_api::set_fsm_id, nlohmann::json{{"data", fsm::damp}}.dump()));
+    } catch (const Error& e) {
+      std::lock_guard l(mu_);
+      loco_error_ = e.what();
+    }
+  }
+}
+
+void DdsLink::prepare_motion() {
+  {
+    std::lock_guard lock(mu_);
+    motion_fault_.clear();
+    loco_error_.clear();
+  }
+  if (!loco_) return;
+  if (!loco_->connected())
+    throw Error("loco: no G1 loco server on rt/api/" + config_.loco.service + "/request (3102: is the robot on this " +
+                "network and domain " + std::to_string(config_.domain_id) + "? firmware before 1.4.0 answers on \"loco\")");
+  int id = loco_->fsm_id();
+  if (walking(id)) return;
+  if (id == fsm::lock_stand && config_.start_walking) {
+    loco_->start();
+    const auto deadline = Clock::now() + std::chrono::seconds(3);
+    while (!walking(id = loco_->fsm_id()) && Clock::now() < deadline) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    if (walking(id)) return;
+  }
+  throw Error("the G1 is in FSM " + std::to_string(id) + " (" + fsm_name(id) + "); it walks only in FSM 500, 501 or 801" +
+              (id == fsm::lock_stand ? ": set dds.start_walking, or start the walk mode with the remote"
+                                     : ": stand it up and start the walk mode with the remote"));
+}
+
+void DdsLink::note_loco(std::future<LocoReply> f) {
+  // Keep the newest outstanding reply; an older one still pending is dropped (its outcome would be
+  // superseded by this command's anyway) - but a failure already known is recorded first.
+  if (last_reply_ && last_reply_->wait_for(std::chrono::seconds(0)) == std::future_status::ready) {
+    try {
+      const LocoReply r = last_reply_->get();
+      std::lock_guard lock(mu_);
+      loco_error_ = r.code == 0 ? "" : "loco: " + rpc_code_message(r.code) + " (" + std::to_string(r.code) + ")";
+    } catch (const std::exception& e) {
+      std::lock_guard lock(mu_);
+      loco_error_ = e.what();
+    }
+  }
+  last_reply_ = std::move(f);
+}
+
+void DdsLink::publish_path(const std::vector<Waypoint>& w) {
+  nav_msgs_msg_dds__Path_ path{};
+  path.header.stamp = ros_time_now();
+  path.header.frame_id = const_cast<char*>(config_.ros.frame_id.c_str());
+  std::vector<geometry_msgs_msg_dds__PoseStamped_> poses(w.size());
+  for (std::size_t i = 0; i < w.size(); ++i) {
+    poses[i].header.stamp = path.header.stamp;
+    poses[i].header.frame_id = path.header.frame_id;
+    poses[i].pose.position = {w[i].pose.x, w[i].pose.y, 0.0};
+    poses[i].pose.orientation = yaw_quaternion(w[i].pose.theta);
+  }
+  path.poses._length = path.poses._maximum = static_cast<std::uint32_t>(poses.size());
+  path.poses._buffer = poses.data();
+  path.poses._release = false;
+  try {
+    path_writer_->write(path);
+  } catch (const Error& e) {
+    log::Line(log::Level::warn, "dds_path_write_failed").kv("error", e.what());
+  }
+}
+
+void DdsLink::hold_position() {
+  const auto p = latest_pose();
+  if (!p) return sequencer_.clear();
+  sequencer_.set({Waypoint{seconds_since(epoch_), p->first}});
+  holding_ = true;
+}
+
+std::string DdsLink::fault() const {
+  const double now = seconds_since(epoch_);
+  std::lock_guard lock(mu_);
+  if (!pose_) return "odometry: nothing received on " + config_.odometry.topic;
+  if (now - pose_->second > config_.odometry.timeout_s)
+    return "odometry: none for " + fixed(now - pose_->second) + " s on " + config_.odometry.topic;
+  const std::string camera = camera_ ? "camera " + config_.camera.opencv.uri : "camera on " + config_.camera.topic;
+  const auto frame = camera_ ? camera_->latest() : frame_;
+  if (!frame) {
+    const std::string why = camera_ ? camera_->error() : image_error_;
+    return camera + ": no frame yet" + (why.empty() ? "" : " (" + why + ")");
+  }
+  if (now - frame->stamp > config_.camera.timeout_s) {
+    const std::string why = camera_ ? camera_->error() : image_error_;
+    return camera + ": no frame for " + fixed(now - frame->stamp) + " s" + (why.empty() ? "" : " (" + why + ")");
+  }
+  if (loco_ && !loco_->connected())
+    return "loco: no G1 loco server on rt/api/" + config_.loco.service + "/request (3102)";
+  if (!loco_error_.empty()) return loco_error_;
+  return motion_fault_;
+}
+
+nlohmann::json DdsLink::describe() const {
+  const double now = seconds_since(epoch_);
+  std::lock_guard lock(mu_);
+  nlohmann::json j{{"kind", "dds"}, {"domain_id", config_.domain_id}};
+  j["odometry"] = {{"source", config::enum_name(config_.odometry.source)},
+                   {"topic", config_.odometry.topic},
+                   {"samples", odometry_samples_},
+                   {"age_s", pose_ ? nlohmann::json(now - pose_->second) : nlohmann::json(nullptr)}};
+  if (camera_) {
+    j["camera"] = {{"source", "opencv"}, {"uri", config_.camera.opencv.uri}, {"error", camera_->error()},
+                   {"opens", camera_->opens()}};
+  } else {
+    j["camera"] = {{"source", "dds"}, {"topic", config_.camera.topic}, {"frames", frames_},
+                   {"dropped", images_dropped_}, {"error", image_error_}};
+  }
+  if (loco_)
+    j["loco"] = {{"service", config_.loco.service}, {"connected", loco_->connected()},
+                 {"velocity_commands", velocity_commands_}, {"stop_commands", stop_commands_}, {"error", loco_error_}};
+  if (config_.ros.enabled)
+    j["ros"] = {{"waypoint_topic", config_.ros.waypoint_topic}, {"path_topic", config_.ros.path_topic},
+                {"frame_id", config_.ros.frame_id}, {"subscribers", waypoint_writer_->matched()}};
+  return j;
+}
+
+void DdsLink::control_loop() {
+  const double dt = 1.0 / config_.control_hz;
+  const auto period = std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(dt));
+  const double ros_period = 1.0 / config_.ros.rate_hz;
+  double next_ros = 0;
+  auto next = Clock::now();
+  while (running_.load()) {
+    const double now = seconds_since(epoch_);
+    const auto pose = latest_pose();
+    const auto frame = latest_frame();
+    {
+      std::lock_guard lock(motion_mu_);
+      const bool following = follower_.has_path() || (config_.ros.enabled && !holding_ && sequencer_.waypoints().size());
+      std::string why;
+      if (following) {  // the link's own watchdogs: they do not wait for the navigator's next step
+        if (!pose || now - pose->second > config_.odometry.timeout_s)
+          why = "odometry: none for " + fixed(pose ? now - pose->second : now) + " s on " + config_.odometry.topic;
+        else if (!frame || now - frame->stamp > config_.camera.timeout_s)
+          why = "camera: no frame for " + fixed(frame ? now - frame->stamp : now) + " s";
+        else if (now - last_follow_ > 3.0)
+          why = "no new waypoints for " + fixed(now - last_follow_) + " s";
+      }
+      if (!why.empty()) {
+        {
+          std::lock_guard l(mu_);
+          motion_fault_ = why;
+        }
+        log::Line(log::Level::warn, "dds_watchdog").kv("reason", why);
+        send_stop("watchdog");
+        sequencer_.clear();
+      } else if (follower_.has_path() && loco_) {
+        const Velocity v = clamp_velocity(follower_.step(pose->first, now, dt), config_.follower.limits);
+        try {
+          note_loco(loco_->call_async(loco_api::set_velocity,
+                                      LocoClient::velocity_parameter(v.vx, v.vy, v.omega, config_.command_duration_s)));
+          moving_ = true;
+          std::lock_guard l(mu_);
+          ++velocity_commands_;
+        } catch (const Error& e) {
+          std::lock_guard l(mu_);
+          loco_error_ = e.what();
+        }
+      }
+      if (config_.ros.enabled && now >= next_ros) {
+        next_ros = now + ros_period;
+        if (pose)
+          if (const Waypoint* w = sequencer_.current(pose->first)) {
+            geometry_msgs_msg_dds__PointStamped_ m{};
+            m.header.stamp = ros_time_now();
+            m.header.frame_id = const_cast<char*>(config_.ros.frame_id.c_str());
+            m.point = {w->pose.x, w->pose.y, 0.0};
+            try {
+              waypoint_writer_->write(m);
+            } catch (const Error& e) {
+              log::Line(log::Level::warn, "dds_waypoint_write_failed").kv("error", e.what());
+            }
+          }
+      }
+      if (last_reply_ && last_reply_->wait_for(std::chrono::seconds(0)) == std::future_status::ready) {
+        try {
+          const LocoReply r = last_reply_->get();
+          std::lock_guard l(mu_);
+          loco_error_ = r.code == 0 ? "" : "loco SetVelocity: " + rpc_code_message(r.code) + " (" + std::to_string(r.code) + ")";
+        } catch (const std::exception& e) {
+          std::lock_guard l(mu_);
+          loco_error_ = e.what();
+        }
+        last_reply_.reset();
+      }
+    }
+    next += period;
+    if (next < Clock::now()) next = Clock::now();
+    std::this_thread::sleep_until(next);
+  }
+}
+
+}  // namespace relnwm::robot::dds

@@ -1,0 +1,87 @@
+// The robot link over Cyclone DDS (runtime modes g1 and sim-dds, ARCHITECTURE.md): odometry from
+// the G1's rt/odommodestate (or a ROS 2 nav_msgs/Odometry), the camera from a DDS
+// sensor_msgs/CompressedImage (or OpenCV), and one or both motion sinks: the waypoint follower into
+// the loco API's SetVelocity at 20 Hz, and ROS 2 /way_point + path for a local planner (the CMU FALCO
+// pattern, dds-interop.md §4). Its own watchdogs stop the robot without waiting for the navigator.
+//
+//   DdsLink link(config, epoch);     // joins the domain; nothing moves yet
+//   link.start();  link.prepare_motion();  link.follow(waypoints);  link.halt();  link.stop();
+#pragma once
+
+#include <atomic>
+#include <chrono>
+#include <future>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <thread>
+
+#include "robot/camera_source.hpp"
+#include "robot/dds/dds_config.hpp"
+#include "robot/dds/dds.hpp"
+#include "robot/dds/loco_client.hpp"
+#include "robot/dds/ros_topics.hpp"
+#include "robot/robot_link.hpp"
+#include "robot/waypoint_follower.hpp"
+#include "sensor_msgs.h"
+
+namespace relnwm::robot::dds {
+
+class DdsLink final : public RobotLink {
+ public:
+  /// Joins the domain and creates every endpoint; throws relnwm::Error naming what failed.
+  DdsLink(DdsLinkConfig config, std::chrono::steady_clock::time_point epoch);
+  ~DdsLink() override;
+
+  void start() override;
+  void stop() override;
+  std::shared_ptr<const StampedFrame> latest_frame() const override;
+  std::optional<std::pair<engine::Pose2, double>> latest_pose() const override;
+  void follow(std::vector<Waypoint> waypoints) override;
+  void halt() override;
+  void estop() override;
+  void prepare_motion() override;
+  std::string fault() const override;
+  nlohmann::json describe() const override;
+
+ private:
+  void control_loop();
+  void on_pose(const engine::Pose2& pose);
+  void on_image(const sensor_msgs_msg_dds__CompressedImage_& m);
+  void send_stop(const char* why);  // under motion_mu_
+  void note_loco(std::future<LocoReply> f);
+  void publish_path(const std::vector<Waypoint>& w);
+  void hold_position();             // ROS: the waypoint becomes where the robot is
+
+  DdsLinkConfig config_;
+  std::chrono::steady_clock::time_point epoch_;
+  std::unique_ptr<Participant> participant_;
+  std::unique_ptr<LocoClient> loco_;
+  std::unique_ptr<SubscriptionBase> odometry_, images_;
+  std::unique_ptr<CameraSource> camera_;
+  std::unique_ptr<Writer<geometry_msgs_msg_dds__PointStamped_>> waypoint_writer_;
+  std::unique_ptr<Writer<nav_msgs_msg_dds__Path_>> path_writer_;
+
+  mutable std::mutex mu_;  // guards the sensor values and the counters below
+  std::shared_ptr<const StampedFrame> frame_;
+  std::optional<std::pair<engine::Pose2, double>> pose_;
+  std::string image_error_;
+  long long frames_ = 0, images_dropped_ = 0, odometry_samples_ = 0, odometry_dropped_ = 0;
+
+  std::mutex motion_mu_;  // orders every motion command: a stop is never overtaken by a velocity
+  WaypointFollower follower_;
+  WaypointSequencer sequencer_;
+  bool moving_ = false;   // velocities were sent since the last stop
+  bool holding_ = false;  // ROS: the waypoint is the robot's own position (after a stop)
+  double last_follow_ = 0;
+  std::optional<std::future<LocoReply>> last_reply_;
+  std::string loco_error_;   // under mu_: the last loco call's failure, cleared by a success
+  std::string motion_fault_; // under mu_: why the link itself stopped the robot
+  long long velocity_commands_ = 0, stop_commands_ = 0;  // under mu_
+
+  std::atomic<bool> running_{false};
+  std::thread control_;
+};
+
+}  // namespace relnwm::robot::dds

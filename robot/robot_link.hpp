@@ -1,0 +1,49 @@
+// The robot as the navigator sees it (ARCHITECTURE.md, runtime modes): the newest camera frame and
+// pose on the link's clock, waypoints to follow, stop. Implemented by the embedded simulator
+// (server/sim_robot) and by the DDS link to a G1 or to `relnwm sim serve-dds` (robot/dds/dds_link).
+// Every method may be called from any thread.
+#pragma once
+
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "engine/se2.hpp"
+#include "robot/frame.hpp"
+
+namespace relnwm::robot {
+
+class RobotLink {
+ public:
+  virtual ~RobotLink() = default;
+  virtual void start() = 0;
+  /// Halts the robot (and waits for it to be told), then stops every thread of the link.
+  virtual void stop() = 0;
+
+  virtual std::shared_ptr<const StampedFrame> latest_frame() const = 0;
+  /// The newest pose (odometry frame) and its stamp.
+  virtual std::optional<std::pair<engine::Pose2, double>> latest_pose() const = 0;
+
+  /// Follow these waypoints (odometry frame, the link's clock) from now on.
+  virtual void follow(std::vector<Waypoint> waypoints) = 0;
+  /// Stand still now, until the next follow(). Never blocks for long (the e-stop calls it).
+  virtual void halt() = 0;
+  /// The e-stop: halt, and whatever more the link is configured to do (the G1: Damp).
+  virtual void estop() { halt(); }
+  /// Before navigation starts: make the robot able to move (the G1: its walk mode). Throws
+  /// relnwm::Error saying why it cannot.
+  virtual void prepare_motion() {}
+
+  /// "" while the link is healthy; else why the robot cannot be driven ("odometry: none for
+  /// 0.62 s on rt/odommodestate"). The navigator stops and reports a fault while it is not "".
+  virtual std::string fault() const { return {}; }
+  /// What the state API shows about the link: {"kind": ..., ...}.
+  virtual nlohmann::json describe() const = 0;
+  /// Contacts with the world so far (the simulator); 0 where unknown.
+  virtual int collisions() const { return 0; }
+};
+
+}  // namespace relnwm::robot
