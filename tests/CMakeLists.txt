@@ -41,9 +41,9 @@ relnwm_gtest(engine_alloc_tests
   LIBS relnwm_engine)
 
 relnwm_gtest(robot_tests
-  SOURCES robot/gnm_dataset_test.cpp robot/image_io_test.cpp robot/image_probe_test.cpp robot/pickle_reader_test.cpp
-          robot/plot_test.cpp
-  LIBS relnwm_robot relnwm_engine opencv_core opencv_imgcodecs)
+  SOURCES robot/camera_source_test.cpp robot/gnm_dataset_test.cpp robot/image_io_test.cpp robot/image_probe_test.cpp
+          robot/pickle_reader_test.cpp robot/plot_test.cpp
+  LIBS relnwm_robot relnwm_engine opencv_core opencv_imgcodecs opencv_videoio)
 
 if(RELNWM_WITH_SIM)
   relnwm_gtest(sim_tests PREFIX sim.
