@@ -1,5 +1,6 @@
 # relnwm_robot: everything that touches a camera, a robot or a recording. Images enter here.
 add_library(relnwm_robot
+  camera_source.cpp
   dataset/gnm_dataset.cpp
   dataset/pickle_reader.cpp
   image_io.cpp
@@ -7,7 +8,8 @@ add_library(relnwm_robot
   plot.cpp
   waypoint_follower.cpp
   dds/dds_config.cpp)
-target_link_libraries(relnwm_robot PUBLIC relnwm_core PRIVATE opencv_core opencv_imgproc opencv_imgcodecs)
+target_link_libraries(relnwm_robot PUBLIC relnwm_core Threads::Threads
+                      PRIVATE opencv_core opencv_imgproc opencv_imgcodecs opencv_videoio)
 
 # relnwm_dds: the Cyclone DDS robot link (IDL types compiled by idlc at build time, the G1 loco
 # client, odometry and camera topics, ROS 2-compatible outputs). Only with RELNWM_WITH_DDS.
