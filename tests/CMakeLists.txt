@@ -43,6 +43,7 @@ relnwm_gtest(engine_alloc_tests
 relnwm_gtest(robot_tests
   SOURCES robot/camera_source_test.cpp robot/gnm_dataset_test.cpp robot/image_io_test.cpp robot/image_probe_test.cpp
           robot/pickle_reader_test.cpp robot/plot_test.cpp
+          robot/waypoint_follower_test.cpp
   LIBS relnwm_robot relnwm_engine opencv_core opencv_imgcodecs opencv_videoio)
 
 if(RELNWM_WITH_SIM)
@@ -50,6 +51,18 @@ if(RELNWM_WITH_SIM)
     SOURCES robot/sim/explorer_test.cpp robot/sim/map_image_test.cpp robot/sim/occupancy_test.cpp
             robot/sim/simulator_test.cpp robot/sim/world_test.cpp
     LIBS relnwm_sim relnwm_robot relnwm_core)
+endif()
+
+# The DDS robot link on loopback, against real processes: `relnwm sim serve-dds` and the probe, a
+# reader built from the IDL with Cyclone's C API alone (what unitree_sdk2 or a ROS 2 node receives).
+if(TARGET relnwm_dds)
+  add_executable(relnwm-dds-probe robot/dds/dds_probe.cpp)
+  target_link_libraries(relnwm-dds-probe PRIVATE relnwm_dds_idl CycloneDDS::ddsc nlohmann_json::nlohmann_json)
+  relnwm_gtest(dds_tests PREFIX dds.
+    SOURCES robot/dds/dds_test.cpp
+    LIBS relnwm_dds relnwm_robot)
+  target_compile_definitions(dds_tests PRIVATE RELNWM_DDS_PROBE="$<TARGET_FILE:relnwm-dds-probe>")
+  add_dependencies(dds_tests relnwm-dds-probe relnwm)
 endif()
 
 # The official weights' reference values; skipped unless the weights and image are provided.

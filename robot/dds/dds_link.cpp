@@ -343,8 +343,7 @@ void DdsLink::control_loop() {
           motion_fault_ = why;
         }
         log::Line(log::Level::warn, "dds_watchdog").kv("reason", why);
-        send_stop("watchdog");
-        sequencer_.clear();
+        send_stop("watchdog");  // a local planner is told to hold where the robot is
       } else if (follower_.has_path() && loco_) {
         const Velocity v = clamp_velocity(follower_.step(pose->first, now, dt), config_.follower.limits);
         try {

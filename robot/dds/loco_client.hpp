@@ -62,6 +62,8 @@ class LocoClient {
 
   /// A loco server is matched both ways (its request reader and its response writer).
   bool connected() const;
+  /// Some reader of our requests is matched (a request would be sent).
+  bool requests_matched() const { return requests_.matched() > 0; }
   /// Waits until connected(); false on timeout.
   bool wait_connected(std::chrono::duration<double> timeout) const;
   const LocoConfig& config() const { return config_; }

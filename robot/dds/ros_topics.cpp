@@ -45,9 +45,9 @@ void WaypointSequencer::set(std::vector<Waypoint> waypoints) {
 
 const Waypoint* WaypointSequencer::current(const engine::Pose2& robot) {
   if (waypoints_.empty()) return nullptr;
-  while (index_ + 1 < waypoints_.size() &&
-         std::hypot(waypoints_[index_].pose.x - robot.x, waypoints_[index_].pose.y - robot.y) < radius_)
-    ++index_;
+  // past the farthest-along waypoint within the radius (the robot may cut a corner)
+  for (std::size_t i = index_; i + 1 < waypoints_.size(); ++i)
+    if (std::hypot(waypoints_[i].pose.x - robot.x, waypoints_[i].pose.y - robot.y) < radius_) index_ = i + 1;
   return &waypoints_[index_];
 }
 

@@ -26,9 +26,9 @@ builtin_interfaces_msg_dds__Time_ ros_time_now();
 /// A yaw as a quaternion about z (x, y, z, w).
 geometry_msgs_msg_dds__Quaternion_ yaw_quaternion(double yaw);
 
-/// Which of the planned waypoints a local planner should head for: the first one farther than
-/// `advance_radius_m` from the robot, never going back (the CMU waypoint example's rule: the next
-/// waypoint once within 0.5 m). The last one is kept once reached.
+/// Which of the planned waypoints a local planner should head for: the one after the farthest-along
+/// waypoint within `advance_radius_m` of the robot, never going back (the CMU waypoint example's
+/// rule: the next waypoint once within 0.5 m). The last one is kept once reached.
 class WaypointSequencer {
  public:
   explicit WaypointSequencer(double advance_radius_m = 0.5) : radius_(advance_radius_m) {}

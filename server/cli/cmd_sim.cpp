@@ -12,7 +12,7 @@
 #include "server/cli/commands.hpp"
 
 #if RELNWM_WITH_SIM
-#include <unistd.h>
+#include <pthread.h>
 
 #include <csignal>
 #include <exception>
@@ -117,13 +117,16 @@ int serve_dds(const ParsedArgs& a) {
   // The peer runs on a thread of its own and this (the main) thread waits for the signal: a
   // process-directed signal goes to the main thread when it waits for it, never to a thread that a
   // library made before the mask was set (OpenBLAS starts its pool at load, signals unblocked).
+  const pthread_t main_thread = pthread_self();
   std::thread runner([&] {
     try {
       peer.run(stop);
     } catch (...) {
       failure = std::current_exception();
     }
-    kill(getpid(), SIGTERM);  // wakes the wait below when the peer ends by itself
+    // Wakes the wait below when the peer ended by itself; aimed at this thread only (blocked
+    // there, it stays pending: never the default action through another thread).
+    pthread_kill(main_thread, SIGTERM);
   });
   std::printf("sim serve-dds: world seed %llu on DDS domain %d (loco rt/api/%s, odometry %s, camera %s)\n",
               static_cast<unsigned long long>(o.seed), o.domain.domain_id, o.loco_service.c_str(), o.odometry_topic.c_str(),

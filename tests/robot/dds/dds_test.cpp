@@ -1,0 +1,381 @@
+// The DDS robot link on loopback, in several processes: `relnwm sim serve-dds` as the G1, the
+// probe (relnwm-dds-probe: a reader built from the IDL with Cyclone's C API alone) as unitree_sdk2
+// or a ROS 2 node would read us, and the link itself in this process. Every domain id is derived
+// from this process's id, so tests that ctest runs at once do not hear each other.
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "robot/dds/dds.hpp"
+#include "robot/dds/dds_link.hpp"
+#include "robot/dds/loco_client.hpp"
+#include "robot/image_io.hpp"
+#include "sensor_msgs.h"
+#include "tests/process.hpp"
+#include "tests/test_util.hpp"
+#include "unitree_go.h"
+
+namespace relnwm::robot::dds {
+namespace {
+
+using namespace std::chrono_literals;
+using Json = nlohmann::json;
+using Clock = std::chrono::steady_clock;
+
+const std::string kLoopback = std::string(RELNWM_SOURCE_DIR) + "/config/cyclonedds-loopback.xml";
+
+int test_domain(int k = 0) { return 20 + static_cast<int>((getpid() * 3 + k) % 200); }
+
+template <class F>
+bool eventually(F f, std::chrono::duration<double> timeout) {
+  const auto end = Clock::now() + timeout;
+  while (Clock::now() < end) {
+    if (f()) return true;
+    std::this_thread::sleep_for(10ms);
+  }
+  return f();
+}
+
+std::vector<Json> samples(test::Process& probe) {
+  std::vector<Json> out;
+  for (const auto& l : probe.lines())
+    if (!l.empty() && l[0] == '{') out.push_back(Json::parse(l));
+  return out;
+}
+
+std::unique_ptr<test::Process> probe(const test::TempDir& dir, int domain, const std::string& type, const std::string& topic) {
+  auto p = std::make_unique<test::Process>(
+      std::vector<std::string>{RELNWM_DDS_PROBE, "--domain", std::to_string(domain), "--config", kLoopback, "--type", type,
+                               "--topic", topic, "--seconds", "60"},
+      dir.file("probe-" + type + ".err"));
+  EXPECT_TRUE(p->wait_for_line("ready", 20s)) << "the probe did not start";
+  return p;
+}
+
+// `relnwm sim serve-dds` on `domain`, the simulated G1 in lock-stand (FSM 4).
+struct SimPeer {
+  std::string config;
+  std::unique_ptr<test::Process> process;
+  SimPeer(const test::TempDir& dir, int domain, const std::string& name = "sim") {
+    config = dir.file(name + ".json");
+    Json c = {{"mode", "sim-dds"},
+              {"model", "unused.safetensors"},
+              {"sim", {{"seed", 3}, {"camera_hz", 10}}},
+              {"dds", {{"domain_id", domain}, {"cyclone_config", kLoopback}}}};
+    std::ofstream(config) << c.dump();
+    start(dir, name);
+  }
+  void start(const test::TempDir& dir, const std::string& name = "sim") {
+    process = std::make_unique<test::Process>(std::vector<std::string>{RELNWM_BINARY, "sim", "serve-dds", "--config", config},
+                                              dir.file(name + ".err"));
+    EXPECT_TRUE(process->wait_for_line("sim serve-dds: world seed", 60s)) << "sim serve-dds did not start";
+  }
+};
+
+std::string le(std::uint64_t v, int bytes) {
+  std::string s;
+  static const char* d = "0123456789abcdef";
+  for (int i = 0; i < bytes; ++i, v >>= 8) s += {d[(v >> 4) & 15], d[v & 15]};
+  return s;
+}
+
+// XCDR1 little endian of unitree_api Request_ (dds-interop.md §1.2), written out by hand.
+std::string request_cdr(std::int64_t id, std::int64_t api_id, const std::string& parameter) {
+  std::string s = "00010000";  // CDR_LE, no options
+  s += le(static_cast<std::uint64_t>(id), 8) + le(static_cast<std::uint64_t>(api_id), 8) + le(0, 8);  // identity, lease
+  s += le(0, 4) + "00" + "000000";  // priority, noreply=false, padding to the string's 4-byte alignment
+  s += le(parameter.size() + 1, 4);
+  for (unsigned char c : parameter) s += le(c, 1);
+  s += "00";
+  for (std::size_t n = parameter.size() + 1; n % 4; ++n) s += "00";  // to the sequence length's alignment
+  return s + le(0, 4);  // binary: empty
+}
+
+TEST(LocoClient, RequestsAreTheBytesUnitreeSdk2Writes) {
+  test::TempDir dir;
+  const int domain = test_domain();
+  auto reader = probe(dir, domain, "request", "rt/api/sport/request");
+  Participant p({domain, read_cyclone_config(kLoopback)});
+  LocoClient loco(p, {.service = "sport", .timeout_s = 0.3});
+  ASSERT_TRUE(eventually([&] { return loco.requests_matched(); }, 20s));
+  const std::string vel = LocoClient::velocity_parameter(0.3, -0.1, 0.2, 0.3);
+  std::vector<std::future<LocoReply>> calls;
+  calls.push_back(loco.call_async(loco_api::set_velocity, vel));
+  calls.push_back(loco.call_async(loco_api::set_fsm_id, R"({"data":500})"));
+  calls.push_back(loco.call_async(loco_api::get_fsm_id, ""));
+  for (auto& f : calls) {  // nobody answers: each call fails on its own timeout, with the SDK's code
+    try {
+      f.get();
+      ADD_FAILURE() << "a call without a server succeeded";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("(3104)"), std::string::npos) << e.what();
+    }
+  }
+  ASSERT_TRUE(eventually([&] { return samples(*reader).size() >= 3; }, 5s));
+  const auto s = samples(*reader);
+  const std::int64_t api[] = {7105, 7101, 7001};
+  const std::string params[] = {vel, R"({"data":500})", ""};
+  for (int i = 0; i < 3; ++i) {
+    SCOPED_TRACE(i);
+    EXPECT_EQ(s[i]["api_id"], api[i]);
+    EXPECT_EQ(s[i]["lease"], 0);
+    EXPECT_EQ(s[i]["priority"], 0);
+    EXPECT_EQ(s[i]["noreply"], false);
+    EXPECT_EQ(s[i]["binary"], 0);
+    EXPECT_EQ(s[i]["parameter"], params[i]);
+    if (i > 0) EXPECT_GT(s[i]["id"].get<std::int64_t>(), s[i - 1]["id"].get<std::int64_t>());
+    EXPECT_EQ(s[i]["cdr"], request_cdr(s[i]["id"], api[i], params[i]));
+  }
+  const Json v = Json::parse(vel);  // what the SDK's SetVelocity sends
+  EXPECT_EQ(v["velocity"], Json::array({0.3, -0.1, 0.2}));
+  EXPECT_EQ(v["duration"], 0.3);
+  // the ids are CLOCK_MONOTONIC nanoseconds, as the SDK's
+  EXPECT_NEAR(static_cast<double>(s[0]["id"].get<std::int64_t>()), static_cast<double>(monotonic_ns()), 30e9);
+}
+
+TEST(LocoClient, TalksToTheSimulatedG1) {
+  test::TempDir dir;
+  const int domain = test_domain(1);
+  SimPeer sim(dir, domain);
+  Participant p({domain, read_cyclone_config(kLoopback)});
+  LocoClient loco(p, {.service = "sport", .timeout_s = 2.0});
+  ASSERT_TRUE(loco.wait_connected(20s));
+  EXPECT_EQ(loco.fsm_id(), fsm::lock_stand);
+  loco.start();
+  EXPECT_EQ(loco.fsm_id(), fsm::walk);
+  loco.set_velocity(0.2, 0, 0, 0.5);
+  loco.stop_move();
+  auto refused = [&](std::int64_t api, const std::string& param) {
+    try {
+      loco.call(api, param);
+      return std::string("accepted");
+    } catch (const Error& e) {
+      return std::string(e.what());
+    }
+  };
+  EXPECT_EQ(refused(loco_api::set_fsm_id, R"({"data": 12345})"), "loco SetFsmId: invalid fsm id (7302)");
+  EXPECT_EQ(refused(loco_api::set_velocity, "{not json"), "loco SetVelocity: bad parameter (3204)");
+  EXPECT_EQ(refused(loco_api::set_velocity, R"({"velocity": [1, 2]})"), "loco SetVelocity: bad parameter (3204)");
+  EXPECT_EQ(refused(loco_api::set_velocity, std::string(200000, '[')), "loco SetVelocity: bad parameter (3204)");
+  EXPECT_EQ(refused(9999, ""), "loco api 9999: API not implemented (3203)");
+  loco.damp();
+  EXPECT_EQ(loco.fsm_id(), fsm::damp);
+  // The peer goes away cleanly: the next call says no server is there.
+  sim.process->signal(SIGTERM);
+  EXPECT_EQ(sim.process->wait(10s), 0);
+  ASSERT_TRUE(eventually([&] { return !loco.connected(); }, 5s));
+  const std::string e = refused(loco_api::get_fsm_id, "");
+  EXPECT_NE(e.find("(3102)"), std::string::npos) << e;
+}
+
+// Plays the robot inside this process: odometry at 50 Hz at `pose`, a camera frame at 10 Hz.
+struct FakeRobot {
+  Participant& p;
+  Writer<unitree_go_msg_dds__SportModeState_> odom;
+  Writer<sensor_msgs_msg_dds__CompressedImage_> camera;
+  std::mutex mu;
+  engine::Pose2 pose;
+  std::atomic<bool> run{true};
+  std::thread thread;
+  explicit FakeRobot(Participant& participant)
+      : p(participant),
+        odom(p, unitree_go_msg_dds__SportModeState__desc, "rt/odommodestate", {.reliable = false}),
+        camera(p, sensor_msgs_msg_dds__CompressedImage__desc, "rt/camera/image_raw/compressed", {.reliable = false}) {
+    RgbImage img{32, 32, std::vector<float>(32 * 32 * 3, 0.5f)};
+    const auto jpeg = encode_jpeg(img);
+    thread = std::thread([this, jpeg] {
+      for (int i = 0; run.load(); ++i) {
+        unitree_go_msg_dds__SportModeState_ s{};
+        {
+          std::lock_guard l(mu);
+          s.position[0] = static_cast<float>(pose.x);
+          s.position[1] = static_cast<float>(pose.y);
+          s.imu_state.rpy[2] = static_cast<float>(pose.theta);
+        }
+        odom.write(s);
+        if (i % 5 == 0) {
+          sensor_msgs_msg_dds__CompressedImage_ m{};
+          m.header.frame_id = const_cast<char*>("camera");
+          m.format = const_cast<char*>("jpeg");
+          m.data = {static_cast<std::uint32_t>(jpeg.size()), static_cast<std::uint32_t>(jpeg.size()),
+                    const_cast<std::uint8_t*>(jpeg.data()), false};
+          camera.write(m);
+        }
+        std::this_thread::sleep_for(20ms);
+      }
+    });
+  }
+  ~FakeRobot() {
+    run = false;
+    thread.join();
+  }
+  void move_to(engine::Pose2 p) {
+    std::lock_guard l(mu);
+    pose = p;
+  }
+};
+
+DdsLinkConfig ros_only(int domain) {
+  DdsLinkConfig c;
+  c.domain_id = domain;
+  c.cyclone_config = kLoopback;
+  c.loco_velocity = false;
+  c.ros.enabled = true;
+  c.ros.frame_id = "odom";
+  return c;
+}
+
+TEST(DdsLink, RosOutputsReachARosTypedReader) {
+  test::TempDir dir;
+  const int domain = test_domain(2);
+  auto points = probe(dir, domain, "point", "rt/way_point");
+  auto paths = probe(dir, domain, "path", "rt/relnwm/path");
+  const auto epoch = Clock::now();
+  DdsLink link(ros_only(domain), epoch);
+  Participant p({domain, read_cyclone_config(kLoopback)});
+  FakeRobot robot(p);
+  link.start();
+  ASSERT_TRUE(eventually([&] { return link.fault().empty(); }, 20s)) << link.fault();
+  ASSERT_TRUE(eventually([&] { return link.describe()["ros"]["subscribers"] == 1; }, 20s));
+  const double t = seconds_since(epoch);
+  link.follow({{t + 0.25, {0.3, 0.0, 0.0}}, {t + 0.5, {1.0, 0.0, 0.0}}, {t + 0.75, {1.5, 0.2, 0.3}}});
+  // The path: once per plan, every waypoint with its heading as a quaternion about z.
+  ASSERT_TRUE(eventually([&] { return samples(*paths).size() == 1; }, 5s));
+  const Json path = samples(*paths)[0];
+  EXPECT_EQ(path["header"]["frame_id"], "odom");
+  ASSERT_EQ(path["poses"].size(), 3u);
+  EXPECT_NEAR(path["poses"][2][0].get<double>(), 1.5, 1e-12);
+  EXPECT_NEAR(path["poses"][2][2].get<double>(), std::sin(0.15), 1e-12);
+  EXPECT_NEAR(path["poses"][2][3].get<double>(), std::cos(0.15), 1e-12);
+  // The waypoint: the first one farther than 0.5 m (0.3 m is skipped), re-sent at 5 Hz.
+  std::this_thread::sleep_for(1500ms);
+  auto at = [&](double x) {
+    int n = 0;
+    for (const auto& s : samples(*points)) n += std::abs(s["x"].get<double>() - x) < 1e-6;  // odometry is float
+    return n;
+  };
+  EXPECT_EQ(at(0.3), 0);
+  EXPECT_GE(at(1.0), 6);
+  EXPECT_LE(at(1.0), 10);
+  EXPECT_EQ(samples(*points).back()["header"]["frame_id"], "odom");
+  link.follow({{t + 2.25, {0.3, 0.0, 0.0}}, {t + 2.5, {1.0, 0.0, 0.0}}, {t + 2.75, {1.5, 0.2, 0.3}}});  // a new plan
+  robot.move_to({0.8, 0.0, 0.0});  // within 0.5 m of the current one: the next
+  ASSERT_TRUE(eventually([&] { return at(1.5) >= 1; }, 2s));
+  EXPECT_NEAR(samples(*points).back()["y"].get<double>(), 0.2, 1e-12);
+  link.halt();  // the local planner is told to hold where the robot is
+  ASSERT_TRUE(eventually([&] { return at(0.8) >= 1; }, 2s));
+  link.stop();
+}
+
+TEST(DdsLink, BadSamplesAreDroppedAndTheLinkGoesOn) {
+  const int domain = test_domain(3);
+  DdsLinkConfig c = ros_only(domain);
+  c.camera.max_bytes = 4096;
+  const auto epoch = Clock::now();
+  DdsLink link(c, epoch);
+  link.start();
+  Participant p({domain, read_cyclone_config(kLoopback)});
+  Writer<sensor_msgs_msg_dds__CompressedImage_> camera(p, sensor_msgs_msg_dds__CompressedImage__desc,
+                                                       "rt/camera/image_raw/compressed", {.reliable = true, .depth = 10});
+  Writer<unitree_go_msg_dds__SportModeState_> odom(p, unitree_go_msg_dds__SportModeState__desc, "rt/odommodestate",
+                                                   {.reliable = true, .depth = 10});
+  ASSERT_TRUE(camera.wait_matched(20s));
+  ASSERT_TRUE(odom.wait_matched(20s));
+  auto send = [&](std::vector<std::uint8_t> bytes) {
+    sensor_msgs_msg_dds__CompressedImage_ m{};
+    m.header.frame_id = const_cast<char*>("camera");
+    m.format = const_cast<char*>("jpeg");
+    m.data = {static_cast<std::uint32_t>(bytes.size()), static_cast<std::uint32_t>(bytes.size()), bytes.data(), false};
+    camera.write(m);
+  };
+  send(std::vector<std::uint8_t>(100, 0xab));  // not an image
+  ASSERT_TRUE(eventually([&] { return link.describe()["camera"]["dropped"] == 1; }, 5s));
+  EXPECT_NE(link.describe()["camera"]["error"].get<std::string>().find("rt/camera/image_raw/compressed"), std::string::npos)
+      << link.describe().dump();
+  send(std::vector<std::uint8_t>(10000, 0xff));  // over max_bytes
+  ASSERT_TRUE(eventually([&] { return link.describe()["camera"]["dropped"] == 2; }, 5s));
+  EXPECT_NE(link.describe()["camera"]["error"].get<std::string>().find("exceeds camera.max_bytes (4096)"), std::string::npos);
+  EXPECT_EQ(link.latest_frame(), nullptr);
+  unitree_go_msg_dds__SportModeState_ bad{};
+  bad.position[0] = std::nanf("");
+  odom.write(bad);  // a pose that is not finite
+  std::this_thread::sleep_for(200ms);
+  EXPECT_FALSE(link.latest_pose());
+  EXPECT_NE(link.fault().find("odometry: nothing received"), std::string::npos) << link.fault();
+  // and good samples still get through
+  send(encode_jpeg(RgbImage{16, 16, std::vector<float>(16 * 16 * 3, 0.25f)}));
+  unitree_go_msg_dds__SportModeState_ good{};
+  good.position[0] = 1.5f;
+  odom.write(good);
+  ASSERT_TRUE(eventually([&] { return link.latest_frame() && link.latest_pose(); }, 5s));
+  EXPECT_EQ(link.latest_frame()->image.width, 16);
+  EXPECT_NEAR(link.latest_pose()->first.x, 1.5, 1e-6);
+  link.stop();
+}
+
+TEST(DdsLink, DrivesTheSimulatedG1AndStopsItselfWhenThePeerDies) {
+  test::TempDir dir;
+  const int domain = test_domain(4);
+  SimPeer sim(dir, domain);
+  auto requests = probe(dir, domain, "request", "rt/api/sport/request");
+  DdsLinkConfig c;
+  c.domain_id = domain;
+  c.cyclone_config = kLoopback;
+  const auto epoch = Clock::now();
+  DdsLink link(c, epoch);
+  link.start();
+  ASSERT_TRUE(eventually([&] { return link.fault().empty(); }, 30s)) << link.fault();
+  link.prepare_motion();  // lock-stand → Start() → walk
+  const auto start = link.latest_pose()->first;
+  // A target far beyond the limits: whatever the plan says, the commands stay within them.
+  for (int i = 0; i < 5; ++i) {
+    const double t = seconds_since(epoch);
+    link.follow({{t + 0.5, engine::compose(start, {5.0, 2.0, 3.0})}});
+    std::this_thread::sleep_for(400ms);
+  }
+  const auto moved = link.latest_pose()->first;
+  EXPECT_GT(std::hypot(moved.x - start.x, moved.y - start.y), 0.3);
+  std::vector<Json> velocity;
+  for (const auto& s : samples(*requests))
+    if (s["api_id"] == 7105) velocity.push_back(Json::parse(s["parameter"].get<std::string>()));
+  ASSERT_GE(velocity.size(), 20u);  // 2 s at 20 Hz
+  for (const auto& v : velocity) {
+    EXPECT_LE(v["velocity"][0].get<double>(), 0.8 + 1e-9);
+    EXPECT_LE(std::abs(v["velocity"][1].get<double>()), 0.3 + 1e-9);
+    EXPECT_LE(std::abs(v["velocity"][2].get<double>()), 1.0 + 1e-9);
+    EXPECT_EQ(v["duration"], 0.3);
+  }
+  const Json& last = velocity.back()["velocity"];  // at a limit, not below it for lack of trying
+  EXPECT_TRUE(last[0].get<double>() > 0.8 - 1e-9 || std::abs(last[1].get<double>()) > 0.3 - 1e-9) << last;
+  // The peer dies: the link stops the robot and says why within a second, on its own.
+  const double t = seconds_since(epoch);
+  link.follow({{t + 1.0, engine::compose(moved, {1.0, 0.0, 0.0})}});
+  std::this_thread::sleep_for(200ms);
+  sim.process->signal(SIGKILL);
+  const auto killed = Clock::now();
+  ASSERT_TRUE(eventually([&] { return !link.fault().empty(); }, 2s));
+  EXPECT_LT(std::chrono::duration<double>(Clock::now() - killed).count(), 1.0);
+  EXPECT_NE(link.fault().find("odometry: none for"), std::string::npos) << link.fault();
+  ASSERT_TRUE(eventually([&] {
+    const auto s = samples(*requests);
+    return !s.empty() && s.back()["parameter"] == LocoClient::velocity_parameter(0, 0, 0, 1.0);
+  }, 2s)) << "no StopMove after the peer died";
+  // It comes back: the fault clears, and the robot can be made to walk again.
+  sim.start(dir, "sim2");
+  ASSERT_TRUE(eventually([&] {
+    const std::string f = link.fault();
+    return f.find("odometry") == std::string::npos && f.find("camera") == std::string::npos;
+  }, 30s)) << link.fault();
+  // What failed while it was away is still reported, until the operator's next start.
+  EXPECT_NE(link.fault().find("(3104)"), std::string::npos) << link.fault();
+  link.prepare_motion();
+  EXPECT_EQ(link.fault(), "");
+  link.stop();
+}
+
+}  // namespace
+}  // namespace relnwm::robot::dds
