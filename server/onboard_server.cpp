@@ -522,7 +522,7 @@ struct OnboardServer::Impl {
             return Response::json(goal_json(*g), 201);
           });
     r.add("POST", "/api/v1/goal/sample", Access::control,
-          "sim: a view of a free place 2-5 m of free path away, rendered by the simulator, as the goal (?min_m, ?max_m)",
+          "sim: a view of a free place 2-5 m of free path away, rendered by the simulator, as the goal (?min_m, ?max_m; ?ahead_m: the view that far straight ahead)",
           [this](const Request& q) {
             require_lock(lease_of(q));
             auto number = [&](const char* key, double def) {
@@ -536,16 +536,21 @@ struct OnboardServer::Impl {
             };
             const double lo = number("min_m", 2.0), hi = number("max_m", 5.0);
             if (!(lo >= 0 && hi >= lo)) throw HttpError(400, "bad request", "need 0 <= min_m <= max_m");
+            std::optional<double> ahead;
+            if (q.query.count("ahead_m")) {
+              ahead = number("ahead_m", 0.0);
+              if (!(*ahead > 0 && *ahead <= 20)) throw HttpError(400, "bad request", "ahead_m: must be in (0, 20]");
+            }
             if (!sim_robot && !sim_views)
               throw HttpError(409, "no simulator", "mode " + cfg.mode + ": sampled goals need the simulator (mode sim or sim-dds)");
             std::pair<engine::Pose2, robot::RgbImage> view;
             try {
               if (sim_robot) {
-                view = sim_robot->sample_goal_view(lo, hi, ++sample_seed);
+                view = sim_robot->sample_goal_view(lo, hi, ++sample_seed, ahead);
               } else {
                 const auto pose = robot.latest_pose();
                 if (!pose) throw Error("no odometry from the simulator yet");
-                view = sim_views->sample_goal_view(pose->first, lo, hi, ++sample_seed);
+                view = sim_views->sample_goal_view(pose->first, lo, hi, ++sample_seed, ahead);
               }
             } catch (const Error& e) {
               throw HttpError(409, "no such place", e.what());

@@ -59,9 +59,16 @@ void SimRobot::halt() {
 }
 
 std::pair<engine::Pose2, robot::RgbImage> sample_goal_view(sim::Simulator& s, const sim::Pose2& from, double min_m,
-                                                           double max_m, std::uint64_t seed) {
+                                                           double max_m, std::uint64_t seed, std::optional<double> ahead_m) {
   const auto& grid = s.world().grid;
   const double radius = s.config().robot.radius;
+  if (ahead_m) {  // straight ahead, facing the same way
+    const engine::Pose2 g = engine::compose({from.x, from.y, from.yaw}, {*ahead_m, 0.0, 0.0});
+    const double d = grid.geodesic_distance(from.x, from.y, g.x, g.y, radius);
+    if (!grid.is_free(g.x, g.y, radius) || !(d <= *ahead_m * 1.2 + 0.1))
+      throw Error("the place " + std::to_string(*ahead_m) + " m straight ahead is not free (or not reachable straight)");
+    return {g, sim::to_rgb_image(s.render_at({g.x, g.y, g.theta}))};
+  }
   engine::Rng rng(seed, engine::Rng::stream_of("sample_goal"));
   for (int attempt = 0; attempt < 1000; ++attempt) {
     const sim::Pose2 g = grid.sample_free_pose(rng, std::max(0.5, radius));
@@ -71,9 +78,10 @@ std::pair<engine::Pose2, robot::RgbImage> sample_goal_view(sim::Simulator& s, co
   throw Error("no free place " + std::to_string(min_m) + "-" + std::to_string(max_m) + " m of free path from the robot");
 }
 
-std::pair<engine::Pose2, robot::RgbImage> SimRobot::sample_goal_view(double min_m, double max_m, std::uint64_t seed) {
+std::pair<engine::Pose2, robot::RgbImage> SimRobot::sample_goal_view(double min_m, double max_m, std::uint64_t seed,
+                                                                   std::optional<double> ahead_m) {
   std::pair<engine::Pose2, robot::RgbImage> out;
-  auto task = [&](sim::Simulator& s) { out = server::sample_goal_view(s, s.pose(), min_m, max_m, seed); };
+  auto task = [&](sim::Simulator& s) { out = server::sample_goal_view(s, s.pose(), min_m, max_m, seed, ahead_m); };
   std::future<void> done;
   {
     std::lock_guard lock(mu_);
@@ -91,11 +99,12 @@ SimViewRenderer::SimViewRenderer(const sim::SimConfig& config, std::uint64_t see
 SimViewRenderer::~SimViewRenderer() = default;
 
 std::pair<engine::Pose2, robot::RgbImage> SimViewRenderer::sample_goal_view(const engine::Pose2& odom, double min_m,
-                                                                           double max_m, std::uint64_t seed) {
+                                                                           double max_m, std::uint64_t seed,
+                                                                           std::optional<double> ahead_m) {
   const engine::Pose2 start{start_.x, start_.y, start_.yaw};
   const engine::Pose2 w = engine::compose(start, odom);
   std::lock_guard lock(mu_);
-  auto [place, image] = server::sample_goal_view(*sim_, {w.x, w.y, w.theta}, min_m, max_m, seed);
+  auto [place, image] = server::sample_goal_view(*sim_, {w.x, w.y, w.theta}, min_m, max_m, seed, ahead_m);
   return {engine::between(start, place), std::move(image)};
 }
 

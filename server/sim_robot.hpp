@@ -56,7 +56,8 @@ class SimRobot final : public robot::RobotLink {
   /// A view of a free place `min_m`..`max_m` of free path from the robot, rendered on the
   /// simulator's thread (it owns the OpenGL context): a goal photo for the demo. Throws
   /// relnwm::Error when the world has no such place.
-  std::pair<engine::Pose2, robot::RgbImage> sample_goal_view(double min_m, double max_m, std::uint64_t seed);
+  std::pair<engine::Pose2, robot::RgbImage> sample_goal_view(double min_m, double max_m, std::uint64_t seed,
+                                                             std::optional<double> ahead_m = {});
   const robot::sim::World& world() const { return sim_->world(); }
 
  private:
@@ -74,10 +75,12 @@ class SimRobot final : public robot::RobotLink {
   std::deque<std::pair<std::function<void(robot::sim::Simulator&)>, std::promise<void>>> tasks_;  // under mu_
 };
 
-/// A view of a free place `min_m`..`max_m` of free path from `from`, rendered by `s`: a goal photo
-/// and its place (world frame). Throws relnwm::Error when the world has no such place.
+/// A view of a free place `min_m`..`max_m` of free path from `from` (or, with `ahead_m`, the view
+/// that far straight ahead, facing the same way), rendered by `s`: a goal photo and its place
+/// (world frame). Throws relnwm::Error when the world has no such place.
 std::pair<engine::Pose2, robot::RgbImage> sample_goal_view(robot::sim::Simulator& s, const robot::sim::Pose2& from,
-                                                           double min_m, double max_m, std::uint64_t seed);
+                                                           double min_m, double max_m, std::uint64_t seed,
+                                                           std::optional<double> ahead_m = {});
 
 /// The world of a `relnwm sim serve-dds` peer, rendered in the server (mode sim-dds): the same
 /// config and seed give the same world and start pose on any machine, and the peer's odometry is
@@ -89,7 +92,7 @@ class SimViewRenderer {
   /// As sample_goal_view, from the robot at `odom` (the peer's odometry frame); the place is
   /// returned in that frame too.
   std::pair<engine::Pose2, robot::RgbImage> sample_goal_view(const engine::Pose2& odom, double min_m, double max_m,
-                                                             std::uint64_t seed);
+                                                             std::uint64_t seed, std::optional<double> ahead_m = {});
 
  private:
   std::mutex mu_;  // one render at a time

@@ -4,7 +4,7 @@ include(GoogleTest)
 # One executable per module keeps link time down on two cores; one test file per source file.
 # PREFIX names the tests "<prefix>Suite.Test" so that `ctest -R <prefix>` selects a whole executable.
 function(relnwm_gtest name)
-  cmake_parse_arguments(T "" "PREFIX" "SOURCES;LIBS" ${ARGN})
+  cmake_parse_arguments(T "SERIAL" "PREFIX" "SOURCES;LIBS" ${ARGN})
   add_executable(${name} ${T_SOURCES})
   target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest_main GTest::gmock)
   target_compile_definitions(${name} PRIVATE RELNWM_TEST_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures"
@@ -12,8 +12,12 @@ function(relnwm_gtest name)
                                              RELNWM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   # ctest runs two tests at once on two cores: OpenMP workers that spin while they wait would
   # steal the other test's core (docs/design/encoder.md), so they sleep instead.
+  set(_serial FALSE)
+  if(T_SERIAL)
+    set(_serial TRUE)
+  endif()
   gtest_discover_tests(${name} TEST_PREFIX "${T_PREFIX}" DISCOVERY_TIMEOUT 120
-                       PROPERTIES TIMEOUT 600 ENVIRONMENT OMP_WAIT_POLICY=passive)
+                       PROPERTIES TIMEOUT 600 ENVIRONMENT OMP_WAIT_POLICY=passive RUN_SERIAL ${_serial})
 endfunction()
 
 relnwm_gtest(engine_tests
@@ -63,6 +67,14 @@ if(TARGET relnwm_dds)
     LIBS relnwm_dds relnwm_robot)
   target_compile_definitions(dds_tests PRIVATE RELNWM_DDS_PROBE="$<TARGET_FILE:relnwm-dds-probe>")
   add_dependencies(dds_tests relnwm-dds-probe relnwm)
+  if(RELNWM_WITH_SIM)
+    # `relnwm serve` with `relnwm sim serve-dds`, end to end. SERIAL: the sim and the planner run in
+    # real time; beside another heavy test on two cores plans could outlast the watchdogs.
+    relnwm_gtest(serve_dds_tests PREFIX dds. SERIAL
+      SOURCES server/serve_dds_test.cpp
+      LIBS relnwm_dds relnwm_robot Boost::boost)
+    add_dependencies(serve_dds_tests relnwm)
+  endif()
 endif()
 
 # The official weights' reference values; skipped unless the weights and image are provided.

@@ -91,7 +91,12 @@ void DdsLink::stop() {
   {
     std::lock_guard lock(motion_mu_);
     follower_.clear();
-    if (loco_ && moving_) {  // the last word to the robot: stand still, and wait to hear it was taken
+    bool drove = false;
+    {
+      std::lock_guard l(mu_);
+      drove = velocity_commands_ > 0;
+    }
+    if (loco_ && drove && loco_->requests_matched()) {  // the last word to the robot: stand still, and hear it was taken
       try {
         const LocoReply r = loco_->call_async(loco_api::set_velocity, LocoClient::velocity_parameter(0, 0, 0, 1.0)).get();
         log::Line(log::Level::info, "dds_stop_move").kv("code", r.code);
@@ -203,15 +208,19 @@ void DdsLink::estop() {
 }
 
 void DdsLink::prepare_motion() {
-  {
+  if (loco_ && !loco_->connected())
+    throw Error("loco: no G1 loco server on rt/api/" + config_.loco.service + "/request (3102: is the robot on this " +
+                "network and domain " + std::to_string(config_.domain_id) + "? firmware before 1.4.0 answers on \"loco\")");
+  if (const std::string f = sensor_fault(); !f.empty()) throw Error(f);
+  {  // what failed before is the operator's to judge: a start clears it (and a reply still owed
+     // from before, which would only fail later)
+    std::lock_guard motion(motion_mu_);
+    last_reply_.reset();
     std::lock_guard lock(mu_);
     motion_fault_.clear();
     loco_error_.clear();
   }
   if (!loco_) return;
-  if (!loco_->connected())
-    throw Error("loco: no G1 loco server on rt/api/" + config_.loco.service + "/request (3102: is the robot on this " +
-                "network and domain " + std::to_string(config_.domain_id) + "? firmware before 1.4.0 answers on \"loco\")");
   int id = loco_->fsm_id();
   if (walking(id)) return;
   if (id == fsm::lock_stand && config_.start_walking) {
@@ -269,7 +278,7 @@ void DdsLink::hold_position() {
   holding_ = true;
 }
 
-std::string DdsLink::fault() const {
+std::string DdsLink::sensor_fault() const {
   const double now = seconds_since(epoch_);
   std::lock_guard lock(mu_);
   if (!pose_) return "odometry: nothing received on " + config_.odometry.topic;
@@ -287,6 +296,12 @@ std::string DdsLink::fault() const {
   }
   if (loco_ && !loco_->connected())
     return "loco: no G1 loco server on rt/api/" + config_.loco.service + "/request (3102)";
+  return {};
+}
+
+std::string DdsLink::fault() const {
+  if (std::string f = sensor_fault(); !f.empty()) return f;
+  std::lock_guard lock(mu_);
   if (!loco_error_.empty()) return loco_error_;
   return motion_fault_;
 }

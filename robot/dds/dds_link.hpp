@@ -47,6 +47,7 @@ class DdsLink final : public RobotLink {
 
  private:
   void control_loop();
+  std::string sensor_fault() const;  // stale odometry or camera, no loco server: "" when fresh
   void on_pose(const engine::Pose2& pose);
   void on_image(const sensor_msgs_msg_dds__CompressedImage_& m);
   void send_stop(const char* why);  // under motion_mu_
