@@ -13,8 +13,9 @@ packages=(
   clang libclang-rt-14-dev            # libFuzzer target, sanitizers
   # engine
   libeigen3-dev nlohmann-json3-dev
-  # images and cameras (kept at the boundary, never inside engine/)
-  libopencv-dev
+  # images and cameras (kept at the boundary, never inside engine/); the GStreamer plugins that
+  # OpenCV's gst: camera pipelines need (appsink, videoconvert, v4l2src, rtspsrc, jpeg)
+  libopencv-dev gstreamer1.0-plugins-base gstreamer1.0-plugins-good
   # trainer and the libtorch reference; openblas makes Debian's libtorch 20x faster
   libtorch-dev libopenblas0-pthread
   # server

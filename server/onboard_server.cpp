@@ -108,8 +108,8 @@ struct OnboardServer::Impl {
   const engine::VitEncoder& encoder;
   const engine::WorldModel& model;
   Clock::time_point epoch = Clock::now();
+  SimRobot* sim_robot = nullptr;  // mode sim: the link (set by make_link: declared before `link`)
   std::unique_ptr<robot::RobotLink> link;
-  SimRobot* sim_robot = nullptr;  // mode sim: the link
   robot::RobotLink& robot;
   std::unique_ptr<SimViewRenderer> sim_views;  // mode sim-dds: goal views of the peer's world
   NavigatorService nav;

@@ -64,7 +64,7 @@ if(TARGET relnwm_dds)
   target_link_libraries(relnwm-dds-probe PRIVATE relnwm_dds_idl CycloneDDS::ddsc nlohmann_json::nlohmann_json)
   relnwm_gtest(dds_tests PREFIX dds.
     SOURCES robot/dds/dds_test.cpp
-    LIBS relnwm_dds relnwm_robot)
+    LIBS relnwm_dds relnwm_robot opencv_core opencv_imgproc opencv_videoio)
   target_compile_definitions(dds_tests PRIVATE RELNWM_DDS_PROBE="$<TARGET_FILE:relnwm-dds-probe>")
   add_dependencies(dds_tests relnwm-dds-probe relnwm)
   if(RELNWM_WITH_SIM)

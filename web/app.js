@@ -162,9 +162,11 @@ function renderState() {
   renderTimings();
   const l = s.link || {};
   const linkEl = $('link');
-  linkEl.textContent = `${l.kind ?? '?'} ${l.ok ? 'ok' : 'NOT OK'}, camera ${fmt(l.camera_age_s)} s, odometry ${fmt(l.odometry_age_s)} s, collisions ${l.collisions ?? 0}`;
+  linkEl.textContent = `${l.mode ?? l.kind ?? '?'} ${l.ok ? 'ok' : 'NOT OK'}, camera ${fmt(l.camera_age_s)} s, odometry ${fmt(l.odometry_age_s)} s` +
+    (l.kind === 'sim' ? `, collisions ${l.collisions ?? 0}` : '') + (l.fault ? ` — ${l.fault}` : '');
   linkEl.classList.toggle('bad', !l.ok);
-  $('goal-sample').hidden = l.kind !== 'sim';
+  // the simulator renders goal views in both sim modes (sim-dds: the server renders the peer's world)
+  $('goal-sample').hidden = !(l.mode === 'sim' || l.mode === 'sim-dds' || (l.mode === undefined && l.kind === 'sim'));
 
   const m = s.mode;
   $('start').disabled = !['idle', 'paused', 'arrived', 'stopped', 'fault'].includes(m) || !s.goal?.id || s.estop;

@@ -24,7 +24,9 @@ int eval_navigate(std::span<const std::string> argv) {
   ArgParser p("eval navigate --seed S --episodes N --json FILE [--model M] [--weights E] [--config FILE]",
               "Image-goal episodes in procedural worlds of seeds training never used: a start pose, a goal photo\n"
               "rendered 2-5 m of free path away, the navigator plans and walks until it declares arrival or the step\n"
-              "limit. Writes FILE (summary + one record per episode), FILE.md and a top-down PNG per episode beside it.");
+              "limit. Writes FILE (summary + one record per episode), FILE.md and a top-down PNG per episode beside it.\n"
+              "Resumable: each finished episode goes to FILE's .episodes.jsonl journal; the same command again (or\n"
+              "with more episodes) starts after them.");
   p.option("seed", "S", "evaluation seed (episode i uses the world of a hash of S and i)", "1000")
       .option("episodes", "N", "episodes", "20")
       .option("json", "FILE", "results as JSON")
@@ -75,9 +77,50 @@ int eval_navigate(std::span<const std::string> argv) {
   if (json_file.has_parent_path()) std::filesystem::create_directories(json_file.parent_path());
   const std::string stem = (json_file.parent_path() / json_file.stem()).string();
   std::vector<server::EpisodeResult> results;
+  // The journal: one line per finished episode, so that an interrupted evaluation resumes (a run
+  // of 50 episodes takes hours on two cores). Its first line names the run; another run's is refused.
+  const std::string journal_path = stem + ".episodes.jsonl";
+  const config::Json run_id = {{"journal", 1},
+                               {"seed", seed},
+                               {"model", model_path},
+                               {"model_bytes", std::filesystem::file_size(model_path)},
+                               {"weights", a.has("weights") ? a.get("weights") : std::string()},
+                               {"config", config::to_json(cfg)}};
+  if (std::filesystem::exists(journal_path)) {
+    std::ifstream in(journal_path);
+    std::string line;
+    int n = 0;
+    while (std::getline(in, line)) {
+      ++n;
+      config::Json j;
+      try {
+        j = config::Json::parse(line);
+      } catch (const std::exception&) {
+        if (in.peek() == EOF) break;  // a last line cut short by the interruption
+        throw Error(journal_path + ":" + std::to_string(n) + ": not JSON");
+      }
+      if (n == 1) {
+        if (j != run_id)
+          throw Error(journal_path + ": a journal of another run (seed, model or config differ): delete it to start over");
+        continue;
+      }
+      auto e = server::episode_from_json(j);
+      if (e.index == static_cast<int>(results.size()) && e.index < episodes) results.push_back(std::move(e));
+    }
+    if (!results.empty())
+      std::printf("eval navigate: resuming after %zu finished episodes (%s)\n", results.size(), journal_path.c_str());
+  }
+  {  // rewrite what was read (drops a torn last line), then append
+    std::ofstream out(journal_path, std::ios::trunc);
+    out << run_id.dump() << "\n";
+    for (const auto& e : results) out << server::episode_json(e).dump() << "\n";
+    if (!out) throw Error(journal_path + ": cannot write");
+  }
+  std::ofstream journal(journal_path, std::ios::app);
   Progress progress("eval navigate", episodes, "episodes", a.has("no-progress") ? 0 : -1);
-  for (int i = 0; i < episodes; ++i) {
+  for (int i = static_cast<int>(results.size()); i < episodes; ++i) {
     results.push_back(server::run_episode(cfg, encoder, model, server::episode_seed(seed, i), i));
+    journal << server::episode_json(results.back()).dump() << "\n" << std::flush;
     server::write_episode_png(stem + "_episode_" + std::to_string(i) + ".png", cfg, results.back());
     const auto s = server::summarize(results);
     char detail[96];

@@ -129,9 +129,59 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
   return s;
 }
 
+namespace {
+config::Json pose_json(const sim::Pose2& p) { return {{"x", p.x}, {"y", p.y}, {"yaw", p.yaw}}; }
+sim::Pose2 pose_of(const config::Json& j) { return {j.at("x").get<double>(), j.at("y").get<double>(), j.at("yaw").get<double>()}; }
+}  // namespace
+
+config::Json episode_json(const EpisodeResult& e) {
+  config::Json path = config::Json::array();
+  for (const auto& p : e.path) path.push_back({p.x, p.y, p.yaw});
+  return {{"index", e.index},
+          {"world_seed", e.world_seed},
+          {"family", e.family},
+          {"start", pose_json(e.start)},
+          {"goal", pose_json(e.goal)},
+          {"final", pose_json(e.final_pose)},
+          {"shortest_path_m", e.shortest_path_m},
+          {"path_m", e.path_m},
+          {"final_distance_m", e.final_distance_m},
+          {"arrived", e.arrived},
+          {"success", e.success},
+          {"spl", e.spl},
+          {"steps", e.steps},
+          {"collisions", e.collisions},
+          {"plans", e.plans},
+          {"mean_plan_ms", e.mean_plan_ms},
+          {"end_reason", e.end_reason},
+          {"path", std::move(path)}};
+}
+
+EpisodeResult episode_from_json(const config::Json& j) {
+  EpisodeResult e;
+  e.index = j.at("index").get<int>();
+  e.world_seed = j.at("world_seed").get<std::uint64_t>();
+  e.family = j.at("family").get<std::string>();
+  e.start = pose_of(j.at("start"));
+  e.goal = pose_of(j.at("goal"));
+  e.final_pose = pose_of(j.at("final"));
+  e.shortest_path_m = j.at("shortest_path_m").get<double>();
+  e.path_m = j.at("path_m").get<double>();
+  e.final_distance_m = j.at("final_distance_m").get<double>();
+  e.arrived = j.at("arrived").get<bool>();
+  e.success = j.at("success").get<bool>();
+  e.spl = j.at("spl").get<double>();
+  e.steps = j.at("steps").get<int>();
+  e.collisions = j.at("collisions").get<int>();
+  e.plans = j.at("plans").get<int>();
+  e.mean_plan_ms = j.at("mean_plan_ms").get<double>();
+  e.end_reason = j.at("end_reason").get<std::string>();
+  for (const auto& p : j.at("path")) e.path.push_back({p.at(0).get<double>(), p.at(1).get<double>(), p.at(2).get<double>()});
+  return e;
+}
+
 config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSummary& summary,
                            const std::vector<EpisodeResult>& episodes) {
-  auto pose = [](const sim::Pose2& p) { return config::Json{{"x", p.x}, {"y", p.y}, {"yaw", p.yaw}}; };
   config::Json j = {{"success_rate", summary.success_rate},
                     {"spl", summary.spl},
                     {"collisions", summary.collisions},
@@ -140,28 +190,7 @@ config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSumma
                     {"episodes", summary.episodes},
                     {"config", config::to_json(config)},
                     {"records", config::Json::array()}};
-  for (const auto& e : episodes) {
-    config::Json path = config::Json::array();
-    for (const auto& p : e.path) path.push_back({p.x, p.y, p.yaw});
-    j["records"].push_back({{"index", e.index},
-                            {"world_seed", e.world_seed},
-                            {"family", e.family},
-                            {"start", pose(e.start)},
-                            {"goal", pose(e.goal)},
-                            {"final", pose(e.final_pose)},
-                            {"shortest_path_m", e.shortest_path_m},
-                            {"path_m", e.path_m},
-                            {"final_distance_m", e.final_distance_m},
-                            {"arrived", e.arrived},
-                            {"success", e.success},
-                            {"spl", e.spl},
-                            {"steps", e.steps},
-                            {"collisions", e.collisions},
-                            {"plans", e.plans},
-                            {"mean_plan_ms", e.mean_plan_ms},
-                            {"end_reason", e.end_reason},
-                            {"path", std::move(path)}});
-  }
+  for (const auto& e : episodes) j["records"].push_back(episode_json(e));
   return j;
 }
 

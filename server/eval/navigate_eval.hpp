@@ -72,6 +72,11 @@ struct NavigateSummary {
 /// from the dataset generator's (different stream tag), so evaluation worlds are unseen.
 std::uint64_t episode_seed(std::uint64_t seed, int episode);
 
+/// One episode's record as in the results' "records" (and the resume journal), and back; the
+/// reader throws on a missing or mistyped field.
+config::Json episode_json(const EpisodeResult& e);
+EpisodeResult episode_from_json(const config::Json& j);
+
 /// Runs one episode in the world of `world_seed`. Throws relnwm::Error when the world has no goal
 /// at the requested distance.
 EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEncoder& encoder,

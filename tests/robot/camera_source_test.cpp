@@ -303,6 +303,27 @@ TEST(CameraSource, MissingDeviceRefusedStreamAndBadPipelineAreNamed) {
   }
 }
 
+TEST(CameraSource, GStreamerPipelineDeliversFrames) {
+  // videotestsrc and appsink come with gstreamer1.0-plugins-base (docker/install-deps.sh)
+  CameraSourceConfig cfg;
+  cfg.uri = "gst:videotestsrc pattern=red is-live=true ! video/x-raw,width=80,height=60,framerate=30/1 ! videoconvert ! "
+            "video/x-raw,format=BGR ! appsink drop=true max-buffers=1";
+  cfg.output_size = 32;
+  CameraSource camera(cfg, std::chrono::steady_clock::now());
+  camera.start();
+  ASSERT_TRUE(poll([&] { return camera.latest() != nullptr; })) << camera.error();
+  const auto f = camera.latest();
+  EXPECT_EQ(f->image.width, 32);
+  EXPECT_EQ(f->image.height, 32);
+  const float* p = pixel(*f, 16, 16);  // red, in RGB order
+  EXPECT_GT(p[0], 0.9f);
+  EXPECT_LT(p[1], 0.1f);
+  EXPECT_LT(p[2], 0.1f);
+  const double first = f->stamp;
+  ASSERT_TRUE(poll([&] { return camera.latest()->stamp > first + 0.1; }));  // live: frames keep coming
+  camera.stop();
+}
+
 TEST(CameraSource, StopDuringABlockingOpenWaitsAtMostTheIoTimeout) {
   // a TCP port that accepts connections but never answers: the RTSP open waits for a reply
   const int fd = ::socket(AF_INET, SOCK_STREAM, 0);

@@ -40,6 +40,19 @@ TEST(CliEvalNavigate, WritesSummaryRecordsAndPictures) {
   EXPECT_NE(slurp(dir.file("res/nav.md")).find("success rate"), std::string::npos);
   EXPECT_GT(robot::load_image(dir.file("res/nav_episode_1.png")).width, 50);
   EXPECT_NE(r.out.find("| 2 | 0.0 % |"), std::string::npos) << r.out;
+  // interrupted or extended: the journal keeps finished episodes, a longer run starts after them
+  const std::string args = " --json " + out + " --model " + model + " --weights " + weights + " --config " +
+                           dir.file("eval.json") + " --threads 1 --no-progress";
+  r = run("eval navigate --seed 5 --episodes 3" + args);
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("resuming after 2 finished episodes"), std::string::npos) << r.out;
+  const auto j3 = nlohmann::json::parse(slurp(out));
+  ASSERT_EQ(j3["records"].size(), 3u);
+  EXPECT_EQ(j3["records"][0], j["records"][0]);
+  EXPECT_EQ(j3["records"][2]["index"], 2);
+  r = run("eval navigate --seed 6 --episodes 3" + args);  // another run's journal is not mixed in
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("a journal of another run"), std::string::npos) << r.err;
   // a model made for another encoder is refused, naming both
   r = run("eval navigate --episodes 1 --json " + dir.file("x.json") + " --model " + model);
   EXPECT_EQ(r.code, 1);

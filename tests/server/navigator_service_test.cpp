@@ -2,6 +2,7 @@
 // (server/navigator_service.cpp, server/sim_robot.cpp): commands from another thread, plans that
 // move the robot, the e-stop that halts it at once and latches. Small random encoder and model.
 #include "server/navigator_service.hpp"
+#include "server/sim_robot.hpp"
 
 #include <gtest/gtest.h>
 

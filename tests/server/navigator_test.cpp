@@ -195,6 +195,21 @@ TEST(Navigator, WatchdogsStopTheRobotAndSayWhy) {
   }
 }
 
+TEST(Navigator, ARobotLinkFaultStopsNavigationAndOnlyThen) {
+  Fixture f;
+  f.nav.set_goal(image(40));
+  f.nav.fault("odometry: none for 0.60 s");  // idle: nothing to stop, the mode stays
+  EXPECT_EQ(f.nav.status().mode, NavMode::idle);
+  f.nav.start(f.now);
+  for (int k = 0; k < 4; ++k) f.step(k);
+  f.nav.fault("odometry: none for 0.60 s on rt/odommodestate");
+  EXPECT_EQ(f.nav.status().mode, NavMode::fault);
+  EXPECT_EQ(f.nav.status().reason, "robot link: odometry: none for 0.60 s on rt/odommodestate");
+  EXPECT_EQ(f.step(4).kind, MotionCommand::Kind::stop);
+  f.nav.start(f.now);  // the operator's start goes on
+  EXPECT_EQ(f.nav.status().mode, NavMode::navigating);
+}
+
 TEST(Navigator, ArrivesWhenTheViewMatchesTheGoal) {
   Fixture f;
   f.nav.set_goal(image(5));

@@ -10,6 +10,10 @@
 #include <nlohmann/json.hpp>
 #include <thread>
 
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
+
+#include "nav_msgs.h"
 #include "robot/dds/dds.hpp"
 #include "robot/dds/dds_link.hpp"
 #include "robot/dds/loco_client.hpp"
@@ -127,7 +131,9 @@ TEST(LocoClient, RequestsAreTheBytesUnitreeSdk2Writes) {
     EXPECT_EQ(s[i]["noreply"], false);
     EXPECT_EQ(s[i]["binary"], 0);
     EXPECT_EQ(s[i]["parameter"], params[i]);
-    if (i > 0) EXPECT_GT(s[i]["id"].get<std::int64_t>(), s[i - 1]["id"].get<std::int64_t>());
+    if (i > 0) {
+      EXPECT_GT(s[i]["id"].get<std::int64_t>(), s[i - 1]["id"].get<std::int64_t>());
+    }
     EXPECT_EQ(s[i]["cdr"], request_cdr(s[i]["id"], api[i], params[i]));
   }
   const Json v = Json::parse(vel);  // what the SDK's SetVelocity sends
@@ -375,6 +381,105 @@ TEST(DdsLink, DrivesTheSimulatedG1AndStopsItselfWhenThePeerDies) {
   link.prepare_motion();
   EXPECT_EQ(link.fault(), "");
   link.stop();
+}
+
+TEST(DdsLink, ReadsRosOdometryAndAnOpenCvCamera) {
+  test::TempDir dir;
+  const std::string video = dir.file("camera.avi");
+  {
+    cv::VideoWriter w(video, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 20, {96, 64});
+    ASSERT_TRUE(w.isOpened());
+    for (int i = 0; i < 40; ++i) w.write(cv::Mat(64, 96, CV_8UC3, cv::Scalar(200, 100, 50)));
+  }
+  const int domain = test_domain(5);
+  DdsLinkConfig c = ros_only(domain);
+  c.odometry.source = OdometryKind::ros_odometry;
+  c.odometry.topic = "rt/state_estimation";
+  c.camera.source = CameraKind::opencv;
+  c.camera.opencv.uri = video;
+  c.camera.opencv.output_size = 48;
+  DdsLink link(c, Clock::now());
+  link.start();
+  Participant p({domain, read_cyclone_config(kLoopback)});
+  Writer<nav_msgs_msg_dds__Odometry_> odom(p, nav_msgs_msg_dds__Odometry__desc, "rt/state_estimation",
+                                          {.reliable = true, .depth = 10});
+  ASSERT_TRUE(odom.wait_matched(20s));
+  nav_msgs_msg_dds__Odometry_ o{};
+  o.header.frame_id = const_cast<char*>("map");
+  o.child_frame_id = const_cast<char*>("sensor");
+  o.pose.pose.position = {1.0, 2.0, 0.0};
+  o.pose.pose.orientation = yaw_quaternion(0.5);
+  std::atomic<bool> run{true};
+  std::thread feeder([&] {  // a ROS 2 odometry publisher at 50 Hz
+    while (run) {
+      odom.write(o);
+      std::this_thread::sleep_for(20ms);
+    }
+  });
+  ASSERT_TRUE(eventually([&] { return link.fault().empty(); }, 20s)) << link.fault();
+  const auto pose = link.latest_pose()->first;
+  EXPECT_NEAR(pose.x, 1.0, 1e-12);
+  EXPECT_NEAR(pose.y, 2.0, 1e-12);
+  EXPECT_NEAR(pose.theta, 0.5, 1e-12);
+  const auto frame = link.latest_frame();
+  EXPECT_EQ(frame->image.width, 48);
+  EXPECT_NEAR(frame->image.data[0], 50 / 255.0, 0.05);  // BGR (200, 100, 50) is RGB (50, 100, 200)
+  EXPECT_EQ(link.describe()["camera"]["source"], "opencv");
+  run = false;
+  feeder.join();
+  nav_msgs_msg_dds__Odometry_ bad = o;
+  bad.pose.pose.position = {9.0, 9.0, 0.0};
+  bad.pose.pose.orientation = {0.0, 0.0, 0.0, 2.0};  // not a rotation
+  odom.write(bad);
+  std::this_thread::sleep_for(200ms);
+  EXPECT_NEAR(link.latest_pose()->first.x, 1.0, 1e-12);
+  link.stop();
+}
+
+TEST(DdsLink, EstopStopsAndDampsWhenConfiguredAndTheFsmIsChecked) {
+  test::TempDir dir;
+  const int domain = test_domain(6);
+  SimPeer sim(dir, domain);
+  auto requests = probe(dir, domain, "request", "rt/api/sport/request");
+  DdsLinkConfig c;
+  c.domain_id = domain;
+  c.cyclone_config = kLoopback;
+  c.damp_on_estop = true;
+  const auto epoch = Clock::now();
+  DdsLink link(c, epoch);
+  link.start();
+  ASSERT_TRUE(eventually([&] { return link.fault().empty(); }, 30s)) << link.fault();
+  link.prepare_motion();
+  link.follow({{seconds_since(epoch) + 1.0, engine::compose(link.latest_pose()->first, {0.5, 0.0, 0.0})}});
+  std::this_thread::sleep_for(300ms);
+  link.estop();
+  ASSERT_TRUE(eventually([&] { return !samples(*requests).empty() && samples(*requests).back()["api_id"] == 7101; }, 3s));
+  const auto s = samples(*requests);
+  EXPECT_EQ(s.back()["parameter"], R"({"data":1})");  // Damp
+  EXPECT_EQ(s[s.size() - 2]["parameter"], LocoClient::velocity_parameter(0, 0, 0, 1.0));  // StopMove first
+  // A damped G1 is not started again by the link: the operator stands it up.
+  try {
+    link.prepare_motion();
+    ADD_FAILURE() << "a damped robot was made to walk";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("the G1 is in FSM 1 (damping)"), std::string::npos) << e.what();
+  }
+  link.stop();
+}
+
+TEST(SimPeer, PublishesOdometryAtAtLeast50Hz) {
+  test::TempDir dir;
+  const int domain = test_domain(7);
+  SimPeer sim(dir, domain);
+  Participant p({domain, read_cyclone_config(kLoopback)});
+  std::atomic<int> n{0};
+  Subscription<unitree_go_msg_dds__SportModeState_> odom(p, unitree_go_msg_dds__SportModeState__desc, "rt/odommodestate",
+                                                         {.reliable = false},
+                                                         [&](const unitree_go_msg_dds__SportModeState_&) { ++n; });
+  ASSERT_TRUE(eventually([&] { return n > 0; }, 20s));
+  const int before = n;
+  std::this_thread::sleep_for(1s);
+  EXPECT_GE(n - before, 50);  // configured 100 Hz; 50 is the issue's floor
 }
 
 }  // namespace
