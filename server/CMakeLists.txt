@@ -24,6 +24,7 @@ add_library(relnwm_server
   cli/cmd_dataset.cpp
   cli/cmd_encode.cpp
   cli/cmd_eval.cpp
+  cli/cmd_eval_arrival.cpp
   cli/cmd_eval_navigate.cpp
   cli/cmd_eval_trajectory.cpp
   cli/cmd_model.cpp

@@ -104,7 +104,7 @@ endif()
 
 # The command line, exercised by running the real binary.
 relnwm_gtest(cli_tests PREFIX cli.
-  SOURCES server/cli_test.cpp server/cmd_dataset_test.cpp server/cmd_eval_navigate_test.cpp server/cmd_eval_test.cpp
+  SOURCES server/cli_test.cpp server/cmd_dataset_test.cpp server/cmd_eval_arrival_test.cpp server/cmd_eval_navigate_test.cpp server/cmd_eval_test.cpp
           server/trajectory_eval_test.cpp
   LIBS relnwm_server relnwm_robot relnwm_engine)
 add_dependencies(cli_tests relnwm)

@@ -19,6 +19,7 @@ constexpr Action kActions[] = {
     {"trajectory", "offline NWM trajectory prediction: plan on dataset samples, ATE / RPE against the poses",
      eval_trajectory},
     {"navigate", "closed-loop image-goal navigation in unseen simulated worlds: success rate, SPL", eval_navigate},
+    {"arrival", "calibrates arrival_energy: the goal energy against the true distance in simulated worlds", eval_arrival},
 };
 
 std::string synopsis() {

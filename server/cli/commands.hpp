@@ -25,6 +25,7 @@ int cmd_eval(std::span<const std::string> args);
 // The actions of `relnwm eval` (server/cli/cmd_eval.cpp holds their table):
 int eval_trajectory(std::span<const std::string> args);
 int eval_navigate(std::span<const std::string> args);
+int eval_arrival(std::span<const std::string> args);
 // relnwm-train only (libtorch):
 int cmd_train(std::span<const std::string> args);
 int cmd_bench_rollouts(std::span<const std::string> args);
