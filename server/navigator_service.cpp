@@ -34,8 +34,8 @@ void NavigatorService::start() {
 
 void NavigatorService::stop() {
   if (!running_.exchange(false)) return;
-  robot_.halt();
   if (thread_.joinable()) thread_.join();
+  robot_.halt();  // after the join: the loop cannot follow() once more
   std::lock_guard lock(mu_);  // nobody waits forever on a command that will never run
   for (auto& [cmd, done] : queue_) done.set_exception(std::make_exception_ptr(Error("the navigator has stopped")));
   queue_.clear();
@@ -53,8 +53,11 @@ void NavigatorService::call(const Command& command) {
 }
 
 void NavigatorService::estop() {
-  estop_pending_.store(true);  // a plan finishing now must not move the robot again
-  robot_.estop();              // now, even while a plan is being computed
+  {
+    std::lock_guard motion(motion_mu_);  // no follow() between the flag and the stop
+    estop_pending_.store(true);          // a plan finishing now must not move the robot again
+    robot_.estop();                      // now, even while a plan is being computed
+  }
   std::lock_guard lock(mu_);
   queue_.emplace_back(
       [this](Navigator& n, double) {
@@ -116,11 +119,13 @@ void NavigatorService::loop() {
     // A link fault (a dead peer, stale sensors) ends navigation; the link has stopped the robot itself.
     if (const std::string f = robot_.fault(); !f.empty()) nav_.fault(f);
     const MotionCommand c = nav_.tick(seconds_since(epoch_));
-    if (c.kind == MotionCommand::Kind::follow && !estop_pending_.load()) {
-      if (const std::string f = robot_.fault(); !f.empty())
+    if (c.kind == MotionCommand::Kind::follow) {
+      if (const std::string f = robot_.fault(); !f.empty()) {
         nav_.fault(f);  // it failed during the plan: the plan is not followed
-      else
-        robot_.follow(start_now_if_late(c.waypoints, seconds_since(epoch_)));
+      } else {
+        std::lock_guard motion(motion_mu_);
+        if (!estop_pending_.load()) robot_.follow(start_now_if_late(c.waypoints, seconds_since(epoch_)));
+      }
     }
     if (c.kind == MotionCommand::Kind::stop) robot_.halt();
     if (nav_.status().mode != NavMode::navigating && c.kind != MotionCommand::Kind::stop) robot_.halt();

@@ -63,6 +63,7 @@ class NavigatorService {
   std::thread thread_;
   std::atomic<bool> running_{false};
   std::atomic<bool> estop_pending_{false};
+  std::mutex motion_mu_;  // estop() and the loop's check-then-follow: an e-stop is never overtaken
   std::mutex mu_;  // guards the queue and the listener
   std::deque<std::pair<Command, std::promise<void>>> queue_;
   Listener listener_;

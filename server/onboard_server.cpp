@@ -375,6 +375,8 @@ struct OnboardServer::Impl {
 
   void navigation(const std::string& op) {
     if (op == "start" || op == "resume") {  // the robot must be able to move first (the G1: its walk mode)
+      if (nav.status().estop)  // before the walk mode is touched: a latched e-stop refuses anyway
+        throw HttpError(409, "refused", "cannot " + op + ": the e-stop is latched (release it first)");
       try {
         robot.prepare_motion();
       } catch (const Error& e) {

@@ -173,7 +173,10 @@ SubscriptionBase::~SubscriptionBase() {
 void SubscriptionBase::loop() {
   constexpr int batch = 16;
   while (running_.load()) {
-    if (dds_waitset_wait(ws_, nullptr, 0, DDS_MSECS(200)) < 0) continue;
+    if (dds_waitset_wait(ws_, nullptr, 0, DDS_MSECS(200)) < 0) {  // never a busy loop
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+      continue;
+    }
     for (;;) {
       void* samples[batch] = {nullptr};
       dds_sample_info_t infos[batch];
@@ -181,11 +184,18 @@ void SubscriptionBase::loop() {
       if (n <= 0) break;
       for (int i = 0; i < n; ++i) {
         if (!infos[i].valid_data) continue;
+        std::string error;
         try {
           handler_(samples[i]);
         } catch (const std::exception& e) {
-          log::Line(log::Level::warn, "dds_sample_dropped").kv("topic", topic_).kv("error", e.what());
+          error = e.what();
+        } catch (...) {
+          error = "unknown exception";
         }
+        if (error.empty()) continue;
+        ++dropped_;
+        if ((dropped_ & (dropped_ - 1)) == 0)  // the 1st, 2nd, 4th, 8th...: no flood at 500 Hz
+          log::Line(log::Level::warn, "dds_sample_dropped").kv("topic", topic_).kv("dropped", dropped_).kv("error", error);
       }
       dds_return_loan(cond_, samples, n);
       if (n < batch) break;

@@ -51,7 +51,7 @@ class Participant {
   Participant(const Participant&) = delete;
   Participant& operator=(const Participant&) = delete;
   dds_entity_t handle() const { return pp_; }
-  /// A topic of this participant (made once per name).
+  /// A topic of this participant (Cyclone hands out the same topic for the same name and type).
   dds_entity_t topic(const dds_topic_descriptor_t& desc, const std::string& name);
 
  private:
@@ -113,6 +113,7 @@ class SubscriptionBase {
   std::string topic_;
   Handler handler_;
   std::atomic<bool> running_{true};
+  long long dropped_ = 0;  // samples whose handler threw (the subscription's thread only)
   std::thread thread_;
 };
 

@@ -24,6 +24,8 @@ void DdsLinkConfig::validate() const {
   if (!(control_hz >= 10 && control_hz <= 200)) throw Error("dds.control_hz: must be in [10, 200]");
   if (!(command_duration_s >= 1.5 / control_hz && command_duration_s <= 2.0))
     throw Error("dds.command_duration_s: must cover at least 1.5 control periods and be at most 2 s");
+  if (!(waypoint_timeout_s > 0)) throw Error("dds.waypoint_timeout_s: must be > 0");
+  if (!(odometry_jump_m > 0)) throw Error("dds.odometry_jump_m: must be > 0");
   if (ros.enabled) {
     if (ros.waypoint_topic.empty() || ros.path_topic.empty()) throw Error("dds.ros: topics must not be empty");
     if (!(ros.rate_hz > 0 && ros.rate_hz <= 100)) throw Error("dds.ros.rate_hz: must be in (0, 100]");

@@ -65,6 +65,7 @@ struct RosOutputConfig {
   bool enabled = false;
   std::string waypoint_topic = "rt/way_point";   // ROS /way_point
   std::string path_topic = "rt/relnwm/path";     // ROS /relnwm/path (the local planner's own is /path)
+  std::string stop_topic = "rt/stop";            // ROS /stop (std_msgs/Int8): the CMU pathFollower's safety stop
   std::string frame_id = "map";
   double rate_hz = 5;
   double advance_radius_m = 0.5;
@@ -73,6 +74,7 @@ struct RosOutputConfig {
     v("enabled", enabled, "publish /way_point (geometry_msgs/PointStamped) and the plan (nav_msgs/Path) for a local planner");
     v("waypoint_topic", waypoint_topic, "DDS topic of the waypoint (rt/way_point = ROS /way_point)");
     v("path_topic", path_topic, "DDS topic of the planned path (rt/relnwm/path = ROS /relnwm/path)");
+    v("stop_topic", stop_topic, "DDS topic of the safety stop (std_msgs/Int8: 1 on every stop, 0 when motion is prepared; empty: none)");
     v("frame_id", frame_id, "frame of both (the local planner's odometry frame)");
     v("rate_hz", rate_hz, "the waypoint is re-sent at this rate (Hz)");
     v("advance_radius_m", advance_radius_m, "the next waypoint once the robot is this close to the current one (m)");
@@ -89,6 +91,8 @@ struct DdsLinkConfig {
   FollowerConfig follower;
   double control_hz = 20;
   double command_duration_s = 0.3;  // each SetVelocity's duration: the robot stops by itself if we die
+  double waypoint_timeout_s = 3.0;  // driving without new waypoints this long stops the robot
+  double odometry_jump_m = 0.5;     // a pose this far from the previous one (an odometer reset) stops it
   bool start_walking = true;   // prepare_motion: from lock-stand (FSM 4) into walk (500) by Start()
   bool damp_on_estop = false;  // the e-stop also sends Damp (FSM 1): the G1 goes limp
   RosOutputConfig ros;
@@ -103,6 +107,8 @@ struct DdsLinkConfig {
     v("follower", follower, "the waypoint follower (pure pursuit) and the velocity limits");
     v("control_hz", control_hz, "follower rate: SetVelocity commands per second (>= 10)");
     v("command_duration_s", command_duration_s, "duration of each SetVelocity: the robot stops by itself this long after the last (s)");
+    v("waypoint_timeout_s", waypoint_timeout_s, "while driving, no new waypoints for this long stops the robot (s)");
+    v("odometry_jump_m", odometry_jump_m, "a pose this far from the previous sample (an odometer reset, a restarted robot) stops the robot (m)");
     v("start_walking", start_walking, "before navigating, Start() (FSM 500) a G1 that stands in lock-stand (FSM 4)");
     v("damp_on_estop", damp_on_estop, "the e-stop also sends Damp (FSM 1)");
     v("ros", ros, "ROS 2-compatible outputs for a local planner");

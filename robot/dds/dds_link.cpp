@@ -74,6 +74,9 @@ DdsLink::DdsLink(DdsLinkConfig config, Clock::time_point epoch)
         p, geometry_msgs_msg_dds__PointStamped__desc, config_.ros.waypoint_topic, ros);
     path_writer_ = std::make_unique<Writer<nav_msgs_msg_dds__Path_>>(p, nav_msgs_msg_dds__Path__desc,
                                                                     config_.ros.path_topic, ros);
+    if (!config_.ros.stop_topic.empty())
+      stop_writer_ = std::make_unique<Writer<std_msgs_msg_dds__Int8_>>(p, std_msgs_msg_dds__Int8__desc,
+                                                                      config_.ros.stop_topic, ros);
   }
 }
 
@@ -105,7 +108,10 @@ void DdsLink::stop() {
       }
       moving_ = false;
     }
-    if (sequencer_.waypoints().size()) hold_position();
+    if (config_.ros.enabled && !sequencer_.waypoints().empty()) {  // a local planner holds where the robot is
+      hold_position();
+      publish_stop(1);
+    }
   }
   if (camera_) camera_->stop();
 }
@@ -123,6 +129,11 @@ std::optional<std::pair<engine::Pose2, double>> DdsLink::latest_pose() const {
 
 void DdsLink::on_pose(const engine::Pose2& pose) {
   std::lock_guard lock(mu_);
+  if (pose_) {
+    const double d = std::hypot(pose.x - pose_->first.x, pose.y - pose_->first.y);
+    if (d > config_.odometry_jump_m)
+      jump_ = "odometry jumped " + fixed(d) + " m on " + config_.odometry.topic + " (an odometer reset or a restarted robot?)";
+  }
   pose_ = {pose, seconds_since(epoch_)};
   ++odometry_samples_;
 }
@@ -157,10 +168,7 @@ void DdsLink::on_image(const sensor_msgs_msg_dds__CompressedImage_& m) {
 
 void DdsLink::follow(std::vector<Waypoint> waypoints) {
   std::lock_guard lock(motion_mu_);
-  {
-    std::lock_guard l(mu_);
-    motion_fault_.clear();
-  }
+  if (estopped_) return;  // latched until prepare_motion: a plan that finishes after an e-stop moves nothing
   if (config_.ros.enabled) {
     publish_path(waypoints);
     sequencer_.set(waypoints);
@@ -175,16 +183,18 @@ void DdsLink::send_stop(const char* why) {
   follower_.reset_velocity();
   if (loco_) {
     try {
-      note_loco(loco_->call_async(loco_api::set_velocity, LocoClient::velocity_parameter(0, 0, 0, 1.0)));
+      loco_->call_async(loco_api::set_velocity, LocoClient::velocity_parameter(0, 0, 0, 1.0));  // its outcome: loco_fault()
     } catch (const Error& e) {
-      std::lock_guard lock(mu_);
-      loco_error_ = e.what();
+      log::Line(log::Level::warn, "dds_stop_move_failed").kv("error", e.what());
     }
     std::lock_guard lock(mu_);
     ++stop_commands_;
   }
   moving_ = false;
-  if (config_.ros.enabled) hold_position();
+  if (config_.ros.enabled) {
+    hold_position();
+    publish_stop(1);
+  }
   log::Line(log::Level::info, "dds_stop").kv("why", why);
 }
 
@@ -196,13 +206,13 @@ void DdsLink::halt() {
 
 void DdsLink::estop() {
   std::lock_guard lock(motion_mu_);
+  estopped_ = true;
   send_stop("e-stop");
   if (loco_ && config_.damp_on_estop) {
     try {
-      note_loco(loco_->call_async(loco_api::set_fsm_id, nlohmann::json{{"data", fsm::damp}}.dump()));
+      loco_->call_async(loco_api::set_fsm_id, nlohmann::json{{"data", fsm::damp}}.dump());
     } catch (const Error& e) {
-      std::lock_guard l(mu_);
-      loco_error_ = e.what();
+      log::Line(log::Level::warn, "dds_damp_failed").kv("error", e.what());
     }
   }
 }
@@ -212,14 +222,15 @@ void DdsLink::prepare_motion() {
     throw Error("loco: no G1 loco server on rt/api/" + config_.loco.service + "/request (3102: is the robot on this " +
                 "network and domain " + std::to_string(config_.domain_id) + "? firmware before 1.4.0 answers on \"loco\")");
   if (const std::string f = sensor_fault(); !f.empty()) throw Error(f);
-  {  // what failed before is the operator's to judge: a start clears it (and a reply still owed
-     // from before, which would only fail later)
+  {  // what failed before is the operator's to judge: a start clears it, and lifts the e-stop's latch
     std::lock_guard motion(motion_mu_);
-    last_reply_.reset();
+    estopped_ = false;
     std::lock_guard lock(mu_);
     motion_fault_.clear();
-    loco_error_.clear();
+    jump_.clear();
+    loco_cleared_at_ = Clock::now();
   }
+  if (config_.ros.enabled) publish_stop(0);
   if (!loco_) return;
   int id = loco_->fsm_id();
   if (walking(id)) return;
@@ -232,22 +243,6 @@ void DdsLink::prepare_motion() {
   throw Error("the G1 is in FSM " + std::to_string(id) + " (" + fsm_name(id) + "); it walks only in FSM 500, 501 or 801" +
               (id == fsm::lock_stand ? ": set dds.start_walking, or start the walk mode with the remote"
                                      : ": stand it up and start the walk mode with the remote"));
-}
-
-void DdsLink::note_loco(std::future<LocoReply> f) {
-  // Keep the newest outstanding reply; an older one still pending is dropped (its outcome would be
-  // superseded by this command's anyway) - but a failure already known is recorded first.
-  if (last_reply_ && last_reply_->wait_for(std::chrono::seconds(0)) == std::future_status::ready) {
-    try {
-      const LocoReply r = last_reply_->get();
-      std::lock_guard lock(mu_);
-      loco_error_ = r.code == 0 ? "" : "loco: " + rpc_code_message(r.code) + " (" + std::to_string(r.code) + ")";
-    } catch (const std::exception& e) {
-      std::lock_guard lock(mu_);
-      loco_error_ = e.what();
-    }
-  }
-  last_reply_ = std::move(f);
 }
 
 void DdsLink::publish_path(const std::vector<Waypoint>& w) {
@@ -271,11 +266,30 @@ void DdsLink::publish_path(const std::vector<Waypoint>& w) {
   }
 }
 
+void DdsLink::publish_stop(int value) {
+  if (!stop_writer_) return;
+  std_msgs_msg_dds__Int8_ m{static_cast<std::int8_t>(value)};
+  try {
+    stop_writer_->write(m);
+  } catch (const Error& e) {
+    log::Line(log::Level::warn, "dds_stop_write_failed").kv("error", e.what());
+  }
+}
+
 void DdsLink::hold_position() {
   const auto p = latest_pose();
   if (!p) return sequencer_.clear();
   sequencer_.set({Waypoint{seconds_since(epoch_), p->first}});
   holding_ = true;
+  geometry_msgs_msg_dds__PointStamped_ m{};  // now, not at the next 5 Hz tick (nor never, from stop())
+  m.header.stamp = ros_time_now();
+  m.header.frame_id = const_cast<char*>(config_.ros.frame_id.c_str());
+  m.point = {p->first.x, p->first.y, 0.0};
+  try {
+    waypoint_writer_->write(m);
+  } catch (const Error& e) {
+    log::Line(log::Level::warn, "dds_waypoint_write_failed").kv("error", e.what());
+  }
 }
 
 std::string DdsLink::sensor_fault() const {
@@ -299,10 +313,18 @@ std::string DdsLink::sensor_fault() const {
   return {};
 }
 
+std::string DdsLink::loco_fault() const {
+  if (!loco_) return {};
+  const auto o = loco_->outcome();
+  std::lock_guard lock(mu_);
+  if (o.failure.empty() || o.failure_sent <= std::max(o.success_sent, loco_cleared_at_)) return {};
+  return o.failure;
+}
+
 std::string DdsLink::fault() const {
   if (std::string f = sensor_fault(); !f.empty()) return f;
+  if (std::string f = loco_fault(); !f.empty()) return f;
   std::lock_guard lock(mu_);
-  if (!loco_error_.empty()) return loco_error_;
   return motion_fault_;
 }
 
@@ -323,7 +345,8 @@ nlohmann::json DdsLink::describe() const {
   }
   if (loco_)
     j["loco"] = {{"service", config_.loco.service}, {"connected", loco_->connected()},
-                 {"velocity_commands", velocity_commands_}, {"stop_commands", stop_commands_}, {"error", loco_error_}};
+                 {"velocity_commands", velocity_commands_}, {"stop_commands", stop_commands_},
+                 {"error", loco_->outcome().failure}};
   if (config_.ros.enabled)
     j["ros"] = {{"waypoint_topic", config_.ros.waypoint_topic}, {"path_topic", config_.ros.path_topic},
                 {"frame_id", config_.ros.frame_id}, {"subscribers", waypoint_writer_->matched()}};
@@ -340,17 +363,28 @@ void DdsLink::control_loop() {
     const double now = seconds_since(epoch_);
     const auto pose = latest_pose();
     const auto frame = latest_frame();
+    std::string jump;
+    {
+      std::lock_guard l(mu_);
+      jump.swap(jump_);
+    }
+    const std::string loco = loco_fault();
     {
       std::lock_guard lock(motion_mu_);
-      const bool following = follower_.has_path() || (config_.ros.enabled && !holding_ && sequencer_.waypoints().size());
+      const bool following = follower_.has_path() || moving_ ||
+                             (config_.ros.enabled && !holding_ && !sequencer_.waypoints().empty());
       std::string why;
       if (following) {  // the link's own watchdogs: they do not wait for the navigator's next step
         if (!pose || now - pose->second > config_.odometry.timeout_s)
           why = "odometry: none for " + fixed(pose ? now - pose->second : now) + " s on " + config_.odometry.topic;
+        else if (!jump.empty())
+          why = jump;
         else if (!frame || now - frame->stamp > config_.camera.timeout_s)
           why = "camera: no frame for " + fixed(frame ? now - frame->stamp : now) + " s";
-        else if (now - last_follow_ > 3.0)
+        else if (now - last_follow_ > config_.waypoint_timeout_s)
           why = "no new waypoints for " + fixed(now - last_follow_) + " s";
+        else if (!loco.empty())
+          why = loco;  // the robot refuses or does not answer: stop asking it to move
       }
       if (!why.empty()) {
         {
@@ -362,14 +396,13 @@ void DdsLink::control_loop() {
       } else if (follower_.has_path() && loco_) {
         const Velocity v = clamp_velocity(follower_.step(pose->first, now, dt), config_.follower.limits);
         try {
-          note_loco(loco_->call_async(loco_api::set_velocity,
-                                      LocoClient::velocity_parameter(v.vx, v.vy, v.omega, config_.command_duration_s)));
+          loco_->call_async(loco_api::set_velocity,
+                            LocoClient::velocity_parameter(v.vx, v.vy, v.omega, config_.command_duration_s));
           moving_ = true;
           std::lock_guard l(mu_);
           ++velocity_commands_;
-        } catch (const Error& e) {
-          std::lock_guard l(mu_);
-          loco_error_ = e.what();
+        } catch (const Error& e) {  // no loco server matched: sensor_fault() reports it
+          log::Line(log::Level::warn, "dds_set_velocity_failed").kv("error", e.what());
         }
       }
       if (config_.ros.enabled && now >= next_ros) {
@@ -386,17 +419,6 @@ void DdsLink::control_loop() {
               log::Line(log::Level::warn, "dds_waypoint_write_failed").kv("error", e.what());
             }
           }
-      }
-      if (last_reply_ && last_reply_->wait_for(std::chrono::seconds(0)) == std::future_status::ready) {
-        try {
-          const LocoReply r = last_reply_->get();
-          std::lock_guard l(mu_);
-          loco_error_ = r.code == 0 ? "" : "loco SetVelocity: " + rpc_code_message(r.code) + " (" + std::to_string(r.code) + ")";
-        } catch (const std::exception& e) {
-          std::lock_guard l(mu_);
-          loco_error_ = e.what();
-        }
-        last_reply_.reset();
       }
     }
     next += period;

@@ -48,41 +48,45 @@ class DdsLink final : public RobotLink {
  private:
   void control_loop();
   std::string sensor_fault() const;  // stale odometry or camera, no loco server: "" when fresh
+  std::string loco_fault() const;    // a loco failure since the last success and the last prepare_motion
   void on_pose(const engine::Pose2& pose);
   void on_image(const sensor_msgs_msg_dds__CompressedImage_& m);
-  void send_stop(const char* why);  // under motion_mu_
-  void note_loco(std::future<LocoReply> f);
+  void send_stop(const char* why);   // under motion_mu_
   void publish_path(const std::vector<Waypoint>& w);
-  void hold_position();             // ROS: the waypoint becomes where the robot is
+  void publish_stop(int value);      // ROS /stop
+  void hold_position();              // ROS: the waypoint becomes where the robot is, sent now
 
   DdsLinkConfig config_;
   std::chrono::steady_clock::time_point epoch_;
-  std::unique_ptr<Participant> participant_;
-  std::unique_ptr<LocoClient> loco_;
-  std::unique_ptr<SubscriptionBase> odometry_, images_;
-  std::unique_ptr<CameraSource> camera_;
-  std::unique_ptr<Writer<geometry_msgs_msg_dds__PointStamped_>> waypoint_writer_;
-  std::unique_ptr<Writer<nav_msgs_msg_dds__Path_>> path_writer_;
+  std::unique_ptr<Participant> participant_;  // outlives every endpoint below
 
-  mutable std::mutex mu_;  // guards the sensor values and the counters below
+  mutable std::mutex mu_;  // guards the sensor values, faults and counters below
   std::shared_ptr<const StampedFrame> frame_;
   std::optional<std::pair<engine::Pose2, double>> pose_;
-  std::string image_error_;
-  long long frames_ = 0, images_dropped_ = 0, odometry_samples_ = 0, odometry_dropped_ = 0;
+  std::string image_error_, jump_;  // jump_: an odometry jump the control loop has not acted on
+  std::chrono::steady_clock::time_point loco_cleared_at_{};  // loco failures before this are forgiven
+  std::string motion_fault_;  // why the link itself stopped the robot (until prepare_motion)
+  long long frames_ = 0, images_dropped_ = 0, odometry_samples_ = 0;
+  long long velocity_commands_ = 0, stop_commands_ = 0;
 
   std::mutex motion_mu_;  // orders every motion command: a stop is never overtaken by a velocity
   WaypointFollower follower_;
   WaypointSequencer sequencer_;
-  bool moving_ = false;   // velocities were sent since the last stop
-  bool holding_ = false;  // ROS: the waypoint is the robot's own position (after a stop)
+  bool moving_ = false;    // velocities were sent since the last stop
+  bool holding_ = false;   // ROS: the waypoint is the robot's own position (after a stop)
+  bool estopped_ = false;  // follow() is ignored from an e-stop until prepare_motion()
   double last_follow_ = 0;
-  std::optional<std::future<LocoReply>> last_reply_;
-  std::string loco_error_;   // under mu_: the last loco call's failure, cleared by a success
-  std::string motion_fault_; // under mu_: why the link itself stopped the robot
-  long long velocity_commands_ = 0, stop_commands_ = 0;  // under mu_
 
   std::atomic<bool> running_{false};
   std::thread control_;
+
+  // Endpoints last: destroyed first, so no callback runs into the state above once it is gone.
+  std::unique_ptr<LocoClient> loco_;
+  std::unique_ptr<Writer<geometry_msgs_msg_dds__PointStamped_>> waypoint_writer_;
+  std::unique_ptr<Writer<nav_msgs_msg_dds__Path_>> path_writer_;
+  std::unique_ptr<Writer<std_msgs_msg_dds__Int8_>> stop_writer_;
+  std::unique_ptr<CameraSource> camera_;
+  std::unique_ptr<SubscriptionBase> odometry_, images_;
 };
 
 }  // namespace relnwm::robot::dds

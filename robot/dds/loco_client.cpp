@@ -4,6 +4,8 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "engine/core/log.hpp"
+
 namespace relnwm::robot::dds {
 
 using Clock = std::chrono::steady_clock;
@@ -55,6 +57,8 @@ LocoClient::LocoClient(Participant& participant, LocoConfig config)
                 {.reliable = true, .depth = 10}) {
   responses_ = std::make_unique<Subscription<unitree_api_msg_dds__Response_>>(
       participant, unitree_api_msg_dds__Response__desc, "rt/api/" + config_.service + "/response",
+      // reliable, as unitree_ros2's client (so the robot's response writer is reliable, dds-interop.md
+      // §1.5): a best-effort reader lost replies here when a large camera sample filled the socket
       Qos{.reliable = true, .depth = 10}, [this](const unitree_api_msg_dds__Response_& r) { on_response(r); });
   sweeper_ = std::thread([this] { expire(); });
 }
@@ -94,7 +98,8 @@ std::future<LocoReply> LocoClient::call_async(std::int64_t api_id, const std::st
     last_id_ = id;
     auto& p = pending_[id];
     p.api_id = api_id;
-    p.deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(config_.timeout_s));
+    p.sent = Clock::now();
+    p.deadline = p.sent + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(config_.timeout_s));
     f = p.reply.get_future();
   }
   unitree_api_msg_dds__Request_ req{};
@@ -123,16 +128,37 @@ LocoReply LocoClient::call(std::int64_t api_id, const std::string& parameter) {
   return r;
 }
 
+LocoClient::Outcome LocoClient::outcome() const {
+  std::lock_guard lock(mu_);
+  return outcome_;
+}
+
+void LocoClient::failed(const std::string& message, Clock::time_point sent) {
+  if (sent >= outcome_.failure_sent) {
+    outcome_.failure = message;
+    outcome_.failure_sent = sent;
+  }
+  log::Line(log::Level::warn, "loco_call_failed").kv("error", message);
+}
+
 void LocoClient::on_response(const unitree_api_msg_dds__Response_& r) {
   std::lock_guard lock(mu_);
   auto it = pending_.find(r.header.identity.id);
   if (it == pending_.end()) return;  // another client's, or one we gave up on
+  const std::string api = "loco " + loco_api_name(it->second.api_id);
   if (r.header.identity.api_id != it->second.api_id) {
-    it->second.reply.set_exception(std::make_exception_ptr(
-        Error("loco " + loco_api_name(it->second.api_id) + ": the reply is for api " +
-              std::to_string(r.header.identity.api_id) + " (3105)")));
+    const std::string m = api + ": the reply is for api " + std::to_string(r.header.identity.api_id) + " (3105)";
+    failed(m, it->second.sent);
+    it->second.reply.set_exception(std::make_exception_ptr(Error(m)));
   } else {
-    it->second.reply.set_value({r.header.status.code, r.data ? std::string(r.data) : std::string()});
+    const int code = r.header.status.code;
+    if (code == 0) {
+      outcome_.success_sent = std::max(outcome_.success_sent, it->second.sent);
+      log::Line(log::Level::debug, "loco_reply").kv("api", it->second.api_id).kv("id", r.header.identity.id);
+    }
+    else
+      failed(api + ": " + rpc_code_message(code) + " (" + std::to_string(code) + ")", it->second.sent);
+    it->second.reply.set_value({code, r.data ? std::string(r.data) : std::string()});
   }
   pending_.erase(it);
 }
@@ -144,9 +170,10 @@ void LocoClient::expire() {
     auto next = now + std::chrono::seconds(1);
     for (auto it = pending_.begin(); it != pending_.end();) {
       if (it->second.deadline <= now) {
-        it->second.reply.set_exception(std::make_exception_ptr(
-            Error("loco " + loco_api_name(it->second.api_id) + ": no reply on rt/api/" + config_.service + "/response in " +
-                  seconds_text(config_.timeout_s) + " s (3104)")));
+        const std::string m = "loco " + loco_api_name(it->second.api_id) + ": no reply on rt/api/" + config_.service +
+                              "/response in " + seconds_text(config_.timeout_s) + " s (3104)";
+        failed(m, it->second.sent);
+        it->second.reply.set_exception(std::make_exception_ptr(Error(m)));
         it = pending_.erase(it);
       } else {
         next = std::min(next, it->second.deadline);
@@ -163,7 +190,7 @@ int LocoClient::fsm_id() {
   const LocoReply r = call(loco_api::get_fsm_id, "");
   try {
     return nlohmann::json::parse(r.data).at("data").get<int>();
-  } catch (const std::exception& e) {
+  } catch (const std::exception&) {
     throw Error("loco GetFsmId: unreadable reply '" + r.data.substr(0, 80) + "' (3106)");
   }
 }

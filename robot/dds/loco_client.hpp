@@ -64,6 +64,16 @@ class LocoClient {
   bool connected() const;
   /// Some reader of our requests is matched (a request would be sent).
   bool requests_matched() const { return requests_.matched() > 0; }
+
+  /// The failure of the newest failed call (a non-zero code, a timeout, a mismatched reply) and when
+  /// that call was sent; when the newest successful call was sent. A caller that does not wait for
+  /// its replies (the follower) reads these to learn that the robot stopped answering or refuses;
+  /// comparing send times, a late timeout of an old call does not outweigh a newer success.
+  struct Outcome {
+    std::string failure;
+    std::chrono::steady_clock::time_point failure_sent{}, success_sent{};
+  };
+  Outcome outcome() const;
   /// Waits until connected(); false on timeout.
   bool wait_connected(std::chrono::duration<double> timeout) const;
   const LocoConfig& config() const { return config_; }
@@ -74,15 +84,17 @@ class LocoClient {
   struct Pending {
     std::int64_t api_id;
     std::promise<LocoReply> reply;
-    std::chrono::steady_clock::time_point deadline;
+    std::chrono::steady_clock::time_point sent, deadline;
   };
   void on_response(const unitree_api_msg_dds__Response_& r);
   void expire();
   LocoConfig config_;
   Writer<unitree_api_msg_dds__Request_> requests_;
-  std::mutex mu_;  // guards the three below
+  void failed(const std::string& message, std::chrono::steady_clock::time_point sent);  // under mu_
+  mutable std::mutex mu_;  // guards the four below
   std::map<std::int64_t, Pending> pending_;
   std::int64_t last_id_ = 0;
+  Outcome outcome_;
   std::unique_ptr<Subscription<unitree_api_msg_dds__Response_>> responses_;
   std::atomic<bool> running_{true};
   std::thread sweeper_;  // fails calls whose reply is overdue

@@ -62,6 +62,8 @@ struct SimDdsPeer::Impl {
         dds::Qos{.reliable = true, .depth = 10}, [this](const unitree_api_msg_dds__Request_& r) { on_request(r); });
   }
 
+  ~Impl() { requests.reset(); }  // its thread calls on_request, which uses the members above
+
   double now() const { return std::chrono::duration<double>(Clock::now() - epoch).count(); }
 
   LocoAnswer answer(std::int64_t api_id, const std::string& parameter) {
@@ -115,7 +117,7 @@ struct SimDdsPeer::Impl {
     responses.write(resp);
   }
 
-  void publish_odometry(double t) {
+  void publish_odometry() {
     const Pose2 p = sim.pose();
     const engine::Pose2 rel = engine::between({start.x, start.y, start.yaw}, {p.x, p.y, p.yaw});
     const Command v = sim.velocity();  // robot frame
@@ -127,7 +129,10 @@ struct SimDdsPeer::Impl {
     s.imu_state.rpy[2] = static_cast<float>(rel.theta);
     s.imu_state.gyroscope[2] = static_cast<float>(v.wz);
     s.imu_state.accelerometer[2] = 9.81f;
-    s.mode = walking(fsm_id) ? 1 : 0;
+    {
+      std::lock_guard lock(mu);
+      s.mode = walking(fsm_id) ? 1 : 0;
+    }
     s.position[0] = static_cast<float>(rel.x);
     s.position[1] = static_cast<float>(rel.y);
     s.position[2] = 0.75f;
@@ -136,7 +141,6 @@ struct SimDdsPeer::Impl {
     s.velocity[0] = static_cast<float>(c * v.vx - sn * v.vy);
     s.velocity[1] = static_cast<float>(sn * v.vx + c * v.vy);
     s.yaw_speed = static_cast<float>(v.wz);
-    (void)t;
     odometry.write(s);
   }
 
@@ -186,7 +190,7 @@ void SimDdsPeer::run(const std::atomic<bool>& stop) {
     last = t;
     try {
       if (t >= next_odom) {
-        m.publish_odometry(t);
+        m.publish_odometry();
         next_odom = std::max(next_odom + odom_period, t);
       }
       if (t >= next_frame) {

@@ -135,7 +135,10 @@ TEST(ServeDds, AKilledPeerStopsTheRobotAndAnOperatorRecovers) {
     robot::dds::Writer<sensor_msgs_msg_dds__CompressedImage_> w(pp, sensor_msgs_msg_dds__CompressedImage__desc,
                                                                 "rt/camera/image_raw/compressed", {.reliable = true});
     ASSERT_TRUE(w.wait_matched(20s));
-    for (std::size_t n : {std::size_t{64}, std::size_t{9u << 20}}) {  // not an image; over camera.max_bytes (8 MB)
+    // not an image (a few times: the reader keeps only the newest sample, a camera frame may replace
+    // one before it is taken); over camera.max_bytes (8 MB)
+    for (std::size_t n : {std::size_t{64}, std::size_t{64}, std::size_t{64}, std::size_t{64}, std::size_t{9u << 20}}) {
+      std::this_thread::sleep_for(30ms);
       std::vector<std::uint8_t> junk(n, 0x5a);
       sensor_msgs_msg_dds__CompressedImage_ m{};
       m.header.frame_id = const_cast<char*>("camera");
@@ -146,7 +149,7 @@ TEST(ServeDds, AKilledPeerStopsTheRobotAndAnOperatorRecovers) {
     // The junk is dropped and counted (the 9 MB one may not even arrive: the camera reader is
     // best-effort, as for any sensor stream); frames go on.
     ASSERT_TRUE(p.until([&] { return p.state()["link"]["camera"]["dropped"].get<int>() >= 1; }, 10s))
-        << p.state()["link"].dump();
+        << p.state()["link"].dump() << "\n" << p.serve_err();
     const int frames = p.state()["link"]["camera"]["frames"].get<int>();
     ASSERT_TRUE(p.until([&] { return p.state()["link"]["camera"]["frames"].get<int>() > frames + 5; }, 10s));
     EXPECT_EQ(p.call("GET", "/healthz").status, 200);
@@ -177,9 +180,9 @@ TEST(ServeDds, AKilledPeerStopsTheRobotAndAnOperatorRecovers) {
   EXPECT_EQ(p.state()["link"]["loco"]["velocity_commands"].get<int>(), before);
   const auto resumed = p.call("POST", "/api/v1/navigation/start");
   ASSERT_EQ(resumed.status, 200) << resumed.body;
-  EXPECT_TRUE(p.state()["link"]["fault"].is_null()) << p.state()["link"].dump();
+  EXPECT_TRUE(p.state()["link"]["fault"].is_null()) << p.state()["link"].dump() << "\n" << p.serve_err();
   ASSERT_TRUE(p.until([&] { return p.state()["link"]["loco"]["velocity_commands"].get<int>() > before + 10; }, 60s))
-      << p.state().dump();
+      << p.state()["mode"] << " " << p.state()["reason"] << " " << p.state()["link"].dump() << "\n" << p.serve_err();
 
   // SIGTERM while driving: the last word to the robot is StopMove.
   robot::dds::Participant pp({p.domain(), robot::dds::read_cyclone_config(kLoopback)});

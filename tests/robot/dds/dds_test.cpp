@@ -219,9 +219,21 @@ struct FakeRobot {
     run = false;
     thread.join();
   }
+  /// Walks there in 5 cm steps (the link takes a jump of more than 0.5 m for an odometer reset).
   void move_to(engine::Pose2 p) {
-    std::lock_guard l(mu);
-    pose = p;
+    engine::Pose2 from;
+    {
+      std::lock_guard l(mu);
+      from = pose;
+    }
+    const int n = static_cast<int>(std::ceil(std::hypot(p.x - from.x, p.y - from.y) / 0.05));
+    for (int i = 1; i <= n; ++i) {
+      {
+        std::lock_guard l(mu);
+        pose = {from.x + (p.x - from.x) * i / n, from.y + (p.y - from.y) * i / n, p.theta};
+      }
+      std::this_thread::sleep_for(25ms);
+    }
   }
 };
 
