@@ -5,7 +5,8 @@
 // server's DDS link cannot tell it from a robot.
 //
 //   SimDdsPeer peer(options);
-//   peer.run(stop_flag);   // on this thread (it owns the OpenGL context) until stop_flag is set
+//   peer.run(stop_flag);   // steps, renders and publishes until stop_flag is set (renders make
+//                          // the OpenGL context current on the calling thread)
 #pragma once
 
 #include <atomic>
