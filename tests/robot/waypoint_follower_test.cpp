@@ -59,8 +59,9 @@ TEST(WaypointFollower, FollowsACurveAtThePlannedPaceWithinTheLimits) {
     EXPECT_LE(std::abs(v.omega - prev.omega), c.limits.max_yaw_accel * dt + 1e-9);
     prev = v;
     robot = drive(robot, v, dt);
-    if (std::abs(t - 2.0) < dt / 2)  // half way in time: near the half-way waypoint
+    if (std::abs(t - 2.0) < dt / 2) {  // half way in time: near the half-way waypoint
       EXPECT_LT(std::hypot(robot.x - w[3].pose.x, robot.y - w[3].pose.y), 0.25);
+    }
   }
   EXPECT_LT(std::hypot(robot.x - w.back().pose.x, robot.y - w.back().pose.y), 0.1);
   EXPECT_LT(std::abs(engine::wrap_angle(robot.theta - w.back().pose.theta)), 0.1);
