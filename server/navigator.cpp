@@ -1,5 +1,7 @@
 #include "server/navigator.hpp"
 
+#include <cstring>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -37,6 +39,7 @@ void NavigatorConfig::validate() const {
   if (execute_steps < 1 || execute_steps > planner.horizon)
     throw Error("execute_steps: must be in [1, planner.horizon = " + std::to_string(planner.horizon) + "]");
   if (!(arrival_energy >= 0 && arrival_energy <= 2)) throw Error("arrival_energy: must be in [0, 2]");
+  if (arrival_frames < 1 || arrival_frames > 100) throw Error("arrival_frames: must be in 1..100");
   if (!(camera_timeout_s > 0)) throw Error("camera_timeout_s: must be > 0");
   if (!(odometry_timeout_s > 0)) throw Error("odometry_timeout_s: must be > 0");
   if (!(plan_timeout_s > 0)) throw Error("plan_timeout_s: must be > 0");
@@ -139,6 +142,7 @@ void Navigator::set_goal(const robot::RgbImage& image) {
   if (!encode(image, g)) throw Error("goal image: the encoder produced non-finite features");
   goal_ = std::move(g);
   has_goal_ = true;
+  frames_below_ = 0;
   planner_.reset();  // a warm start toward the old goal means nothing for the new one
   fresh_goal_ = true;
   goal_energy_.reset();
@@ -225,7 +229,10 @@ void Navigator::encode_latest() {
     return;
   }
   history_->push(state, frame_stamp_, pose_.value_or(engine::Pose2{}));
-  if (has_goal_) goal_energy_ = energy(state, goal_, mc.state_tokens(), mc.state_dim);
+  if (has_goal_) {
+    goal_energy_ = energy(state, goal_, mc.state_tokens(), mc.state_dim);
+    frames_below_ = *goal_energy_ <= config_.arrival_energy ? frames_below_ + 1 : 0;
+  }
 }
 
 MotionCommand Navigator::tick(double now) {
@@ -241,9 +248,12 @@ MotionCommand Navigator::tick(double now) {
   }
   if ((has_goal_ || mode_ == NavMode::navigating) && encode_due(now)) encode_latest();
   MotionCommand out;
-  if (mode_ == NavMode::navigating && goal_energy_ && *goal_energy_ <= config_.arrival_energy) {
-    char buf[96];
+  if (mode_ == NavMode::navigating && goal_energy_ && *goal_energy_ <= config_.arrival_energy &&
+      frames_below_ >= config_.arrival_frames) {
+    char buf[128];
     std::snprintf(buf, sizeof buf, "goal reached: energy %.4f <= arrival_energy %.4f", *goal_energy_, config_.arrival_energy);
+    if (config_.arrival_frames > 1)
+      std::snprintf(buf + std::strlen(buf), sizeof buf - std::strlen(buf), " in %d frames", frames_below_);
     enter(NavMode::arrived, buf);
   }
   if (mode_ == NavMode::navigating && history_->count == history_->capacity) {

@@ -41,6 +41,7 @@ struct NavigatorConfig {
   engine::PlannerConfig planner;
   int execute_steps = 2;            // steps of a plan executed before the next plan
   double arrival_energy = 0.05;     // 1 − cos(current, goal) at or below which the goal is reached
+  int arrival_frames = 1;           // ... in this many consecutive history frames
   double camera_timeout_s = 1.0;    // navigating: no frame for this long stops the robot
   double odometry_timeout_s = 0.5;  // navigating: no odometry for this long stops the robot
   double plan_timeout_s = 3.0;      // navigating: no new plan for this long stops the robot
@@ -52,6 +53,8 @@ struct NavigatorConfig {
     v("planner", planner, "CEM planner (spec §7)");
     v("execute_steps", execute_steps, "steps of each plan executed before the next plan");
     v("arrival_energy", arrival_energy, "1 - cos(current observation, goal) at or below which the goal counts as reached");
+    v("arrival_frames", arrival_frames,
+      "consecutive history frames (one per planner step) that must be at or below arrival_energy (a look-alike view rarely persists)");
     v("camera_timeout_s", camera_timeout_s, "while navigating, no camera frame for this long stops the robot (s)");
     v("odometry_timeout_s", odometry_timeout_s, "while navigating, no odometry for this long stops the robot (s)");
     v("plan_timeout_s", plan_timeout_s, "while navigating, no new plan for this long stops the robot (s)");
@@ -168,6 +171,7 @@ class Navigator {
   int plans_ = 0;
   double last_plan_ms_ = 0, last_encode_ms_ = 0;
   std::optional<float> goal_energy_;
+  int frames_below_ = 0;  // consecutive history frames at or below arrival_energy
   std::shared_ptr<const PlanRecord> last_plan_;
 };
 

@@ -221,6 +221,23 @@ TEST(Navigator, ArrivesWhenTheViewMatchesTheGoal) {
   EXPECT_NE(f.nav.status().reason.find("goal reached"), std::string::npos);
 }
 
+TEST(Navigator, ArrivalCanNeedSeveralFramesInARow) {
+  NavigatorConfig c = small_nav();
+  c.arrival_frames = 2;
+  Fixture f(engine::init_world_model_weights(small_model(), 2, false), c);
+  f.nav.set_goal(image(5));
+  f.nav.start(f.now);
+  for (int k = 0; k < 5; ++k) f.step(k);
+  f.step(5);  // one frame like the goal: not yet
+  EXPECT_EQ(f.nav.status().mode, NavMode::navigating);
+  f.step(6);  // and then not: the count starts over
+  f.step(5);
+  EXPECT_EQ(f.nav.status().mode, NavMode::navigating);
+  f.step(5);
+  EXPECT_EQ(f.nav.status().mode, NavMode::arrived);
+  EXPECT_NE(f.nav.status().reason.find("in 2 frames"), std::string::npos) << f.nav.status().reason;
+}
+
 TEST(Navigator, NonFiniteModelOutputIsAFaultWithoutWaypoints) {
   auto w = engine::init_world_model_weights(small_model(), 2, false);
   w.head_out.weight[0] = std::nanf("");
