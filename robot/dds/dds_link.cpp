@@ -349,7 +349,8 @@ nlohmann::json DdsLink::describe() const {
                  {"error", loco_->outcome().failure}};
   if (config_.ros.enabled)
     j["ros"] = {{"waypoint_topic", config_.ros.waypoint_topic}, {"path_topic", config_.ros.path_topic},
-                {"frame_id", config_.ros.frame_id}, {"subscribers", waypoint_writer_->matched()}};
+                {"frame_id", config_.ros.frame_id}, {"subscribers", waypoint_writer_->matched()},
+                {"path_subscribers", path_writer_->matched()}};
   return j;
 }
 

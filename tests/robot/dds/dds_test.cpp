@@ -258,7 +258,11 @@ TEST(DdsLink, RosOutputsReachARosTypedReader) {
   FakeRobot robot(p);
   link.start();
   ASSERT_TRUE(eventually([&] { return link.fault().empty(); }, 20s)) << link.fault();
-  ASSERT_TRUE(eventually([&] { return link.describe()["ros"]["subscribers"] == 1; }, 20s));
+  // both probes matched before the first plan: the topics are volatile, as ROS's default
+  ASSERT_TRUE(eventually([&] {
+    const Json r = link.describe()["ros"];
+    return r["subscribers"] == 1 && r["path_subscribers"] == 1;
+  }, 20s));
   const double t = seconds_since(epoch);
   link.follow({{t + 0.25, {0.3, 0.0, 0.0}}, {t + 0.5, {1.0, 0.0, 0.0}}, {t + 0.75, {1.5, 0.2, 0.3}}});
   // The path: once per plan, every waypoint with its heading as a quaternion about z.
@@ -464,6 +468,7 @@ TEST(DdsLink, EstopStopsAndDampsWhenConfiguredAndTheFsmIsChecked) {
   link.prepare_motion();
   link.follow({{seconds_since(epoch) + 1.0, engine::compose(link.latest_pose()->first, {0.5, 0.0, 0.0})}});
   std::this_thread::sleep_for(300ms);
+  ASSERT_TRUE(eventually([&] { return !samples(*requests).empty(); }, 5s));  // the probe hears us
   link.estop();
   ASSERT_TRUE(eventually([&] { return !samples(*requests).empty() && samples(*requests).back()["api_id"] == 7101; }, 3s));
   const auto s = samples(*requests);
