@@ -458,10 +458,15 @@ TEST_F(Server, WsPausedClientNeitherDelaysOthersNorGrows) {
     jpeg.replace(0, std::to_string(i).size() + 1, std::to_string(i) + ":");
     server_->broadcast(Channel::camera, std::move(jpeg));
     server_->broadcast(Channel::state, "{\"i\":" + std::to_string(i) + "}");
+    // both of this round's messages reached the fast client before the next round: otherwise its
+    // own newest-wins state slot may rightly replace a state not yet written (seen once in CI)
     ASSERT_TRUE(fast.wait_for([&](const auto& m) {
-      for (auto it = m.rbegin(); it != m.rend(); ++it)
-        if (it->binary) return it->data.rfind(std::to_string(i) + ":", 0) == 0;
-      return false;
+      bool camera = false, state = false;
+      for (auto it = m.rbegin(); it != m.rend() && !(camera && state); ++it) {
+        if (it->binary && !camera) camera = it->data.rfind(std::to_string(i) + ":", 0) == 0;
+        if (!it->binary && !state) state = it->data == "{\"i\":" + std::to_string(i) + "}";
+      }
+      return camera && state;
     })) << "frame " << i;
   }
   EXPECT_LT(seconds_since(t0), 10.0);
