@@ -62,16 +62,11 @@ int eval_arrival(std::span<const std::string> argv) {
   const double max_heading = std::stod(a.get("max-heading-deg")) * M_PI / 180;
   if (!(max_heading >= 0 && max_heading <= M_PI)) throw UsageError("--max-heading-deg: must be in [0, 180]");
   if (!(want > 0 && want <= 1)) throw UsageError("--precision: must be in (0, 1]");
-  const std::string shipped = config_dir().empty() ? std::string() : config_dir() + "/demo/model.safetensors";
-  const std::string model_path = a.has("model") ? a.get("model") : shipped;
-  if (model_path.empty() || !std::filesystem::exists(model_path))
-    throw UsageError("no --model, and no shipped demo model at " + (shipped.empty() ? std::string("config/demo/model.safetensors") : shipped));
+  const std::string model_path = eval_model_path(a);
   server::NavigateEvalConfig cfg;
   if (auto path = a.maybe("config")) cfg = config::from_json<server::NavigateEvalConfig>(config::load_file(*path), "");
   const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(model_path));
-  const engine::VitEncoder encoder = a.has("weights")
-                                         ? engine::VitEncoder::load(a.get("weights"))
-                                         : engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0));
+  const engine::VitEncoder encoder = eval_encoder(a, mc, model_path);  // refuses a model made for another encoder
   const int size = cfg.navigator.image_size, grid = size / encoder.config().patch_size;
   engine::check_compatible(mc, encoder.config(), size);
   const int threads = static_cast<int>(a.get_int("threads", 1, 256));

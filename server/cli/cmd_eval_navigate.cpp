@@ -20,6 +20,24 @@
 
 namespace relnwm::cli {
 
+std::string eval_model_path(const ParsedArgs& a) {
+  // the shipped demo model by default (config/demo/, made by config/demo/make-demo-model.sh)
+  const std::string shipped = config_dir().empty() ? std::string() : config_dir() + "/demo/model.safetensors";
+  if (!a.has("model") && (shipped.empty() || !std::filesystem::exists(shipped)))
+    throw UsageError("no --model, and no shipped demo model at " + (shipped.empty() ? std::string("config/demo/model.safetensors") : shipped) +
+                     " (config/demo/make-demo-model.sh makes it)");
+  return a.has("model") ? a.get("model") : shipped;
+}
+
+engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path) {
+  const std::string encoder_id = a.has("weights") ? encoder_id_of(a.get("weights")) : "dinov3_vits16_random_seed0";
+  if (encoder_id != mc.encoder_id)
+    throw Error(model_path + ": the model was made for encoder '" + mc.encoder_id + "' but the encoder is '" + encoder_id +
+                "'" + (a.has("weights") ? "" : " (the default; pass --weights)"));
+  return a.has("weights") ? engine::VitEncoder::load(a.get("weights"))
+                          : engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0));
+}
+
 int eval_navigate(std::span<const std::string> argv) {
   ArgParser p("eval navigate --seed S --episodes N --json FILE [--model M] [--weights E] [--config FILE]",
               "Image-goal episodes in procedural worlds of seeds training never used: a start pose, a goal photo\n"
@@ -49,25 +67,14 @@ int eval_navigate(std::span<const std::string> argv) {
   const auto seed = static_cast<std::uint64_t>(a.get_int("seed", 0, std::numeric_limits<long long>::max()));
   const int episodes = static_cast<int>(a.get_int("episodes", 1, 100000));
   const std::string json_path = a.get("json");
-  // the shipped demo model by default (config/demo/, made by config/demo/make-demo-model.sh)
-  const std::string shipped = config_dir().empty() ? std::string() : config_dir() + "/demo/model.safetensors";
-  if (!a.has("model") && (shipped.empty() || !std::filesystem::exists(shipped)))
-    throw UsageError("no --model, and no shipped demo model at " + (shipped.empty() ? std::string("config/demo/model.safetensors") : shipped) +
-                     " (config/demo/make-demo-model.sh makes it)");
-  const std::string model_path = a.has("model") ? a.get("model") : shipped;
+  const std::string model_path = eval_model_path(a);
   server::NavigateEvalConfig cfg;
   if (auto path = a.maybe("config")) cfg = config::from_json<server::NavigateEvalConfig>(config::load_file(*path), "");
   cfg.navigator.threads = static_cast<int>(a.get_int("threads", 1, 256));
   cfg.validate();
   const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(model_path));
   const engine::WorldModel model(mc, mw);
-  const std::string encoder_id = a.has("weights") ? encoder_id_of(a.get("weights")) : "dinov3_vits16_random_seed0";
-  if (encoder_id != mc.encoder_id)
-    throw Error(model_path + ": the model was made for encoder '" + mc.encoder_id + "' but the encoder is '" + encoder_id +
-                "'" + (a.has("weights") ? "" : " (the default; pass --weights)"));
-  const engine::VitEncoder encoder = a.has("weights")
-                                         ? engine::VitEncoder::load(a.get("weights"))
-                                         : engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0));
+  const engine::VitEncoder encoder = eval_encoder(a, mc, model_path);
   std::printf("eval navigate: %d episodes, seed %llu, model %s (D %d, depth %d), encoder %s\n", episodes,
               static_cast<unsigned long long>(seed), model_path.c_str(), mc.dim, mc.depth,
               a.has("weights") ? a.get("weights").c_str() : "random ViT-S/16 seed 0");

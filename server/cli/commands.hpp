@@ -12,6 +12,8 @@ struct WorldModelConfig;
 
 namespace relnwm::cli {
 
+class ParsedArgs;
+
 int cmd_serve(std::span<const std::string> args);
 int cmd_encode(std::span<const std::string> args);
 int cmd_encoder(std::span<const std::string> args);
@@ -26,6 +28,10 @@ int cmd_eval(std::span<const std::string> args);
 int eval_trajectory(std::span<const std::string> args);
 int eval_navigate(std::span<const std::string> args);
 int eval_arrival(std::span<const std::string> args);
+/// The evaluations' --model (default: the shipped demo model; a UsageError when there is none) and
+/// --weights (default: the random ViT-S/16 of seed 0), refused when the model was made for another encoder.
+std::string eval_model_path(const ParsedArgs& a);
+engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path);
 // relnwm-train only (libtorch):
 int cmd_train(std::span<const std::string> args);
 int cmd_bench_rollouts(std::span<const std::string> args);

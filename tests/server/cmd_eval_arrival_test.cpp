@@ -48,6 +48,10 @@ TEST(CliEvalArrival, MeasuresEnergyAgainstDistanceAndRecommendsAThreshold) {
   EXPECT_GE(j["recommended_arrival_energy"].get<double>(), 0.0);
   EXPECT_NE(r.out.find("recommended arrival_energy"), std::string::npos) << r.out;
   EXPECT_NE(slurp(dir.file("cal/arrival.md")).find("| distance (m) |"), std::string::npos);
+  // the model was made for the small encoder: the default one is refused, naming both
+  const auto refused = run("eval arrival --goals 1 --json " + dir.file("x.json") + " --model " + model);
+  EXPECT_EQ(refused.code, 1);
+  EXPECT_NE(refused.err.find("dinov3_vits16_random_seed0"), std::string::npos) << refused.err;
 }
 
 }  // namespace
