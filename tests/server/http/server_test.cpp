@@ -360,11 +360,13 @@ TEST_F(Server, WsAllowListedOrigin) {
   ASSERT_EQ(c.authenticate(kToken)["type"], "auth");
 }
 
-// Keep-alive pings go through the session's write queue: with pings every 20 ms while large and
+// Keep-alive pings go through the session's write queue: with pings every 0.25 s while large and
 // small messages stream, every message arrives whole (Beast's own pings could interleave with a
-// write in flight), and a client that stops answering is closed after two idle periods.
+// write in flight), and a client that stops answering is closed after two idle periods. (0.1 s
+// was too short on a loaded 2-core CI machine: the reader, behind 200 kB messages, answered the
+// ping after more than two periods and was rightly cut.)
 TEST_F(Server, WsKeepAlivePingsNeverCorruptMessages) {
-  cfg_.ws_idle_timeout_s = 0.1;
+  cfg_.ws_idle_timeout_s = 0.25;
   start();
   WsClient c(port_);
   ASSERT_EQ(c.authenticate(kToken)["type"], "auth");
@@ -374,8 +376,11 @@ TEST_F(Server, WsKeepAlivePingsNeverCorruptMessages) {
     server_->broadcast(i % 2 ? Channel::state : Channel::plan, Json{{"type", "m"}, {"i", i}, {"pad", pad}}.dump());
     if (i % 50 == 0) std::this_thread::sleep_for(100ms);  // let pings fall between and inside messages
   }
-  ASSERT_TRUE(c.wait_for([](const auto& ms) { return !ms.empty() && Json::parse(ms.back().data).value("i", -1) >= 298; },
-                         10s));
+  std::this_thread::sleep_for(300ms);  // at least one ping after the stream
+  server_->broadcast(Channel::state, Json{{"type", "m"}, {"i", 299}}.dump());
+  ASSERT_TRUE(c.wait_for([](const auto& ms) { return !ms.empty() && Json::parse(ms.back().data).value("i", -1) >= 299; },
+                         10s))
+      << (c.closed() ? "the server cut the answering client" : "the last message never came");
   for (const auto& m : c.messages()) {
     const Json j = Json::parse(m.data, nullptr, false);
     ASSERT_FALSE(j.is_discarded()) << "a corrupted message";

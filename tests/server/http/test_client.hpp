@@ -166,6 +166,11 @@ class WsClient {
     std::lock_guard lock(mutex_);
     return msgs_;
   }
+  /// Whether the reader has ended (the server closed or cut the connection).
+  bool closed() {
+    std::lock_guard lock(mutex_);
+    return done_;
+  }
   const websocket::response_type& response() const { return response_; }
   /// Pings received (answered by Beast while reading).
   int pings() const { return pings_.load(); }
