@@ -4,14 +4,14 @@
 # downloaded here) -> training -> evaluation. Every stage is resumable: run it again after an
 # interruption and finished work is kept.
 #
-#   config/demo/make-demo-model.sh WORK_DIR [STAGE...]     stages: data encode train eval ablation
+#   config/demo/make-demo-model.sh WORK_DIR [STAGE...]     stages: data encode train eval ablation sizes
 #                                                           (default: data encode train eval)
 #
 # Needs a build with the simulator and the trainer (cmake --preset native && cmake --build --preset native).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
-work="${1:?usage: make-demo-model.sh WORK_DIR [data|encode|train|eval|ablation ...]}"
+work="${1:?usage: make-demo-model.sh WORK_DIR [data|encode|train|eval|ablation|sizes ...]}"
 shift || true
 stages=("$@")
 [ ${#stages[@]} -eq 0 ] && stages=(data encode train eval)
@@ -50,6 +50,22 @@ for stage in "${stages[@]}"; do
               "$relnwm" eval trajectory --data "$work/sim-data" --split test --cache "$work/sim-test-cache" \
                 --model "$out" --out "$work/ablation/eval-$variant" --no-progress
             done ;;
-    *) echo "make-demo-model: unknown stage '$stage' (data, encode, train, eval, ablation)" >&2; exit 2 ;;
+    sizes)  # docs/design/world-model.md §Size: the other sizes with the ablation's recipe (the default
+            # size is the ablation's full run); the validation 8-step cosine each reaches
+            mkdir -p "$work/sizes"
+            for cfg in "$here"/sizes/*.json; do
+              name="$(basename "$cfg" .json)"
+              out="$work/sizes/$name.safetensors"
+              if [ ! -f "$out" ]; then
+                resume=()
+                [ -f "$work/sizes/$name.ckpt" ] && resume=(--resume "$work/sizes/$name.ckpt")
+                "$relnwm" train --data "$work/sim-cache" --out "$out" --config "$cfg" \
+                  --train-config "$here/train-ablation.json" --no-progress "${resume[@]}"
+              fi
+            done
+            for h in "$work/ablation/full.history.csv" "$work"/sizes/*.history.csv; do
+              [ -f "$h" ] && echo "sizes: $(basename "$h" .history.csv) $(tail -1 "$h")  (step,train_loss,val_loss,val_cos8,lr)"
+            done ;;
+    *) echo "make-demo-model: unknown stage '$stage' (data, encode, train, eval, ablation, sizes)" >&2; exit 2 ;;
   esac
 done

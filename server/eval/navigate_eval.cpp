@@ -43,6 +43,21 @@ namespace {
 
 double distance(const sim::Pose2& a, const sim::Pose2& b) { return std::hypot(a.x - b.x, a.y - b.y); }
 
+// The heading of a path's last `span` metres: from the point that far back along it to its end.
+double arrival_heading(const std::vector<sim::Point>& path, double span) {
+  if (path.size() < 2) return 0;
+  const sim::Point& end = path.back();
+  double left = span;
+  sim::Point from = path[path.size() - 2];
+  for (std::size_t i = path.size() - 1; i > 0; --i) {
+    const double seg = std::hypot(path[i].x - path[i - 1].x, path[i].y - path[i - 1].y);
+    from = path[i - 1];
+    left -= seg;
+    if (left <= 0) break;
+  }
+  return std::atan2(end.y - from.y, end.x - from.x);
+}
+
 }  // namespace
 
 EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEncoder& encoder,
@@ -63,6 +78,8 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
     if (d >= config.min_goal_path_m && d <= config.max_goal_path_m) {
       r.goal = g;
       r.shortest_path_m = d;
+      if (config.goal_heading == GoalHeading::path)
+        r.goal.yaw = arrival_heading(grid.geodesic_path(r.start.x, r.start.y, g.x, g.y, radius), 1.0);
       found = true;
     }
   }

@@ -8,7 +8,10 @@
 //   NavigateSummary s = summarize(results);
 #pragma once
 
+#include <array>
 #include <cstdint>
+#include <string_view>
+#include <utility>
 #include <string>
 #include <vector>
 
@@ -18,6 +21,14 @@
 
 namespace relnwm::server {
 
+/// Which way the goal photo looks: along the shortest free path where it arrives (the view a robot
+/// has on walking there, as in a recorded trajectory's later frame), or a uniformly random heading
+/// (the goal may face a wall the path never looks at).
+enum class GoalHeading { path, random };
+constexpr std::array<std::pair<GoalHeading, std::string_view>, 2> enum_table(GoalHeading) {
+  return {{{GoalHeading::path, "path"}, {GoalHeading::random, "random"}}};
+}
+
 struct NavigateEvalConfig {
   robot::sim::SimConfig sim;
   NavigatorConfig navigator;
@@ -26,6 +37,7 @@ struct NavigateEvalConfig {
   double success_radius_m = 1.0;  // declared arrival within this distance of the goal counts
   int max_steps = 240;            // camera periods (0.25 s) before the episode fails
   double goal_clearance_m = 0.4;  // goal poses keep this far from obstacles
+  GoalHeading goal_heading = GoalHeading::path;
 
   template <class V>
   void visit(V& v) {
@@ -36,6 +48,8 @@ struct NavigateEvalConfig {
     v("success_radius_m", success_radius_m, "declared arrival within this distance of the goal is a success (m)");
     v("max_steps", max_steps, "camera periods (0.25 s of simulated time) before an episode fails");
     v("goal_clearance_m", goal_clearance_m, "goal poses keep at least this distance to obstacles (m)");
+    v("goal_heading", goal_heading,
+      "the goal photo looks along the shortest path's last metre (path) or any way (random)");
   }
   void validate() const;
 };

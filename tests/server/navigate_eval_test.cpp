@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 
@@ -71,6 +72,48 @@ TEST(NavigateEval, RunsAnEpisodeAndRecordsIt) {
   write_episode_png(dir.file("e.png"), cfg, r);
   const auto img = robot::load_image(dir.file("e.png"));
   EXPECT_GT(img.width, 50);
+}
+
+// goal_heading path: the goal photo looks the way a robot walking the shortest path arrives (a
+// point half a metre behind the goal along its heading lies on that path); random keeps the same
+// goal position with another heading.
+TEST(NavigateEval, GoalHeadingFollowsTheShortestPath) {
+  engine::VitConfig vc;
+  vc.embed_dim = 32, vc.num_heads = 2, vc.ffn_dim = 64, vc.depth = 2;
+  const engine::VitEncoder enc(vc, engine::init_vit_weights(vc, 1));
+  engine::WorldModelConfig mc;
+  mc.state_dim = 32, mc.dim = 32, mc.heads = 2, mc.depth = 1, mc.tokens = 4, mc.tl_hidden = 16;
+  mc.action_dim = 24, mc.frequencies = 4, mc.metric_waypoint_spacing = 0.2;
+  const engine::WorldModel model(mc, engine::init_world_model_weights(mc, 2, false));
+  NavigateEvalConfig cfg;
+  cfg.max_steps = 1;
+  cfg.navigator.planner.samples = 4;
+  cfg.navigator.planner.iterations = 1;
+  cfg.navigator.planner.elites = 2;
+  cfg.navigator.threads = 1;
+  int differ = 0;
+  for (int i = 0; i < 4; ++i) {
+    const auto seed = episode_seed(11, i);
+    cfg.goal_heading = GoalHeading::path;
+    const auto r = run_episode(cfg, enc, model, seed, i);
+    const robot::sim::Simulator s(cfg.sim, seed);
+    const auto path = s.world().grid.geodesic_path(r.start.x, r.start.y, r.goal.x, r.goal.y, cfg.sim.robot.radius);
+    ASSERT_GE(path.size(), 2u);
+    const double bx = r.goal.x - 0.5 * std::cos(r.goal.yaw), by = r.goal.y - 0.5 * std::sin(r.goal.yaw);
+    double nearest = 1e9;
+    for (std::size_t k = 0; k + 1 < path.size(); ++k) {  // distance to the polyline
+      const double ax = path[k].x, ay = path[k].y, dx = path[k + 1].x - ax, dy = path[k + 1].y - ay;
+      const double t = std::clamp(((bx - ax) * dx + (by - ay) * dy) / (dx * dx + dy * dy), 0.0, 1.0);
+      nearest = std::min(nearest, std::hypot(bx - ax - t * dx, by - ay - t * dy));
+    }
+    EXPECT_LT(nearest, 0.2) << "episode " << i << ": the goal does not face along its path";
+    cfg.goal_heading = GoalHeading::random;
+    const auto q = run_episode(cfg, enc, model, seed, i);
+    EXPECT_EQ(q.goal.x, r.goal.x);
+    EXPECT_EQ(q.goal.y, r.goal.y);
+    differ += std::abs(std::remainder(q.goal.yaw - r.goal.yaw, 2 * 3.14159265358979323846)) > 0.3;
+  }
+  EXPECT_GE(differ, 2);
 }
 
 }  // namespace
