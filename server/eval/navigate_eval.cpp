@@ -43,6 +43,17 @@ namespace {
 
 double distance(const sim::Pose2& a, const sim::Pose2& b) { return std::hypot(a.x - b.x, a.y - b.y); }
 
+// Whether a disc of `radius` moves from a to b in a straight line without touching anything.
+bool straight_line_free(const sim::OccupancyGrid& grid, const sim::Pose2& a, const sim::Pose2& b, double radius) {
+  const double d = distance(a, b);
+  const int n = std::max(1, static_cast<int>(std::ceil(d / (0.5 * grid.resolution()))));
+  for (int i = 0; i <= n; ++i) {
+    const double t = static_cast<double>(i) / n;
+    if (!grid.is_free(a.x + t * (b.x - a.x), a.y + t * (b.y - a.y), radius)) return false;
+  }
+  return true;
+}
+
 // The heading of a path's last `span` metres: from the point that far back along it to its end.
 double arrival_heading(const std::vector<sim::Point>& path, double span) {
   if (path.size() < 2) return 0;
@@ -75,6 +86,7 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
   for (int attempt = 0; attempt < 1000 && !found; ++attempt) {
     const sim::Pose2 g = grid.sample_free_pose(rng, std::max(config.goal_clearance_m, radius));
     const double d = grid.geodesic_distance(r.start.x, r.start.y, g.x, g.y, radius);
+    if (config.goal_in_view && !straight_line_free(grid, r.start, g, radius)) continue;
     if (d >= config.min_goal_path_m && d <= config.max_goal_path_m) {
       r.goal = g;
       r.shortest_path_m = d;
@@ -85,7 +97,13 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
   }
   if (!found)
     throw Error("world " + std::to_string(world_seed) + ": no goal " + std::to_string(config.min_goal_path_m) + "–" +
-                std::to_string(config.max_goal_path_m) + " m of free path from the start");
+                std::to_string(config.max_goal_path_m) + " m of free path from the start" +
+                (config.goal_in_view ? " in a straight line" : ""));
+  if (config.goal_in_view) {  // turn the start to see the goal, off centre by up to the view less 10°
+    const double half = (0.5 * config.sim.camera.hfov_deg - 10.0) * 3.14159265358979323846 / 180.0;
+    r.start.yaw = std::atan2(r.goal.y - r.start.y, r.goal.x - r.start.x) + std::max(0.0, half) * rng.uniform_pm1();
+    s.reset(r.start);
+  }
 
   Navigator nav(config.navigator, encoder, model);
   nav.set_goal(sim::to_rgb_image(s.render_at(r.goal)));

@@ -38,6 +38,7 @@ struct NavigateEvalConfig {
   int max_steps = 240;            // camera periods (0.25 s) before the episode fails
   double goal_clearance_m = 0.4;  // goal poses keep this far from obstacles
   GoalHeading goal_heading = GoalHeading::path;
+  bool goal_in_view = false;  // diagnostic: a goal in straight, free line of sight, the start facing it
 
   template <class V>
   void visit(V& v) {
@@ -50,6 +51,9 @@ struct NavigateEvalConfig {
     v("goal_clearance_m", goal_clearance_m, "goal poses keep at least this distance to obstacles (m)");
     v("goal_heading", goal_heading,
       "the goal photo looks along the shortest path's last metre (path) or any way (random)");
+    v("goal_in_view", goal_in_view,
+      "diagnostic: only goals on a free straight line from the start, the start turned to see it (within the "
+      "camera's field of view less 10 degrees each side)");
   }
   void validate() const;
 };

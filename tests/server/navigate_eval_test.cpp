@@ -114,6 +114,26 @@ TEST(NavigateEval, GoalHeadingFollowsTheShortestPath) {
     differ += std::abs(std::remainder(q.goal.yaw - r.goal.yaw, 2 * 3.14159265358979323846)) > 0.3;
   }
   EXPECT_GE(differ, 2);
+
+  // goal_in_view: the start is turned to see the goal (within the field of view less 10°), and the
+  // goal lies on a free straight line
+  cfg.goal_heading = GoalHeading::path;
+  cfg.goal_in_view = true;
+  for (int i = 0; i < 3; ++i) {
+    const auto r = run_episode(cfg, enc, model, episode_seed(12, i), i);
+    const double bearing = std::atan2(r.goal.y - r.start.y, r.goal.x - r.start.x);
+    EXPECT_LE(std::abs(std::remainder(bearing - r.start.yaw, 2 * 3.14159265358979323846)), 35.0 * 3.14159265358979323846 / 180 + 1e-9);
+    ASSERT_EQ(r.path.size(), 2u);  // the robot really starts there: one step (≤ 1 rad/s × 0.25 s) later
+    EXPECT_LE(std::abs(std::remainder(r.path[1].yaw - r.start.yaw, 2 * 3.14159265358979323846)), 0.26);
+    EXPECT_LE(std::hypot(r.path[1].x - r.start.x, r.path[1].y - r.start.y), 0.21);
+    const robot::sim::Simulator s(cfg.sim, episode_seed(12, i));
+    for (int k = 0; k <= 20; ++k) {
+      const double t = k / 20.0;
+      EXPECT_TRUE(s.world().grid.is_free(r.start.x + t * (r.goal.x - r.start.x), r.start.y + t * (r.goal.y - r.start.y),
+                                         cfg.sim.robot.radius))
+          << "episode " << i << ": the straight line to the goal is blocked at " << t;
+    }
+  }
 }
 
 }  // namespace
