@@ -40,6 +40,8 @@ void NavigatorConfig::validate() const {
     throw Error("execute_steps: must be in [1, planner.horizon = " + std::to_string(planner.horizon) + "]");
   if (!(arrival_energy >= 0 && arrival_energy <= 2)) throw Error("arrival_energy: must be in [0, 2]");
   if (arrival_frames < 1 || arrival_frames > 100) throw Error("arrival_frames: must be in 1..100");
+  if (!(scan_yaw_rate_rps > 0 && scan_yaw_rate_rps <= planner.max_yaw_rate_rps))
+    throw Error("scan_yaw_rate_rps: must be in (0, planner.max_yaw_rate_rps]");
   if (!(camera_timeout_s > 0)) throw Error("camera_timeout_s: must be > 0");
   if (!(odometry_timeout_s > 0)) throw Error("odometry_timeout_s: must be > 0");
   if (!(plan_timeout_s > 0)) throw Error("plan_timeout_s: must be > 0");
@@ -147,6 +149,14 @@ void Navigator::set_goal(const robot::RgbImage& image) {
   fresh_goal_ = true;
   goal_energy_.reset();
   if (history_->count > 0) goal_energy_ = energy(history_->newest_state(), goal_, mc.state_tokens(), mc.state_dim);
+  if (phase_ != NavPhase::plan) begin_scan();  // what the scan saw was compared with the old goal
+}
+
+void Navigator::begin_scan() {
+  phase_ = NavPhase::scan;
+  scan_.clear();
+  scan_turned_ = 0;
+  scan_started_ = -1;  // set by the first scan command
 }
 
 void Navigator::clear_goal() {
@@ -162,6 +172,8 @@ void Navigator::start(double now) {
   if (mode_ != NavMode::paused) {
     planner_.reset();
     fresh_goal_ = true;
+    if (config_.scan_on_start) begin_scan();
+    else phase_ = NavPhase::plan;
   }
   enter(NavMode::navigating, mode_ == NavMode::paused ? "resumed" : "started");
   started_ = now;
@@ -204,6 +216,21 @@ void Navigator::on_frame(const robot::RgbImage& frame, double stamp) {
 void Navigator::on_odometry(const engine::Pose2& pose, double stamp) {
   pose_ = pose;
   pose_stamp_ = stamp;
+  if (!odometry_.empty() && stamp <= odometry_.back().first) odometry_.clear();  // a restarted clock
+  odometry_.emplace_back(stamp, pose);
+  while (odometry_.size() > 1 && odometry_.front().first < stamp - 2.0) odometry_.pop_front();
+}
+
+engine::Pose2 Navigator::pose_at(double t) const {
+  if (odometry_.empty()) return pose_.value_or(engine::Pose2{});
+  if (t >= odometry_.back().first) return odometry_.back().second;
+  if (t <= odometry_.front().first) return odometry_.front().second;
+  const auto b = std::upper_bound(odometry_.begin(), odometry_.end(), t, [](double v, const auto& e) { return v < e.first; });
+  const auto a = std::prev(b);
+  const double u = (t - a->first) / (b->first - a->first);
+  const engine::Pose2 &p = a->second, &q = b->second;
+  return {p.x + u * (q.x - p.x), p.y + u * (q.y - p.y),
+          p.theta + u * std::remainder(q.theta - p.theta, 6.283185307179586)};
 }
 
 bool Navigator::encode_due(double) const {
@@ -228,7 +255,7 @@ void Navigator::encode_latest() {
     enter(NavMode::fault, "camera frame at t=" + seconds(frame_stamp_) + " gave non-finite features");
     return;
   }
-  history_->push(state, frame_stamp_, pose_.value_or(engine::Pose2{}));
+  history_->push(state, frame_stamp_, pose_at(frame_stamp_));
   if (has_goal_) {
     goal_energy_ = energy(state, goal_, mc.state_tokens(), mc.state_dim);
     frames_below_ = *goal_energy_ <= config_.arrival_energy ? frames_below_ + 1 : 0;
@@ -238,7 +265,7 @@ void Navigator::encode_latest() {
 MotionCommand Navigator::tick(double now) {
   if (mode_ == NavMode::navigating) {  // each clock starts at the later of its last event and the start
     const double camera = now - std::max(frame_stamp_, started_), odometry = now - std::max(pose_stamp_, started_);
-    const double plan = now - (planned_since_start_ ? last_plan_time_ : started_);
+    const double plan = now - std::max(started_, last_command_time_);
     if (camera > config_.camera_timeout_s)
       enter(NavMode::fault, "stale camera: no frame for " + seconds(camera));
     else if (odometry > config_.odometry_timeout_s)
@@ -246,7 +273,8 @@ MotionCommand Navigator::tick(double now) {
     else if (plan > config_.plan_timeout_s)
       enter(NavMode::fault, "no new plan for " + seconds(plan));
   }
-  if ((has_goal_ || mode_ == NavMode::navigating) && encode_due(now)) encode_latest();
+  const bool encoded = (has_goal_ || mode_ == NavMode::navigating) && encode_due(now);
+  if (encoded) encode_latest();
   MotionCommand out;
   if (mode_ == NavMode::navigating && goal_energy_ && *goal_energy_ <= config_.arrival_energy &&
       frames_below_ >= config_.arrival_frames) {
@@ -256,7 +284,8 @@ MotionCommand Navigator::tick(double now) {
       std::snprintf(buf + std::strlen(buf), sizeof buf - std::strlen(buf), " in %d frames", frames_below_);
     enter(NavMode::arrived, buf);
   }
-  if (mode_ == NavMode::navigating && history_->count == history_->capacity) {
+  if (mode_ == NavMode::navigating && phase_ != NavPhase::plan) out = look_around(now, encoded);
+  if (mode_ == NavMode::navigating && phase_ == NavPhase::plan && history_->count == history_->capacity) {
     const double period = config_.planner.step_seconds;
     const double newest = history_->stamps[history_->newest()];
     if (!planned_since_start_ || newest >= last_plan_->stamp + (config_.execute_steps - 0.1) * period) out = plan(now);
@@ -302,16 +331,70 @@ MotionCommand Navigator::plan(double now) {
     rec->waypoints.push_back({rec->stamp + (k + 1) * period, engine::compose(rec->origin, rec->plan.best_trajectory[k])});
   last_plan_ms_ = rec->plan.timings.total_ms;
   last_plan_ = rec;
-  last_plan_time_ = now;
+  last_command_time_ = now;
   planned_since_start_ = true;
   fresh_goal_ = false;
   motion_ = true;
   return {MotionCommand::Kind::follow, rec->waypoints, {}};
 }
 
+MotionCommand Navigator::look_around(double now, bool encoded) {
+  constexpr double kTwoPi = 6.283185307179586;
+  const double period = config_.planner.step_seconds, rate = config_.scan_yaw_rate_rps;
+  if (!pose_) {
+    enter(NavMode::fault, "no odometry: cannot place waypoints");
+    return {};
+  }
+  if (!encoded && scan_started_ >= 0) return {};  // one command per new frame
+  if (scan_started_ < 0) scan_started_ = now;
+  if (phase_ == NavPhase::scan) {
+    if (encoded && goal_energy_) {
+      const double yaw = history_->poses[history_->newest()].theta;
+      if (!scan_.empty()) scan_turned_ += std::abs(std::remainder(yaw - scan_.back().yaw, kTwoPi));
+      scan_.push_back({yaw, *goal_energy_});
+    }
+    // a full circle (less half a step), or 1.5 times its time when the robot is held back
+    const bool circled = scan_turned_ >= kTwoPi - 0.5 * rate * period;
+    if ((circled || now - scan_started_ > 1.5 * kTwoPi / rate) && !scan_.empty()) {
+      // the heading whose view (averaged with its neighbours: one frame is noisy) was most like the goal
+      const int n = static_cast<int>(scan_.size());
+      double best = 1e300;
+      for (int i = 0; i < n; ++i) {
+        double e = scan_[i].energy, w = 1;
+        if (i > 0) e += scan_[i - 1].energy, ++w;
+        if (i + 1 < n) e += scan_[i + 1].energy, ++w;
+        if (e / w < best) best = e / w, turn_target_ = scan_[i].yaw;
+      }
+      phase_ = NavPhase::turn;
+      scan_started_ = now;  // the turn's own clock
+    }
+  }
+  const engine::Pose2 p = *pose_;
+  const double base = history_->count > 0 ? history_->stamps[history_->newest()] : now;
+  const double left = std::remainder(turn_target_ - p.theta, kTwoPi);
+  // facing it (or held back for longer than half a circle takes): plan from here, cold
+  if (phase_ == NavPhase::turn && (std::abs(left) <= 0.5 * rate * period || now - scan_started_ > 0.5 * kTwoPi / rate + 1.0)) {
+    phase_ = NavPhase::plan;
+    planner_.reset();
+    fresh_goal_ = true;
+    planned_since_start_ = false;
+    return {};
+  }
+  MotionCommand out{MotionCommand::Kind::follow, {}, {}};
+  for (int k = 1; k <= 2; ++k) {  // turning in place: counter-clockwise while scanning, then the short way
+    const double step = k * rate * period;
+    const double d = phase_ == NavPhase::scan ? step : std::copysign(std::min(step, std::abs(left)), left);
+    out.waypoints.push_back({base + k * period, {p.x, p.y, p.theta + d}});
+  }
+  last_command_time_ = now;
+  motion_ = true;
+  return out;
+}
+
 NavigatorStatus Navigator::status() const {
   NavigatorStatus s;
   s.mode = mode_;
+  s.phase = phase_;
   s.estop = estop_;
   s.reason = reason_;
   s.pose = pose_;

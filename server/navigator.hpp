@@ -12,6 +12,7 @@
 // Not thread-safe: one thread (the navigator's) calls everything; others post to it.
 #pragma once
 
+#include <deque>
 #include <memory>
 #include <optional>
 #include <string>
@@ -26,6 +27,13 @@
 #include "robot/image_io.hpp"
 
 namespace relnwm::server {
+
+/// What navigating is doing: looking around before the first plan (scan), turning to the heading
+/// that looked most like the goal (turn), or planning with the world model (plan).
+enum class NavPhase { scan, turn, plan };
+constexpr std::array<std::pair<NavPhase, std::string_view>, 3> enum_table(NavPhase) {
+  return {{{NavPhase::scan, "scan"}, {NavPhase::turn, "turn"}, {NavPhase::plan, "plan"}}};
+}
 
 enum class NavMode { idle, navigating, paused, arrived, stopped, fault };
 constexpr std::array<std::pair<NavMode, std::string_view>, 6> enum_table(NavMode) {
@@ -42,6 +50,8 @@ struct NavigatorConfig {
   int execute_steps = 2;            // steps of a plan executed before the next plan
   double arrival_energy = 0.05;     // 1 − cos(current, goal) at or below which the goal is reached
   int arrival_frames = 1;           // ... in this many consecutive history frames
+  bool scan_on_start = true;        // look around before the first plan (docs/design/navigator.md)
+  double scan_yaw_rate_rps = 0.8;   // turn rate of the scan and of the turn after it
   double camera_timeout_s = 1.0;    // navigating: no frame for this long stops the robot
   double odometry_timeout_s = 0.5;  // navigating: no odometry for this long stops the robot
   double plan_timeout_s = 3.0;      // navigating: no new plan for this long stops the robot
@@ -55,6 +65,10 @@ struct NavigatorConfig {
     v("arrival_energy", arrival_energy, "1 - cos(current observation, goal) at or below which the goal counts as reached");
     v("arrival_frames", arrival_frames,
       "consecutive history frames (one per planner step) that must be at or below arrival_energy (a look-alike view rarely persists)");
+    v("scan_on_start", scan_on_start,
+      "on start, turn in place a full circle and face the heading whose view was most like the goal before the first plan "
+      "(the planner's horizon cannot find a goal behind the robot)");
+    v("scan_yaw_rate_rps", scan_yaw_rate_rps, "yaw rate of the scan and of the turn after it (rad/s, at most planner.max_yaw_rate_rps)");
     v("camera_timeout_s", camera_timeout_s, "while navigating, no camera frame for this long stops the robot (s)");
     v("odometry_timeout_s", odometry_timeout_s, "while navigating, no odometry for this long stops the robot (s)");
     v("plan_timeout_s", plan_timeout_s, "while navigating, no new plan for this long stops the robot (s)");
@@ -87,6 +101,7 @@ struct PlanRecord {
 /// A snapshot of the navigator for the API.
 struct NavigatorStatus {
   NavMode mode = NavMode::idle;
+  NavPhase phase = NavPhase::plan;  // while navigating
   bool estop = false;
   std::string reason;  // why the mode was entered (stop, fault, arrival)
   std::optional<engine::Pose2> pose;
@@ -146,6 +161,13 @@ class Navigator {
   /// The image's state [M, Ds] (preprocess, encode, pool); false if any value is not finite.
   bool encode(const robot::RgbImage& image, std::span<float> state);
   MotionCommand plan(double now);
+  /// The scan and the turn after it: one rotation command per new history frame.
+  MotionCommand look_around(double now, bool encoded);
+  void begin_scan();
+  /// The odometry pose at time t, interpolated between the samples around it (the newest or the
+  /// oldest beyond them): a frame's pose is where the camera was when it was taken, not when it
+  /// was encoded.
+  engine::Pose2 pose_at(double t) const;
 
   NavigatorConfig config_;
   const engine::VitEncoder& encoder_;
@@ -165,7 +187,8 @@ class Navigator {
   bool frame_new_ = false;
   std::optional<engine::Pose2> pose_;
   double pose_stamp_ = -1e300;
-  double started_ = 0, last_plan_time_ = 0;
+  std::deque<std::pair<double, engine::Pose2>> odometry_;  // the last 2 s, oldest first
+  double started_ = 0, last_command_time_ = 0;  // the last plan or scan command
   bool planned_since_start_ = false;
   bool fresh_goal_ = true;  // the planner was reset: the next plan starts cold, no warm-start shift
   int plans_ = 0;
@@ -173,6 +196,13 @@ class Navigator {
   std::optional<float> goal_energy_;
   int frames_below_ = 0;  // consecutive history frames at or below arrival_energy
   std::shared_ptr<const PlanRecord> last_plan_;
+  NavPhase phase_ = NavPhase::plan;
+  struct ScanSample {
+    double yaw;
+    float energy;
+  };
+  std::vector<ScanSample> scan_;
+  double scan_turned_ = 0, scan_started_ = 0, turn_target_ = 0;
 };
 
 }  // namespace relnwm::server

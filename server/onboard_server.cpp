@@ -204,6 +204,7 @@ struct OnboardServer::Impl {
     j["reason"] = s.reason;
     j["pose"] = s.pose ? pose_json(*s.pose) : Json(nullptr);
     j["history_frames"] = s.history_frames;
+    j["phase"] = config::enum_name(s.phase);
     j["plans"] = s.plans;
     j["timings"] = {{"plan_ms", s.last_plan_ms}, {"encode_ms", s.last_encode_ms}};
     const auto frame = robot.latest_frame();

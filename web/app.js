@@ -150,6 +150,10 @@ function renderState() {
   const mode = $('mode');
   mode.dataset.mode = s.mode;
   mode.textContent = s.mode;
+  const phase = $('phase');
+  const phaseText = { scan: 'looking around', turn: 'turning to the goal' }[s.phase];
+  phase.hidden = s.mode !== 'navigating' || !phaseText;
+  phase.textContent = phaseText ?? '';
   $('estop-latched').hidden = !s.estop;
   $('estop-release').hidden = !s.estop;
   document.body.dataset.mode = s.mode;

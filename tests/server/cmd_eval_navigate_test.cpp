@@ -23,7 +23,7 @@ TEST(CliEvalNavigate, WritesSummaryRecordsAndPictures) {
       << R"({"state_dim": 32, "dim": 32, "tokens": 4, "depth": 1, "heads": 2, "frequencies": 4, "action_dim": 12,
             "tl_hidden": 16, "metric_waypoint_spacing": 0.2, "encoder_id": "dinov3_vits16_random_seed1"})";
   ASSERT_EQ(run("model init --seed 3 --out " + model + " --config " + dir.file("model.json")).code, 0);
-  std::ofstream(dir.file("eval.json")) << R"({"max_steps": 8, "navigator": {"arrival_energy": 0,
+  std::ofstream(dir.file("eval.json")) << R"({"max_steps": 8, "navigator": {"arrival_energy": 0, "scan_on_start": false,
       "planner": {"samples": 12, "iterations": 1, "elites": 3}}})";
   const std::string out = dir.file("res/nav.json");
   auto r = run("eval navigate --seed 5 --episodes 2 --json " + out + " --model " + model + " --weights " + weights +

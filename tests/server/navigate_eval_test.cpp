@@ -45,6 +45,7 @@ TEST(NavigateEval, RunsAnEpisodeAndRecordsIt) {
   cfg.navigator.planner.elites = 3;
   cfg.navigator.arrival_energy = 0;  // never arrives: the episode runs to the step limit
   cfg.navigator.threads = 1;
+  cfg.navigator.scan_on_start = false;  // plans from the 4th frame
   const auto r = run_episode(cfg, enc, model, episode_seed(7, 0), 0);
   EXPECT_GE(r.shortest_path_m, 2.0);
   EXPECT_LE(r.shortest_path_m, 5.0);

@@ -45,6 +45,7 @@ NavigatorConfig small_nav() {
   c.planner.elites = 3;
   c.arrival_energy = 1e-6;  // random features of different images are close: arrive only on purpose
   c.threads = 1;
+  c.scan_on_start = false;  // the planning mechanics; the scan has its own test
   return c;
 }
 
@@ -250,6 +251,85 @@ TEST(Navigator, NonFiniteModelOutputIsAFaultWithoutWaypoints) {
   EXPECT_EQ(f.nav.status().mode, NavMode::fault);
   EXPECT_NE(f.nav.status().reason.find("planning failed"), std::string::npos) << f.nav.status().reason;
   EXPECT_FALSE(f.nav.last_plan());
+}
+
+// A frame's pose is the odometry at the frame's stamp, interpolated, not the newest pose: the
+// server's camera frames are older than its odometry when they are encoded (a rotating robot's
+// plan would start from the wrong heading).
+TEST(Navigator, AFramesPoseIsTheOdometryAtItsStamp) {
+  Fixture f;
+  f.nav.set_goal(image(40));
+  f.nav.start(0);
+  auto odo = [](double t) { return Pose2{0.5 * t, 0.1 * t, 0.8 * t}; };  // a robot driving and turning
+  MotionCommand c;
+  for (int k = 0; k < 4; ++k) {
+    const double frame_t = 0.25 * k;
+    for (double t = frame_t; t <= frame_t + 0.2001; t += 0.05) f.nav.on_odometry(odo(t), t);  // odometry runs 0.2 s ahead
+    f.nav.on_frame(image(k), frame_t + 0.01);
+    c = f.nav.tick(frame_t + 0.2);
+  }
+  ASSERT_EQ(c.kind, MotionCommand::Kind::follow);
+  const auto plan = f.nav.last_plan();
+  ASSERT_TRUE(plan);
+  const Pose2 want = odo(0.76);
+  EXPECT_NEAR(plan->origin.x, want.x, 1e-9);
+  EXPECT_NEAR(plan->origin.y, want.y, 1e-9);
+  EXPECT_NEAR(plan->origin.theta, want.theta, 1e-9);
+  EXPECT_NEAR(c.waypoints[0].pose.x, engine::compose(want, plan->plan.best_trajectory[0]).x, 1e-9);
+}
+
+// scan_on_start: the robot turns in place a full circle (no plan, no translation, within the scan
+// rate, no plan watchdog), then turns to the heading whose view was most like the goal and plans
+// from there. The world: the view depends on the heading only, one image per 45° sector; the goal
+// photo is sector 5's image, slightly changed. A robot that does not turn still gets to plan.
+TEST(Navigator, ScansTurnsToTheGoalsHeadingThenPlans) {
+  constexpr double kPi = 3.14159265358979323846;
+  auto cfg = small_nav();
+  cfg.scan_on_start = true;
+  cfg.arrival_energy = 0;
+  auto sector = [&](double yaw) { return static_cast<int>(std::floor(std::remainder(yaw, 2 * kPi) / (kPi / 4) + 8.5)) % 8; };
+  auto goal = image(5);
+  for (auto& v : goal.data) v = std::min(1.0f, v + 0.02f);
+  {
+    Fixture f(engine::init_world_model_weights(small_model(), 2, false), cfg);
+    f.nav.set_goal(goal);
+    f.nav.start(f.now);
+    Pose2 pose{1.0, -2.0, 0.1};
+    double turned = 0;
+    int k = 0;
+    for (; k < 200 && f.nav.status().plans == 0; ++k) {
+      const auto phase = f.nav.status().phase;
+      ASSERT_NE(phase, NavPhase::plan) << "step " << k << ": planned before the scan and the turn";
+      const auto c = f.step(sector(pose.theta), pose);
+      ASSERT_EQ(f.nav.status().mode, NavMode::navigating) << f.nav.status().reason;
+      if (f.nav.status().plans > 0) break;
+      ASSERT_EQ(c.kind, MotionCommand::Kind::follow) << "step " << k;
+      ASSERT_EQ(c.waypoints.size(), 2u);
+      const Pose2 next = c.waypoints[0].pose;
+      EXPECT_EQ(next.x, pose.x);  // in place
+      EXPECT_EQ(next.y, pose.y);
+      const double d = std::remainder(next.theta - pose.theta, 2 * kPi);
+      EXPECT_LE(std::abs(d), 0.8 * 0.25 + 1e-9);
+      if (f.nav.status().phase == NavPhase::scan) EXPECT_GT(d, 0) << "the scan turns counter-clockwise";
+      turned += std::abs(d);
+      pose = next;  // the robot follows
+    }
+    ASSERT_GT(f.nav.status().plans, 0) << "never planned";
+    EXPECT_GE(turned, 2 * kPi - 0.2) << "no full circle";
+    EXPECT_LE(k, static_cast<int>((2 * kPi + kPi) / (0.8 * 0.25)) + 4);
+    EXPECT_EQ(f.nav.status().phase, NavPhase::plan);
+    EXPECT_EQ(sector(pose.theta), 5) << "planning from yaw " << pose.theta << ", not facing the goal's sector";
+  }
+  {  // held back: the robot never turns; the scan and the turn end on their clocks
+    Fixture f(engine::init_world_model_weights(small_model(), 2, false), cfg);
+    f.nav.set_goal(goal);
+    f.nav.start(f.now);
+    int k = 0;
+    for (; k < 100 && f.nav.status().plans == 0; ++k) f.step(0);
+    EXPECT_GT(f.nav.status().plans, 0);
+    EXPECT_EQ(f.nav.status().mode, NavMode::navigating) << f.nav.status().reason;
+    EXPECT_GE(k, 40);  // the scan's 1.5 circles' time at least
+  }
 }
 
 TEST(Navigator, RefusesAModelThatDoesNotFitTheEncoder) {

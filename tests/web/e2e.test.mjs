@@ -152,6 +152,9 @@ test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t
     await until('Start to be enabled', async () => !(await page.isDisabled('#start')));
     await page.click('#start');
     await until('mode navigating', async () => (await page.textContent('#mode')) === 'navigating', { timeoutMs: 30000 });
+    // the navigator looks around first (navigator.scan_on_start), and the UI says so
+    await until('the scan shown', async () => await page.isVisible('#phase') && (await page.textContent('#phase')) === 'looking around',
+      { timeoutMs: 15000 });
     assert.equal((await (await api('/api/v1/state')).json()).control?.held, true, 'the UI took the lock to start');
     assert.equal(await page.getAttribute('#lock', 'data-held'), 'me');
 
