@@ -174,6 +174,8 @@ void Navigator::start(double now) {
     fresh_goal_ = true;
     if (config_.scan_on_start) begin_scan();
     else phase_ = NavPhase::plan;
+  } else if (phase_ != NavPhase::plan) {
+    begin_scan();  // paused during the look-around: its clocks ran on, so it starts over
   }
   enter(NavMode::navigating, mode_ == NavMode::paused ? "resumed" : "started");
   started_ = now;

@@ -320,6 +320,28 @@ TEST(Navigator, ScansTurnsToTheGoalsHeadingThenPlans) {
     EXPECT_EQ(f.nav.status().phase, NavPhase::plan);
     EXPECT_EQ(sector(pose.theta), 5) << "planning from yaw " << pose.theta << ", not facing the goal's sector";
   }
+  {  // paused during the scan: the robot stops; resumed, the look-around starts over and still ends facing the goal
+    Fixture f(engine::init_world_model_weights(small_model(), 2, false), cfg);
+    f.nav.set_goal(goal);
+    f.nav.start(f.now);
+    Pose2 pose{0, 0, 0.3};
+    auto drive = [&](int steps) {
+      for (int k = 0; k < steps && f.nav.status().plans == 0; ++k) {
+        const auto c = f.step(sector(pose.theta), pose);
+        if (c.kind == MotionCommand::Kind::follow && f.nav.status().plans == 0) pose = c.waypoints[0].pose;
+      }
+    };
+    drive(10);
+    ASSERT_EQ(f.nav.status().phase, NavPhase::scan);
+    f.nav.pause();
+    EXPECT_EQ(f.step(sector(pose.theta), pose).kind, MotionCommand::Kind::stop);
+    for (int k = 0; k < 60; ++k) f.step(sector(pose.theta), pose);  // longer than the scan's own clock
+    f.nav.resume(f.now);
+    EXPECT_EQ(f.nav.status().phase, NavPhase::scan);
+    drive(200);
+    ASSERT_GT(f.nav.status().plans, 0);
+    EXPECT_EQ(sector(pose.theta), 5);
+  }
   {  // held back: the robot never turns; the scan and the turn end on their clocks
     Fixture f(engine::init_world_model_weights(small_model(), 2, false), cfg);
     f.nav.set_goal(goal);
