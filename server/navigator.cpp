@@ -40,6 +40,7 @@ void NavigatorConfig::validate() const {
     throw Error("execute_steps: must be in [1, planner.horizon = " + std::to_string(planner.horizon) + "]");
   if (!(arrival_energy >= 0 && arrival_energy <= 2)) throw Error("arrival_energy: must be in [0, 2]");
   if (arrival_frames < 1 || arrival_frames > 100) throw Error("arrival_frames: must be in 1..100");
+  if (!(rescan_after_s >= 0)) throw Error("rescan_after_s: must be >= 0");
   if (!(scan_yaw_rate_rps > 0 && scan_yaw_rate_rps <= planner.max_yaw_rate_rps))
     throw Error("scan_yaw_rate_rps: must be in (0, planner.max_yaw_rate_rps]");
   if (!(camera_timeout_s > 0)) throw Error("camera_timeout_s: must be > 0");
@@ -286,6 +287,13 @@ MotionCommand Navigator::tick(double now) {
       std::snprintf(buf + std::strlen(buf), sizeof buf - std::strlen(buf), " in %d frames", frames_below_);
     enter(NavMode::arrived, buf);
   }
+  if (mode_ == NavMode::navigating && phase_ == NavPhase::plan && encoded && goal_energy_ && config_.scan_on_start &&
+      config_.rescan_after_s > 0) {
+    // stuck: planning has not found a view more like the goal for a while (lost, or at the goal
+    // facing the wrong way): look around again
+    if (*goal_energy_ < best_energy_ - 0.01f) best_energy_ = *goal_energy_, best_energy_time_ = now;
+    else if (now - best_energy_time_ > config_.rescan_after_s) begin_scan();
+  }
   if (mode_ == NavMode::navigating && phase_ != NavPhase::plan) out = look_around(now, encoded);
   if (mode_ == NavMode::navigating && phase_ == NavPhase::plan && history_->count == history_->capacity) {
     const double period = config_.planner.step_seconds;
@@ -380,6 +388,8 @@ MotionCommand Navigator::look_around(double now, bool encoded) {
     planner_.reset();
     fresh_goal_ = true;
     planned_since_start_ = false;
+    best_energy_ = goal_energy_.value_or(2.0f);  // the stuck clock starts with the plans
+    best_energy_time_ = now;
     return {};
   }
   MotionCommand out{MotionCommand::Kind::follow, {}, {}};

@@ -52,6 +52,7 @@ struct NavigatorConfig {
   int arrival_frames = 1;           // ... in this many consecutive history frames
   bool scan_on_start = true;        // look around before the first plan (docs/design/navigator.md)
   double scan_yaw_rate_rps = 0.8;   // turn rate of the scan and of the turn after it
+  double rescan_after_s = 10.0;     // planning this long without a new lowest energy: look around again (0: never)
   double camera_timeout_s = 1.0;    // navigating: no frame for this long stops the robot
   double odometry_timeout_s = 0.5;  // navigating: no odometry for this long stops the robot
   double plan_timeout_s = 3.0;      // navigating: no new plan for this long stops the robot
@@ -68,6 +69,9 @@ struct NavigatorConfig {
     v("scan_on_start", scan_on_start,
       "on start, turn in place a full circle and face the heading whose view was most like the goal before the first plan "
       "(the planner's horizon cannot find a goal behind the robot)");
+    v("rescan_after_s", rescan_after_s,
+      "with scan_on_start: while planning, no new lowest goal energy (by 0.01) for this long starts another look-around "
+      "(lost, or at the goal facing away; s, 0 = never)");
     v("scan_yaw_rate_rps", scan_yaw_rate_rps, "yaw rate of the scan and of the turn after it (rad/s, at most planner.max_yaw_rate_rps)");
     v("camera_timeout_s", camera_timeout_s, "while navigating, no camera frame for this long stops the robot (s)");
     v("odometry_timeout_s", odometry_timeout_s, "while navigating, no odometry for this long stops the robot (s)");
@@ -203,6 +207,8 @@ class Navigator {
   };
   std::vector<ScanSample> scan_;
   double scan_turned_ = 0, scan_started_ = 0, turn_target_ = 0;
+  float best_energy_ = 0;         // the lowest goal energy since planning began
+  double best_energy_time_ = 0;   // ... when it was reached
 };
 
 }  // namespace relnwm::server

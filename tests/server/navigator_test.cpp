@@ -342,6 +342,25 @@ TEST(Navigator, ScansTurnsToTheGoalsHeadingThenPlans) {
     ASSERT_GT(f.nav.status().plans, 0);
     EXPECT_EQ(sector(pose.theta), 5);
   }
+  {  // stuck: planning finds no view more like the goal for rescan_after_s, so it looks around again
+    auto c2 = cfg;
+    c2.rescan_after_s = 3;
+    Fixture f(engine::init_world_model_weights(small_model(), 2, false), c2);
+    f.nav.set_goal(goal);
+    f.nav.start(f.now);
+    Pose2 pose{0, 0, 0.3};
+    int k = 0;
+    for (; k < 200 && f.nav.status().plans == 0; ++k) {
+      const auto c = f.step(sector(pose.theta), pose);
+      if (c.kind == MotionCommand::Kind::follow && f.nav.status().plans == 0) pose = c.waypoints[0].pose;
+    }
+    ASSERT_GT(f.nav.status().plans, 0);
+    const double t0 = f.now;
+    while (f.now - t0 < 10 && f.nav.status().phase == NavPhase::plan) f.step(sector(pose.theta), pose);  // the robot stays put
+    EXPECT_EQ(f.nav.status().phase, NavPhase::scan);
+    EXPECT_GE(f.now - t0, 3.0);
+    EXPECT_LE(f.now - t0, 4.0);
+  }
   {  // held back: the robot never turns; the scan and the turn end on their clocks
     Fixture f(engine::init_world_model_weights(small_model(), 2, false), cfg);
     f.nav.set_goal(goal);
