@@ -9,6 +9,7 @@
 #include <fstream>
 #include <limits>
 #include <map>
+#include <numeric>
 #include <optional>
 
 #include "engine/cem_planner.hpp"
@@ -150,6 +151,7 @@ struct Record {
   std::vector<engine::Pose2> planned_m, truth_m;
   eval::SampleErrors planner_m, zero_m, straight_m;
   float best_energy = 0;
+  float true_energy = 0;  // the same energy for the recorded motion's actions
   double plan_ms = 0, observe_ms = 0;
 };
 
@@ -314,6 +316,13 @@ int eval_trajectory(std::span<const std::string> argv) {
       r.straight_m = eval::sample_errors(straight, r.truth_m);
       r.best_energy = plan.best_energy;
       r.plan_ms = plan.timings.total_ms;
+      {  // the energy of what the robot really did: is the model's minimum where the truth is?
+        const auto acts = eval::true_actions(poses, s.curr_time, H, spacing);
+        std::vector<float> e(static_cast<std::size_t>(H));
+        const bool all_steps = pc.energy == engine::EnergyMode::all;
+        rollout.rollout(acts, 1, H, goal, e, all_steps);
+        r.true_energy = all_steps ? std::accumulate(e.begin(), e.end(), 0.0f) / static_cast<float>(H) : e.back();
+      }
       records.push_back(std::move(r));
       char detail[96];
       std::snprintf(detail, sizeof detail, "ate=%.3f rpe=%.3f", records.back().planner_m.ate / spacing,
@@ -343,6 +352,15 @@ int eval_trajectory(std::span<const std::string> argv) {
       eval::summarize("baseline: zero motion", "every waypoint at the origin", ez, spacing),
       eval::summarize("baseline: straight ahead at the mean step", straight_desc, es, spacing)};
   const double mean_plan_ms = plan_ms_sum / static_cast<double>(records.size());
+  double best_e = 0, true_e = 0;
+  int below = 0;
+  for (const auto& r : records) {
+    best_e += r.best_energy, true_e += r.true_energy;
+    below += r.best_energy < r.true_energy;
+  }
+  best_e /= static_cast<double>(records.size());
+  true_e /= static_cast<double>(records.size());
+  const double below_share = static_cast<double>(below) / static_cast<double>(records.size());
 
   std::string md = "# Trajectory prediction (NWM protocol)\n\n";
   char buf[1024];
@@ -360,6 +378,12 @@ int eval_trajectory(std::span<const std::string> argv) {
   md += eval::markdown_table(methods);
   std::snprintf(buf, sizeof buf, "\nStraight-ahead step: %.4f m (%.4f units), from %s.\n", mean_step_m,
                 mean_step_m / spacing, step_source.c_str());
+  md += buf;
+  std::snprintf(buf, sizeof buf,
+                "\nEnergy (1 - cos of the imagined goal-time state and the goal's): the plan's %.4f, the recorded "
+                "motion's %.4f (mean); the plan's is below the recorded motion's in %.1f %% of samples (a high share: "
+                "the model's energy has its minimum away from where the robot went).\n",
+                best_e, true_e, 100.0 * below_share);
   md += buf;
   std::fputs(("\n" + md).c_str(), stdout);
 
@@ -418,6 +442,7 @@ int eval_trajectory(std::span<const std::string> argv) {
                   {"planned_m", xy_json(r.planned_m, 1.0)},
                   {"true_m", xy_json(r.truth_m, 1.0)},
                   {"best_energy", r.best_energy},
+                  {"true_energy", r.true_energy},
                   {"observe_ms", r.observe_ms},
                   {"plan_ms", r.plan_ms}});
   }
@@ -427,6 +452,7 @@ int eval_trajectory(std::span<const std::string> argv) {
   j["summary"] = {{"methods", std::move(summary)},
                   {"planner", summary_json(methods[0])},
                   {"mean_plan_ms", mean_plan_ms},
+                  {"energy", {{"plan_mean", best_e}, {"true_motion_mean", true_e}, {"plan_below_true_share", below_share}}},
                   {"states_ms", source.ms()},
                   {"states_frames", source.frames()}};
   {

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <numbers>
 
 #include "engine/core/error.hpp"
 
@@ -39,6 +40,18 @@ std::vector<engine::Pose2> ground_truth(std::span<const engine::Pose2> poses, in
                 " of a trajectory of " + std::to_string(poses.size()) + " poses");
   std::vector<engine::Pose2> out;
   for (int k = 1; k <= horizon; ++k) out.push_back(engine::between(poses[curr], poses[curr + k]));
+  return out;
+}
+
+std::vector<float> true_actions(std::span<const engine::Pose2> poses, int curr, int horizon, double spacing) {
+  ground_truth(poses, curr, horizon);  // the same bounds check
+  std::vector<float> out;
+  for (int k = 0; k < horizon; ++k) {
+    const engine::Pose2 d = engine::between(poses[curr + k], poses[curr + k + 1]);
+    out.push_back(static_cast<float>(d.x / spacing));
+    out.push_back(static_cast<float>(d.y / spacing));
+    out.push_back(static_cast<float>(std::remainder(d.theta, 2 * std::numbers::pi)));
+  }
   return out;
 }
 

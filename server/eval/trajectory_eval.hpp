@@ -54,6 +54,11 @@ std::vector<std::size_t> spread_subset(std::size_t n, std::size_t max);
 /// (engine::between: x forward, y left), in the poses' unit. Throws relnwm::Error past the end.
 std::vector<engine::Pose2> ground_truth(std::span<const engine::Pose2> poses, int curr, int horizon);
 
+/// The actions that drive the recorded motion (spec §2): step k's displacement from pose curr+k to
+/// curr+k+1 in the frame of the former, x and y divided by `spacing`, θ in radians wrapped;
+/// [horizon, 3] row-major. Throws relnwm::Error past the end.
+std::vector<float> true_actions(std::span<const engine::Pose2> poses, int curr, int horizon, double spacing);
+
 /// Baseline "zero motion": every waypoint at the origin.
 std::vector<engine::Pose2> zero_motion(int horizon);
 /// Baseline "straight ahead": waypoint k at (k·step, 0), k = 1 … horizon.

@@ -94,6 +94,7 @@ TEST(CliEval, TrajectoryWritesTableJsonAndPlot) {
   EXPECT_DOUBLE_EQ(j["config"]["baseline_step_m"].get<double>(), 0.05);
   ASSERT_EQ(j["samples"].size(), 2u);
   double ate_sum = 0;
+  int below = 0;
   for (int i = 0; i < 2; ++i) {
     const auto& s = j["samples"][i];
     EXPECT_EQ(s["trajectory"], "drive");
@@ -118,9 +119,12 @@ TEST(CliEval, TrajectoryWritesTableJsonAndPlot) {
     EXPECT_NEAR(s["baselines"]["zero_motion"]["ate_units"].get<double>(), 0.4 * std::sqrt(25.5), 1e-9);
     EXPECT_NEAR(s["baselines"]["zero_motion"]["rpe_units"].get<double>(), 0.4, 1e-9);
     EXPECT_TRUE(s["best_energy"].is_number());
+    EXPECT_TRUE(s["true_energy"].is_number());
+    below += s["best_energy"].get<double>() < s["true_energy"].get<double>();
     EXPECT_GE(s["plan_ms"].get<double>(), 0.0);
     ate_sum += s["ate_units"].get<double>();
   }
+  EXPECT_NEAR(j["summary"]["energy"]["plan_below_true_share"].get<double>(), below / 2.0, 1e-9);
   const auto& summary = j["summary"]["planner"];
   EXPECT_EQ(summary["samples"], 2);
   EXPECT_NEAR(summary["ate_units"]["mean"].get<double>(), ate_sum / 2, 1e-9);

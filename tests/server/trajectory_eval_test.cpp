@@ -64,6 +64,25 @@ TEST(TrajectoryEval, GroundTruthIsInTheFrameOfTheCurrentPose) {
   RELNWM_EXPECT_THROW_MESSAGE(ground_truth(poses, 4, 8), Error, "12 poses");
 }
 
+// The recorded motion as the model's actions: per step, in the frame of the step's start, x and y
+// in units of the spacing; composing them gives the ground truth back.
+TEST(TrajectoryEval, TrueActionsDriveTheRecordedMotion) {
+  std::vector<engine::Pose2> poses;
+  for (int i = 0; i < 12; ++i) poses.push_back({1.0 + 0.02 * i * i, 2.0 + 0.1 * i, 1.5 + 0.3 * i});
+  const auto a = true_actions(poses, 2, 8, 0.2);
+  ASSERT_EQ(a.size(), 24u);
+  const auto gt = ground_truth(poses, 2, 8);
+  engine::Pose2 p{};
+  for (int k = 0; k < 8; ++k) {
+    p = engine::compose(p, {0.2 * a[3 * k], 0.2 * a[3 * k + 1], a[3 * k + 2]});
+    EXPECT_NEAR(p.x, gt[k].x, 1e-5);
+    EXPECT_NEAR(p.y, gt[k].y, 1e-5);
+    EXPECT_NEAR(std::remainder(p.theta - gt[k].theta, 2 * std::numbers::pi), 0.0, 1e-5);
+    EXPECT_NEAR(a[3 * k + 2], 0.3, 1e-6);
+  }
+  RELNWM_EXPECT_THROW_MESSAGE(true_actions(poses, 4, 8, 0.2), Error, "12 poses");
+}
+
 TEST(TrajectoryEval, BaselinesAndTheirErrorsMatchHandComputedValues) {
   const auto zero = zero_motion(8), straight = straight_ahead(8, 0.05);
   ASSERT_EQ(zero.size(), 8u);
