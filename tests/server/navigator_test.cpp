@@ -310,7 +310,9 @@ TEST(Navigator, ScansTurnsToTheGoalsHeadingThenPlans) {
       EXPECT_EQ(next.y, pose.y);
       const double d = std::remainder(next.theta - pose.theta, 2 * kPi);
       EXPECT_LE(std::abs(d), 0.8 * 0.25 + 1e-9);
-      if (f.nav.status().phase == NavPhase::scan) EXPECT_GT(d, 0) << "the scan turns counter-clockwise";
+      if (f.nav.status().phase == NavPhase::scan) {
+        EXPECT_GT(d, 0) << "the scan turns counter-clockwise";
+      }
       turned += std::abs(d);
       pose = next;  // the robot follows
     }
