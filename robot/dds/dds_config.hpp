@@ -37,11 +37,15 @@ struct OdometryConfig {
   OdometryKind source = OdometryKind::sport_state;
   std::string topic = "rt/odommodestate";
   double timeout_s = 0.5;
+  bool check_stamp = true;
   template <class V>
   void visit(V& v) {
     v("source", source, "sport_state (unitree_go SportModeState_, the G1) | ros_odometry (nav_msgs/Odometry)");
     v("topic", topic, "DDS topic (rt/odommodestate, rt/lf/odommodestate, or rt/<ROS topic>)");
     v("timeout_s", timeout_s, "odometry older than this stops the robot (s)");
+    v("check_stamp", check_stamp,
+      "a sample whose own stamp (SportModeState stamp, Odometry header) repeats the last one's is not new odometry: "
+      "a frozen odometer that keeps publishing stops the robot like a silent one (unset stamps, 0, are not checked)");
   }
 };
 

@@ -54,11 +54,15 @@ DdsLink::DdsLink(DdsLinkConfig config, Clock::time_point epoch)
   if (config_.odometry.source == OdometryKind::sport_state) {
     odometry_ = std::make_unique<Subscription<unitree_go_msg_dds__SportModeState_>>(
         p, unitree_go_msg_dds__SportModeState__desc, config_.odometry.topic, sensor,
-        [this](const unitree_go_msg_dds__SportModeState_& s) { on_pose(pose_from_sport_state(s)); });
+        [this](const unitree_go_msg_dds__SportModeState_& s) {
+          on_pose(pose_from_sport_state(s), s.stamp.sec + 1e-9 * s.stamp.nanosec);
+        });
   } else {
     odometry_ = std::make_unique<Subscription<nav_msgs_msg_dds__Odometry_>>(
         p, nav_msgs_msg_dds__Odometry__desc, config_.odometry.topic, sensor,
-        [this](const nav_msgs_msg_dds__Odometry_& o) { on_pose(pose_from_odometry(o)); });
+        [this](const nav_msgs_msg_dds__Odometry_& o) {
+          on_pose(pose_from_odometry(o), o.header.stamp.sec + 1e-9 * o.header.stamp.nanosec);
+        });
   }
   if (config_.camera.source == CameraKind::dds) {
     images_ = std::make_unique<Subscription<sensor_msgs_msg_dds__CompressedImage_>>(
@@ -127,8 +131,14 @@ std::optional<std::pair<engine::Pose2, double>> DdsLink::latest_pose() const {
   return pose_;
 }
 
-void DdsLink::on_pose(const engine::Pose2& pose) {
+void DdsLink::on_pose(const engine::Pose2& pose, double stamp) {
   std::lock_guard lock(mu_);
+  if (config_.odometry.check_stamp && stamp != 0 && pose_ && stamp == odometry_stamp_) {  // the same sample again
+    ++odometry_repeats_;
+    return;
+  }
+  odometry_stamp_ = stamp;
+  odometry_repeats_ = 0;
   if (pose_) {
     const double d = std::hypot(pose.x - pose_->first.x, pose.y - pose_->first.y);
     if (d > config_.odometry_jump_m)
@@ -296,8 +306,7 @@ std::string DdsLink::sensor_fault() const {
   const double now = seconds_since(epoch_);
   std::lock_guard lock(mu_);
   if (!pose_) return "odometry: nothing received on " + config_.odometry.topic;
-  if (now - pose_->second > config_.odometry.timeout_s)
-    return "odometry: none for " + fixed(now - pose_->second) + " s on " + config_.odometry.topic;
+  if (std::string f = odometry_stale(now); !f.empty()) return f;
   const std::string camera = camera_ ? "camera " + config_.camera.opencv.uri : "camera on " + config_.camera.topic;
   const auto frame = camera_ ? camera_->latest() : frame_;
   if (!frame) {
@@ -328,6 +337,16 @@ std::string DdsLink::fault() const {
   return motion_fault_;
 }
 
+std::string DdsLink::odometry_stale(double now) const {
+  if (!pose_) return "";
+  const double age = now - pose_->second;
+  if (age <= config_.odometry.timeout_s) return "";
+  if (odometry_repeats_ > 0)
+    return "odometry: its stamp has not advanced for " + fixed(age) + " s on " + config_.odometry.topic + " (" +
+           std::to_string(odometry_repeats_) + " samples repeat it: a frozen odometer?)";
+  return "odometry: none for " + fixed(age) + " s on " + config_.odometry.topic;
+}
+
 nlohmann::json DdsLink::describe() const {
   const double now = seconds_since(epoch_);
   std::lock_guard lock(mu_);
@@ -335,6 +354,7 @@ nlohmann::json DdsLink::describe() const {
   j["odometry"] = {{"source", config::enum_name(config_.odometry.source)},
                    {"topic", config_.odometry.topic},
                    {"samples", odometry_samples_},
+                   {"repeated", odometry_repeats_},
                    {"age_s", pose_ ? nlohmann::json(now - pose_->second) : nlohmann::json(nullptr)}};
   if (camera_) {
     j["camera"] = {{"source", "opencv"}, {"uri", config_.camera.opencv.uri}, {"error", camera_->error()},
@@ -364,10 +384,11 @@ void DdsLink::control_loop() {
     const double now = seconds_since(epoch_);
     const auto pose = latest_pose();
     const auto frame = latest_frame();
-    std::string jump;
+    std::string jump, stale;
     {
       std::lock_guard l(mu_);
       jump.swap(jump_);
+      if (pose_) stale = odometry_stale(now);
     }
     const std::string loco = loco_fault();
     {
@@ -376,8 +397,10 @@ void DdsLink::control_loop() {
                              (config_.ros.enabled && !holding_ && !sequencer_.waypoints().empty());
       std::string why;
       if (following) {  // the link's own watchdogs: they do not wait for the navigator's next step
-        if (!pose || now - pose->second > config_.odometry.timeout_s)
-          why = "odometry: none for " + fixed(pose ? now - pose->second : now) + " s on " + config_.odometry.topic;
+        if (!pose)
+          why = "odometry: nothing received on " + config_.odometry.topic;
+        else if (now - pose->second > config_.odometry.timeout_s)
+          why = !stale.empty() ? stale : "odometry: none for " + fixed(now - pose->second) + " s on " + config_.odometry.topic;
         else if (!jump.empty())
           why = jump;
         else if (!frame || now - frame->stamp > config_.camera.timeout_s)

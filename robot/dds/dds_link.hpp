@@ -49,7 +49,10 @@ class DdsLink final : public RobotLink {
   void control_loop();
   std::string sensor_fault() const;  // stale odometry or camera, no loco server: "" when fresh
   std::string loco_fault() const;    // a loco failure since the last success and the last prepare_motion
-  void on_pose(const engine::Pose2& pose);
+  /// `stamp`: the sample's own time (s; 0 when the publisher leaves it unset). A sample whose stamp
+  /// repeats the last one's is not new odometry (a frozen odometer that keeps publishing).
+  void on_pose(const engine::Pose2& pose, double stamp);
+  std::string odometry_stale(double now) const;  // under mu_; "" while fresh
   void on_image(const sensor_msgs_msg_dds__CompressedImage_& m);
   void send_stop(const char* why);   // under motion_mu_
   void publish_path(const std::vector<Waypoint>& w);
@@ -67,6 +70,8 @@ class DdsLink final : public RobotLink {
   std::chrono::steady_clock::time_point loco_cleared_at_{};  // loco failures before this are forgiven
   std::string motion_fault_;  // why the link itself stopped the robot (until prepare_motion)
   long long frames_ = 0, images_dropped_ = 0, odometry_samples_ = 0;
+  long long odometry_repeats_ = 0;  // samples dropped since the last new one: their stamp did not advance
+  double odometry_stamp_ = 0;       // the last accepted sample's own stamp
   long long velocity_commands_ = 0, stop_commands_ = 0;
 
   std::mutex motion_mu_;  // orders every motion command: a stop is never overtaken by a velocity

@@ -185,6 +185,8 @@ struct FakeRobot {
   Writer<sensor_msgs_msg_dds__CompressedImage_> camera;
   std::mutex mu;
   engine::Pose2 pose;
+  enum Stamps { unset, advancing, frozen };
+  std::atomic<int> stamps{unset};  // what the odometry's own stamp does
   std::atomic<bool> run{true};
   std::thread thread;
   explicit FakeRobot(Participant& participant)
@@ -194,6 +196,7 @@ struct FakeRobot {
     RgbImage img{32, 32, std::vector<float>(32 * 32 * 3, 0.5f)};
     const auto jpeg = encode_jpeg(img);
     thread = std::thread([this, jpeg] {
+      int frozen_at = 0;  // the step whose stamp a frozen odometer repeats
       for (int i = 0; run.load(); ++i) {
         unitree_go_msg_dds__SportModeState_ s{};
         {
@@ -202,6 +205,8 @@ struct FakeRobot {
           s.position[1] = static_cast<float>(pose.y);
           s.imu_state.rpy[2] = static_cast<float>(pose.theta);
         }
+        if (stamps.load() == advancing) frozen_at = i;
+        if (stamps.load() != unset) s.stamp = {100 + frozen_at / 50, static_cast<std::uint32_t>(frozen_at % 50) * 20000000u};
         odom.write(s);
         if (i % 5 == 0) {
           sensor_msgs_msg_dds__CompressedImage_ m{};
@@ -245,6 +250,30 @@ DdsLinkConfig ros_only(int domain) {
   c.ros.enabled = true;
   c.ros.frame_id = "odom";
   return c;
+}
+
+// An odometer that freezes but keeps publishing (the same sample, its stamp unchanged) is as stale
+// as a silent one: the link reports it within the timeout, and recovers when the stamp moves on.
+TEST(DdsLink, AFrozenOdometerIsStale) {
+  const int domain = test_domain(8);
+  const auto epoch = Clock::now();
+  DdsLink link(ros_only(domain), epoch);
+  link.start();
+  Participant p({domain, read_cyclone_config(kLoopback)});
+  FakeRobot robot(p);
+  robot.stamps = FakeRobot::advancing;
+  ASSERT_TRUE(eventually([&] { return link.fault().empty(); }, 20s)) << link.fault();
+  std::this_thread::sleep_for(300ms);
+  EXPECT_TRUE(link.fault().empty()) << link.fault();
+  robot.stamps = FakeRobot::frozen;
+  const auto t0 = Clock::now();
+  ASSERT_TRUE(eventually([&] { return !link.fault().empty(); }, 5s));
+  EXPECT_LT(Clock::now() - t0, 1500ms);
+  EXPECT_NE(link.fault().find("stamp has not advanced"), std::string::npos) << link.fault();
+  EXPECT_GT(link.describe()["odometry"]["repeated"].get<int>(), 5);
+  robot.stamps = FakeRobot::advancing;
+  ASSERT_TRUE(eventually([&] { return link.fault().empty(); }, 5s)) << link.fault();
+  link.stop();
 }
 
 TEST(DdsLink, RosOutputsReachARosTypedReader) {
