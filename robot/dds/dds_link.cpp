@@ -291,10 +291,14 @@ void DdsLink::hold_position() {
   if (!p) return sequencer_.clear();
   sequencer_.set({Waypoint{seconds_since(epoch_), p->first}});
   holding_ = true;
-  geometry_msgs_msg_dds__PointStamped_ m{};  // now, not at the next 5 Hz tick (nor never, from stop())
+  write_waypoint(p->first.x, p->first.y);  // now, not at the next 5 Hz tick (nor never, from stop())
+}
+
+void DdsLink::write_waypoint(double x, double y) {
+  geometry_msgs_msg_dds__PointStamped_ m{};
   m.header.stamp = ros_time_now();
   m.header.frame_id = const_cast<char*>(config_.ros.frame_id.c_str());
-  m.point = {p->first.x, p->first.y, 0.0};
+  m.point = {x, y, 0.0};
   try {
     waypoint_writer_->write(m);
   } catch (const Error& e) {
@@ -431,18 +435,7 @@ void DdsLink::control_loop() {
       }
       if (config_.ros.enabled && now >= next_ros) {
         next_ros = now + ros_period;
-        if (pose)
-          if (const Waypoint* w = sequencer_.current(pose->first)) {
-            geometry_msgs_msg_dds__PointStamped_ m{};
-            m.header.stamp = ros_time_now();
-            m.header.frame_id = const_cast<char*>(config_.ros.frame_id.c_str());
-            m.point = {w->pose.x, w->pose.y, 0.0};
-            try {
-              waypoint_writer_->write(m);
-            } catch (const Error& e) {
-              log::Line(log::Level::warn, "dds_waypoint_write_failed").kv("error", e.what());
-            }
-          }
+        if (const Waypoint* w = pose ? sequencer_.current(pose->first) : nullptr) write_waypoint(w->pose.x, w->pose.y);
       }
     }
     next += period;

@@ -53,6 +53,7 @@ class DdsLink final : public RobotLink {
   /// repeats the last one's is not new odometry (a frozen odometer that keeps publishing).
   void on_pose(const engine::Pose2& pose, double stamp);
   std::string odometry_stale(double now) const;  // under mu_; "" while fresh
+  void write_waypoint(double x, double y);  // /way_point now, in the configured frame
   void on_image(const sensor_msgs_msg_dds__CompressedImage_& m);
   void send_stop(const char* why);   // under motion_mu_
   void publish_path(const std::vector<Waypoint>& w);

@@ -9,6 +9,7 @@
 #include <filesystem>
 
 #include "robot/image_io.hpp"
+#include "tests/server/small_nets.hpp"
 #include "tests/test_util.hpp"
 
 namespace relnwm::server {
@@ -31,13 +32,9 @@ TEST(FollowWaypoints, ReachesTheNextWaypointOnTime) {
 }
 
 TEST(NavigateEval, RunsAnEpisodeAndRecordsIt) {
-  engine::VitConfig vc;
-  vc.embed_dim = 32, vc.num_heads = 2, vc.ffn_dim = 64, vc.depth = 2;
-  const engine::VitEncoder enc(vc, engine::init_vit_weights(vc, 1));
-  engine::WorldModelConfig mc;
-  mc.state_dim = 32, mc.dim = 32, mc.heads = 2, mc.depth = 1, mc.tokens = 4, mc.tl_hidden = 16;
-  mc.action_dim = 24, mc.frequencies = 4, mc.metric_waypoint_spacing = 0.2;
-  const engine::WorldModel model(mc, engine::init_world_model_weights(mc, 2, false));
+  const test::SmallNets nets;
+  const auto& enc = nets.encoder;
+  const auto& model = nets.model;
   NavigateEvalConfig cfg;
   cfg.max_steps = 10;
   cfg.navigator.planner.samples = 12;
@@ -79,13 +76,9 @@ TEST(NavigateEval, RunsAnEpisodeAndRecordsIt) {
 // point half a metre behind the goal along its heading lies on that path); random keeps the same
 // goal position with another heading.
 TEST(NavigateEval, GoalHeadingFollowsTheShortestPath) {
-  engine::VitConfig vc;
-  vc.embed_dim = 32, vc.num_heads = 2, vc.ffn_dim = 64, vc.depth = 2;
-  const engine::VitEncoder enc(vc, engine::init_vit_weights(vc, 1));
-  engine::WorldModelConfig mc;
-  mc.state_dim = 32, mc.dim = 32, mc.heads = 2, mc.depth = 1, mc.tokens = 4, mc.tl_hidden = 16;
-  mc.action_dim = 24, mc.frequencies = 4, mc.metric_waypoint_spacing = 0.2;
-  const engine::WorldModel model(mc, engine::init_world_model_weights(mc, 2, false));
+  const test::SmallNets nets;
+  const auto& enc = nets.encoder;
+  const auto& model = nets.model;
   NavigateEvalConfig cfg;
   cfg.max_steps = 1;
   cfg.navigator.planner.samples = 4;

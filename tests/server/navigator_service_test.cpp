@@ -11,6 +11,7 @@
 #include <cmath>
 
 #include "engine/core/error.hpp"
+#include "tests/server/small_nets.hpp"
 
 namespace relnwm::server {
 namespace {
@@ -29,14 +30,9 @@ bool eventually(Pred pred, double seconds) {
 }
 
 TEST(NavigatorService, PlansMoveTheRobotAndTheEstopHaltsIt) {
-  engine::VitConfig vc;
-  vc.embed_dim = 32, vc.num_heads = 2, vc.ffn_dim = 64, vc.depth = 2;
-  const engine::VitEncoder enc(vc, engine::init_vit_weights(vc, 1));
-  engine::WorldModelConfig mc;
-  mc.state_dim = 32, mc.dim = 32, mc.heads = 2, mc.depth = 1, mc.tokens = 4, mc.tl_hidden = 16;
-  mc.action_dim = 24, mc.frequencies = 4, mc.metric_waypoint_spacing = 0.2;
-  auto w = engine::init_world_model_weights(mc, 2, false);
-  const engine::WorldModel model(mc, std::move(w));
+  const test::SmallNets nets;
+  const auto& enc = nets.encoder;
+  const auto& model = nets.model;
   NavigatorConfig nc;
   nc.planner.samples = 12, nc.planner.iterations = 1, nc.planner.elites = 3;
   nc.arrival_energy = 0;

@@ -8,6 +8,7 @@
 
 #include "engine/core/error.hpp"
 #include "robot/image_io.hpp"
+#include "tests/server/small_nets.hpp"
 #include "tests/test_util.hpp"
 
 namespace relnwm::server {
@@ -15,28 +16,8 @@ namespace {
 
 using engine::Pose2;
 
-engine::VitConfig small_vit() {
-  engine::VitConfig c;
-  c.embed_dim = 32;
-  c.num_heads = 2;
-  c.ffn_dim = 64;
-  c.depth = 2;
-  return c;
-}
-
-engine::WorldModelConfig small_model() {
-  engine::WorldModelConfig c;
-  c.state_dim = 32;  // the encoder's width; grid 14, state_pool 2 -> M = 49
-  c.dim = 32;
-  c.heads = 2;
-  c.depth = 1;
-  c.tokens = 4;
-  c.tl_hidden = 16;
-  c.action_dim = 24;
-  c.frequencies = 4;
-  c.metric_waypoint_spacing = 0.2;
-  return c;
-}
+using test::small_model;
+using test::small_vit;
 
 NavigatorConfig small_nav() {
   NavigatorConfig c;
