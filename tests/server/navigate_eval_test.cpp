@@ -31,17 +31,23 @@ TEST(FollowWaypoints, ReachesTheNextWaypointOnTime) {
   EXPECT_EQ(none.wz, 0.0);
 }
 
+// Short episodes with a small one-iteration planner on one thread.
+NavigateEvalConfig tiny_eval(int max_steps, int samples, int elites) {
+  NavigateEvalConfig c;
+  c.max_steps = max_steps;
+  c.navigator.planner.samples = samples;
+  c.navigator.planner.iterations = 1;
+  c.navigator.planner.elites = elites;
+  c.navigator.threads = 1;
+  return c;
+}
+
 TEST(NavigateEval, RunsAnEpisodeAndRecordsIt) {
   const test::SmallNets nets;
   const auto& enc = nets.encoder;
   const auto& model = nets.model;
-  NavigateEvalConfig cfg;
-  cfg.max_steps = 10;
-  cfg.navigator.planner.samples = 12;
-  cfg.navigator.planner.iterations = 1;
-  cfg.navigator.planner.elites = 3;
+  NavigateEvalConfig cfg = tiny_eval(10, 12, 3);
   cfg.navigator.arrival_energy = 0;  // never arrives: the episode runs to the step limit
-  cfg.navigator.threads = 1;
   cfg.navigator.scan_on_start = false;  // plans from the 4th frame
   const auto r = run_episode(cfg, enc, model, episode_seed(7, 0), 0);
   EXPECT_GE(r.shortest_path_m, 2.0);
@@ -79,12 +85,7 @@ TEST(NavigateEval, GoalHeadingFollowsTheShortestPath) {
   const test::SmallNets nets;
   const auto& enc = nets.encoder;
   const auto& model = nets.model;
-  NavigateEvalConfig cfg;
-  cfg.max_steps = 1;
-  cfg.navigator.planner.samples = 4;
-  cfg.navigator.planner.iterations = 1;
-  cfg.navigator.planner.elites = 2;
-  cfg.navigator.threads = 1;
+  NavigateEvalConfig cfg = tiny_eval(1, 4, 2);
   int differ = 0;
   for (int i = 0; i < 4; ++i) {
     const auto seed = episode_seed(11, i);
