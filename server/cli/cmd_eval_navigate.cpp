@@ -111,7 +111,13 @@ int eval_navigate(std::span<const std::string> argv) {
           throw Error(journal_path + ": a journal of another run (seed, model or config differ): delete it to start over");
         continue;
       }
-      auto e = server::episode_from_json(j);
+      server::EpisodeResult e;
+      try {
+        e = server::episode_from_json(j);
+      } catch (const std::exception& x) {  // a journal of an older relnwm, or edited by hand
+        throw Error(journal_path + ":" + std::to_string(n) + ": not an episode record (" + x.what() +
+                    "): delete the journal to start over");
+      }
       if (e.index == static_cast<int>(results.size()) && e.index < episodes) results.push_back(std::move(e));
     }
     if (!results.empty())
@@ -131,7 +137,8 @@ int eval_navigate(std::span<const std::string> argv) {
     server::write_episode_png(stem + "_episode_" + std::to_string(i) + ".png", cfg, results.back());
     const auto s = server::summarize(results);
     char detail[96];
-    std::snprintf(detail, sizeof detail, "success=%.0f%% spl=%.2f", 100 * s.success_rate, s.spl);
+    std::snprintf(detail, sizeof detail, "success=%.0f%% spl=%.2f reached=%.0f%%", 100 * s.success_rate, s.spl,
+                  100 * s.reached_rate);
     progress.update(i + 1, detail);
   }
   const auto summary = server::summarize(results);

@@ -135,12 +135,29 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
   }
   r.final_pose = s.pose();
   r.final_distance_m = distance(r.final_pose, r.goal);
+  measure_approach(r, config.success_radius_m);
   r.success = r.arrived && r.final_distance_m <= config.success_radius_m;
   r.spl = r.success ? r.shortest_path_m / std::max(r.path_m, r.shortest_path_m) : 0.0;
   r.collisions = s.collisions();
   r.plans = nav.status().plans;
   r.mean_plan_ms = r.plans ? plan_ms / r.plans : 0.0;
   return r;
+}
+
+void measure_approach(EpisodeResult& e, double success_radius_m) {
+  e.closest_distance_m = e.path.empty() ? distance(e.final_pose, e.goal) : std::numeric_limits<double>::infinity();
+  e.reached = false;
+  e.reached_path_m = 0;
+  double walked = 0;
+  for (std::size_t i = 0; i < e.path.size(); ++i) {
+    if (i > 0) walked += distance(e.path[i - 1], e.path[i]);
+    const double d = distance(e.path[i], e.goal);
+    e.closest_distance_m = std::min(e.closest_distance_m, d);
+    if (!e.reached && d <= success_radius_m) {
+      e.reached = true;
+      e.reached_path_m = walked;
+    }
+  }
 }
 
 NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
@@ -154,12 +171,16 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
     s.spl += e.spl;
     s.collisions += e.collisions;
     s.mean_final_distance_m += e.final_distance_m;
+    s.reached_rate += e.reached;
+    if (e.reached) s.reached_spl += e.shortest_path_m / std::max(e.reached_path_m, e.shortest_path_m);
     plans += e.plans;
     plan_ms += e.mean_plan_ms * e.plans;
   }
   s.success_rate /= s.episodes;
   s.spl /= s.episodes;
   s.mean_final_distance_m /= s.episodes;
+  s.reached_rate /= s.episodes;
+  s.reached_spl /= s.episodes;
   s.mean_plan_ms = plans ? plan_ms / plans : 0.0;
   return s;
 }
@@ -181,6 +202,9 @@ config::Json episode_json(const EpisodeResult& e) {
           {"shortest_path_m", e.shortest_path_m},
           {"path_m", e.path_m},
           {"final_distance_m", e.final_distance_m},
+          {"closest_distance_m", e.closest_distance_m},
+          {"reached", e.reached},
+          {"reached_path_m", e.reached_path_m},
           {"arrived", e.arrived},
           {"success", e.success},
           {"spl", e.spl},
@@ -203,6 +227,9 @@ EpisodeResult episode_from_json(const config::Json& j) {
   e.shortest_path_m = j.at("shortest_path_m").get<double>();
   e.path_m = j.at("path_m").get<double>();
   e.final_distance_m = j.at("final_distance_m").get<double>();
+  e.closest_distance_m = j.at("closest_distance_m").get<double>();
+  e.reached = j.at("reached").get<bool>();
+  e.reached_path_m = j.at("reached_path_m").get<double>();
   e.arrived = j.at("arrived").get<bool>();
   e.success = j.at("success").get<bool>();
   e.spl = j.at("spl").get<double>();
@@ -222,6 +249,8 @@ config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSumma
                     {"collisions", summary.collisions},
                     {"mean_plan_ms", summary.mean_plan_ms},
                     {"mean_final_distance_m", summary.mean_final_distance_m},
+                    {"reached_rate", summary.reached_rate},
+                    {"reached_spl", summary.reached_spl},
                     {"episodes", summary.episodes},
                     {"config", config::to_json(config)},
                     {"records", config::Json::array()}};
@@ -233,15 +262,18 @@ std::string navigate_markdown(const NavigateSummary& s, const std::vector<Episod
   std::string md;
   char buf[512];
   std::snprintf(buf, sizeof buf,
-                "| episodes | success rate | SPL | collisions | mean plan ms | mean final distance (m) |\n"
-                "|---|---|---|---|---|---|\n| %d | %.1f %% | %.3f | %d | %.0f | %.2f |\n\n",
-                s.episodes, 100 * s.success_rate, s.spl, s.collisions, s.mean_plan_ms, s.mean_final_distance_m);
+                "| episodes | success rate | SPL | collisions | mean plan ms | mean final distance (m) "
+                "| came within the radius | SPL had it stopped there |\n"
+                "|---|---|---|---|---|---|---|---|\n| %d | %.1f %% | %.3f | %d | %.0f | %.2f | %.1f %% | %.3f |\n\n",
+                s.episodes, 100 * s.success_rate, s.spl, s.collisions, s.mean_plan_ms, s.mean_final_distance_m,
+                100 * s.reached_rate, s.reached_spl);
   md += buf;
-  md += "| # | world | shortest path (m) | path (m) | final distance (m) | arrived | success | SPL | steps | collisions | end |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|\n";
+  md += "| # | world | shortest path (m) | path (m) | final distance (m) | closest (m) | arrived | success | SPL | steps "
+        "| collisions | end |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
   for (const auto& e : episodes) {
-    std::snprintf(buf, sizeof buf, "| %d | %s | %.2f | %.2f | %.2f | %s | %s | %.3f | %d | %d | %s |\n", e.index,
-                  e.family.c_str(), e.shortest_path_m, e.path_m, e.final_distance_m, e.arrived ? "yes" : "no",
+    std::snprintf(buf, sizeof buf, "| %d | %s | %.2f | %.2f | %.2f | %.2f | %s | %s | %.3f | %d | %d | %s |\n", e.index,
+                  e.family.c_str(), e.shortest_path_m, e.path_m, e.final_distance_m, e.closest_distance_m,
+                  e.arrived ? "yes" : "no",
                   e.success ? "yes" : "no", e.spl, e.steps, e.collisions, e.end_reason.c_str());
     md += buf;
   }

@@ -66,6 +66,9 @@ struct EpisodeResult {
   double shortest_path_m = 0;  // geodesic on the occupancy grid, robot radius inflated
   double path_m = 0;           // executed
   double final_distance_m = 0;
+  double closest_distance_m = 0;  // the path's closest pose to the goal
+  bool reached = false;        // came within success_radius_m at some step (declared or not)
+  double reached_path_m = 0;   // the path executed until then (0 when never)
   bool arrived = false;        // the navigator declared arrival
   bool success = false;        // arrived within success_radius_m
   double spl = 0;
@@ -84,6 +87,11 @@ struct NavigateSummary {
   int collisions = 0;
   double mean_plan_ms = 0;
   double mean_final_distance_m = 0;
+  // What a perfect arrival test would make of the same paths: the share that came within the
+  // success radius, and the SPL had they stopped there. An episode ended by a false arrival counts
+  // as it went. Separates the navigation's failures from the arrival test's.
+  double reached_rate = 0;
+  double reached_spl = 0;
 };
 
 /// The world seed of episode i of an evaluation seeded with `seed`: a hash disjoint in practice
@@ -99,6 +107,9 @@ EpisodeResult episode_from_json(const config::Json& j);
 /// at the requested distance.
 EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEncoder& encoder,
                           const engine::WorldModel& model, std::uint64_t world_seed, int index);
+
+/// Sets closest_distance_m, reached and reached_path_m from the episode's path and goal.
+void measure_approach(EpisodeResult& episode, double success_radius_m);
 
 NavigateSummary summarize(const std::vector<EpisodeResult>& episodes);
 

@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <sstream>
 
 #include "robot/image_io.hpp"
 #include "tests/server/cli_util.hpp"
@@ -50,6 +51,15 @@ TEST(CliEvalNavigate, WritesSummaryRecordsAndPictures) {
   ASSERT_EQ(j3["records"].size(), 3u);
   EXPECT_EQ(j3["records"][0], j["records"][0]);
   EXPECT_EQ(j3["records"][2]["index"], 2);
+  {  // a record that is JSON but not an episode (an older relnwm's, or edited): named with its line
+    std::istringstream lines(slurp(dir.file("res/nav.episodes.jsonl")));
+    std::string first;
+    std::getline(lines, first);
+    std::ofstream(dir.file("res/nav.episodes.jsonl")) << first << "\n" << R"({"index": 0})" << "\n";
+  }
+  r = run("eval navigate --seed 5 --episodes 3" + args);
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("nav.episodes.jsonl:2: not an episode record"), std::string::npos) << r.err;
   r = run("eval navigate --seed 6 --episodes 3" + args);  // another run's journal is not mixed in
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.err.find("a journal of another run"), std::string::npos) << r.err;

@@ -68,7 +68,7 @@ TEST(NavigateEval, RunsAnEpisodeAndRecordsIt) {
 
   const auto s = summarize({r});
   const auto j = navigate_json(cfg, s, {r});
-  for (const char* key : {"success_rate", "spl", "collisions", "mean_plan_ms", "records", "config"})
+  for (const char* key : {"success_rate", "spl", "collisions", "mean_plan_ms", "reached_rate", "reached_spl", "records", "config"})
     EXPECT_TRUE(j.contains(key)) << key;
   EXPECT_EQ(j["records"][0]["path"].size(), 11u);
   EXPECT_NE(navigate_markdown(s, {r}).find("| 1 | 0.0 % |"), std::string::npos);
@@ -76,6 +76,39 @@ TEST(NavigateEval, RunsAnEpisodeAndRecordsIt) {
   write_episode_png(dir.file("e.png"), cfg, r);
   const auto img = robot::load_image(dir.file("e.png"));
   EXPECT_GT(img.width, 50);
+}
+
+// What a perfect arrival test would have made of a path: the first pose within the radius, the
+// path walked until then, and the SPL had the robot stopped there; a declared arrival elsewhere
+// changes neither.
+TEST(NavigateEval, MeasuresTheClosestApproach) {
+  EpisodeResult a;
+  a.goal = {3, 0, 0};
+  a.shortest_path_m = 2.0;
+  for (int i = 0; i <= 8; ++i) a.path.push_back({0.5 * i, 0, 0});  // passes the goal, 0.5 m apart
+  a.final_pose = a.path.back();
+  a.arrived = true;  // a false arrival 1 m past the goal
+  measure_approach(a, 1.0);
+  EXPECT_DOUBLE_EQ(a.closest_distance_m, 0.0);
+  EXPECT_TRUE(a.reached);
+  EXPECT_DOUBLE_EQ(a.reached_path_m, 2.0);  // at x = 2, 1 m before the goal
+  EpisodeResult b;
+  b.goal = {0, 5, 0};
+  b.shortest_path_m = 5.0;
+  b.path = {{0, 0, 0}, {0, 3, 0}, {0, 3.5, 0}};
+  measure_approach(b, 1.0);
+  EXPECT_DOUBLE_EQ(b.closest_distance_m, 1.5);
+  EXPECT_FALSE(b.reached);
+  EXPECT_EQ(b.reached_path_m, 0.0);
+  const auto s = summarize({a, b});
+  EXPECT_DOUBLE_EQ(s.success_rate, 0.0);
+  EXPECT_DOUBLE_EQ(s.reached_rate, 0.5);
+  EXPECT_DOUBLE_EQ(s.reached_spl, 0.5);  // a: 2 m shortest, 2 m walked; b: 0
+  const auto back = episode_from_json(episode_json(a));
+  EXPECT_EQ(back.reached, a.reached);
+  EXPECT_EQ(back.reached_path_m, a.reached_path_m);
+  EXPECT_EQ(back.closest_distance_m, a.closest_distance_m);
+  EXPECT_NE(navigate_markdown(s, {a, b}).find("| 50.0 % | 0.500 |"), std::string::npos) << navigate_markdown(s, {a, b});
 }
 
 // goal_heading path: the goal photo looks the way a robot walking the shortest path arrives (a
