@@ -61,6 +61,10 @@ TEST(NavigateEval, RunsAnEpisodeAndRecordsIt) {
   EXPECT_GE(r.plans, 3);  // from the 4th frame on, every 2 steps
   EXPECT_GT(r.path_m, 0.0);  // it moved
   EXPECT_LE(r.path_m, 10 * 0.25 * 0.8 + 1e-6);  // within the speed limit
+  double closest = 1e9;  // the episode's approach is measured on its own path
+  for (const auto& p : r.path) closest = std::min(closest, std::hypot(p.x - r.goal.x, p.y - r.goal.y));
+  EXPECT_DOUBLE_EQ(r.closest_distance_m, closest);
+  EXPECT_EQ(r.reached, closest <= cfg.success_radius_m);
   // the same seed, the same episode
   const auto again = run_episode(cfg, enc, model, episode_seed(7, 0), 0);
   EXPECT_EQ(again.final_pose.x, r.final_pose.x);
