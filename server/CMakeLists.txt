@@ -31,6 +31,7 @@ add_library(relnwm_server
   cli/cmd_plan.cpp
   cli/cmd_serve.cpp
   cli/cmd_sim.cpp
+  cli/stop_signals.cpp
   cli/progress.cpp
   eval/trajectory_eval.cpp
   control_lock.cpp

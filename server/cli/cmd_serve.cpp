@@ -15,6 +15,7 @@
 #include "server/cli/args.hpp"
 #include "server/cli/commands.hpp"
 #include "server/cli/dispatch.hpp"
+#include "server/cli/stop_signals.hpp"
 #include "server/http/auth.hpp"
 
 #if RELNWM_WITH_SIM
@@ -128,12 +129,7 @@ int cmd_serve(std::span<const std::string> argv) {
   const engine::WorldModel model(mc, mw);
   const engine::VitEncoder encoder = server_encoder(cfg.encoder_weights, mc, cfg.model);
 
-  // SIGINT/SIGTERM go to sigwait() below: block them before any thread starts (threads inherit it)
-  sigset_t signals;
-  sigemptyset(&signals);
-  sigaddset(&signals, SIGINT);
-  sigaddset(&signals, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  StopSignals signals;  // before any thread of ours starts: SIGINT/SIGTERM go to signals.wait() below
 
   const std::string bind = cfg.http.bind_address;
   server::OnboardServer srv(cfg, encoder, model);
@@ -153,8 +149,7 @@ int cmd_serve(std::span<const std::string> argv) {
   std::fflush(stdout);
   log::info("serve_started").kv("port", srv.port()).kv("bind", bind);
 
-  int sig = 0;
-  sigwait(&signals, &sig);
+  const int sig = signals.wait();
   log::info("serve_stopping").kv("signal", sig == SIGINT ? "SIGINT" : "SIGTERM");
   srv.stop();
   std::printf("serve: stopped\n");

@@ -10,6 +10,7 @@
 #include "engine/core/config.hpp"
 #include "server/cli/args.hpp"
 #include "server/cli/commands.hpp"
+#include "server/cli/stop_signals.hpp"
 
 #if RELNWM_WITH_SIM
 #include <pthread.h>
@@ -106,17 +107,12 @@ int serve_dds(const ParsedArgs& a) {
   if (cfg.dds.odometry.source != robot::dds::OdometryKind::sport_state || cfg.dds.camera.source != robot::dds::CameraKind::dds)
     throw Error(path + ": sim serve-dds publishes SportModeState_ odometry and a DDS camera: dds.odometry.source must be "
                        "sport_state and dds.camera.source dds");
-  sigset_t signals;  // blocked before any thread starts: they go to the waiter below
-  sigemptyset(&signals);
-  sigaddset(&signals, SIGINT);
-  sigaddset(&signals, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  StopSignals signals;  // before any thread of ours starts: SIGINT/SIGTERM go to signals.wait() below
   sim::SimDdsPeer peer(o);
   std::atomic<bool> stop{false};
   std::exception_ptr failure;
-  // The peer runs on a thread of its own and this (the main) thread waits for the signal: a
-  // process-directed signal goes to the main thread when it waits for it, never to a thread that a
-  // library made before the mask was set (OpenBLAS starts its pool at load, signals unblocked).
+  // The peer runs on a thread of its own and this (the main) thread waits for the signal
+  // (StopSignals sends one that reaches a library's thread back here).
   const pthread_t main_thread = pthread_self();
   std::thread runner([&] {
     try {
@@ -132,8 +128,7 @@ int serve_dds(const ParsedArgs& a) {
               static_cast<unsigned long long>(o.seed), o.domain.domain_id, o.loco_service.c_str(), o.odometry_topic.c_str(),
               o.camera_topic.c_str());
   std::fflush(stdout);
-  int sig = 0;
-  sigwait(&signals, &sig);
+  const int sig = signals.wait();
   log::info("sim_dds_stopping").kv("signal", sig == SIGINT ? "SIGINT" : "SIGTERM");
   stop.store(true);
   runner.join();
