@@ -4,6 +4,7 @@
 #include <fcntl.h>
 #include <poll.h>
 #include <signal.h>
+#include <sys/syscall.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -105,14 +106,18 @@ class Serve {
 
   /// SIGTERM, then the exit code (SIGKILL after 15 s: a failure).
   int stop() {
+    if (pid_ > 0) kill(pid_, SIGTERM);
+    return wait_exit();
+  }
+  /// The exit code once the server ends by itself (SIGKILL after 15 s: a failure).
+  int wait_exit() {
     if (pid_ <= 0) return code_;
-    kill(pid_, SIGTERM);
     int status = 0;
     for (int i = 0; i < 1500 && waitpid(pid_, &status, WNOHANG) == 0; ++i) usleep(10000);
     if (waitpid(pid_, &status, WNOHANG) == 0) {
       kill(pid_, SIGKILL);
       waitpid(pid_, &status, 0);
-      ADD_FAILURE() << "relnwm serve ignored SIGTERM for 15 s";
+      ADD_FAILURE() << "relnwm serve did not stop within 15 s";
     }
     char buf[4096];
     for (ssize_t n; (n = read(out_, buf, sizeof buf)) > 0;) stdout_.append(buf, static_cast<std::size_t>(n));
@@ -178,6 +183,27 @@ TEST(Serve, StartsPrintsTheUrlAndStopsOnSigterm) {
   EXPECT_NE(s.out().find("control token from --token"), std::string::npos) << s.out();
   EXPECT_EQ(s.out().find(kToken), std::string::npos) << "a given token is never printed";
   EXPECT_EQ(s.stop(), 0) << s.err();
+  EXPECT_NE(s.out().find("serve: stopped"), std::string::npos) << s.out();
+}
+
+// A process-directed signal goes to any thread that does not block it, and the threads a library
+// starts at load (OpenBLAS's pool) do not: one that lands there while the main thread is not yet
+// waiting must still stop the server cleanly, never take the default action.
+TEST(Serve, StopsCleanlyOnASigtermThatReachesALibraryThread) {
+  Serve s;
+  ASSERT_GT(s.port(), 0);
+  pid_t target = 0;
+  for (const auto& e : fs::directory_iterator("/proc/" + std::to_string(s.pid()) + "/task")) {
+    const pid_t tid = static_cast<pid_t>(std::stol(e.path().filename().string()));
+    if (tid == s.pid()) continue;
+    std::ifstream status(e.path() / "status");
+    for (std::string line; std::getline(status, line);)
+      if (line.rfind("SigBlk:", 0) == 0 && (std::stoull(line.substr(7), nullptr, 16) & (1ull << (SIGTERM - 1))) == 0)
+        target = tid;
+  }
+  if (target == 0) GTEST_SKIP() << "every thread of relnwm serve blocks SIGTERM here";
+  ASSERT_EQ(syscall(SYS_tgkill, s.pid(), target, SIGTERM), 0);
+  EXPECT_EQ(s.wait_exit(), 0) << s.err();
   EXPECT_NE(s.out().find("serve: stopped"), std::string::npos) << s.out();
 }
 
