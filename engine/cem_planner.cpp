@@ -82,10 +82,18 @@ void CemPlanner::executed(int steps) {
     std::copy_n(mean_.begin() + 3 * (H - shift - 1), 3, mean_.begin() + 3 * h);
 }
 
-Plan CemPlanner::plan(const EnergyFn& energy) {
+Plan CemPlanner::plan(const EnergyFn& energy, std::span<const float> fixed) {
   const auto t_plan = Clock::now();
   const int S = config_.samples, H = config_.horizon, K = config_.elites, P = dims();
   const bool constant = config_.parameterization == Parameterization::constant;
+  if (fixed.size() % 3 != 0 || static_cast<int>(fixed.size() / 3) >= H)
+    throw Error("planner: fixed actions must be [c, 3] with c < horizon " + std::to_string(H) + ", got " +
+                std::to_string(fixed.size()) + " values");
+  const int C = static_cast<int>(fixed.size() / 3);
+  // per_step: the fixed steps' parameters are not searched (their mean is the fixed action, their
+  // std 0); constant: the one searched action fills the steps after them
+  const int p0 = constant ? 0 : 3 * C;
+  std::array<float, 3> clipped{};
   Plan out;
   out.horizon = H;
   out.samples = S;
@@ -97,6 +105,7 @@ Plan CemPlanner::plan(const EnergyFn& energy) {
   else
     initial_mean(work_mean_);
   for (int p = 0; p < P; ++p) work_std_[p] = static_cast<float>(config_.init_std[p % 3]);
+  for (int p = 0; p < p0; ++p) work_mean_[p] = std::clamp(fixed[p], lo_[p % 3], hi_[p % 3]), work_std_[p] = 0;
   float best_energy = 0;
   bool have_best = false;
 
@@ -104,12 +113,20 @@ Plan CemPlanner::plan(const EnergyFn& energy) {
     auto t0 = Clock::now();
     for (int s = 0; s < S; ++s) {
       float* x = &params_[static_cast<std::size_t>(s) * P];
-      for (int p = 0; p < P; ++p) {
+      std::copy_n(work_mean_.begin(), p0, x);
+      for (int p = p0; p < P; ++p) {
         const float v = s == 0 ? work_mean_[p] : work_mean_[p] + work_std_[p] * rng.normal();
         x[p] = std::clamp(v, lo_[p % 3], hi_[p % 3]);
       }
       float* a = &actions_[static_cast<std::size_t>(s) * H * 3];
-      for (int h = 0; h < H; ++h) std::copy_n(x + (constant ? 0 : 3 * h), 3, a + 3 * h);
+      for (int h = 0; h < H; ++h) {
+        const float* src = constant ? x : x + 3 * h;
+        if (constant && h < C) {
+          for (int i = 0; i < 3; ++i) clipped[i] = std::clamp(fixed[3 * h + i], lo_[i], hi_[i]);
+          src = clipped.data();
+        }
+        std::copy_n(src, 3, a + 3 * h);
+      }
     }
     out.timings.sampling_ms += ms_since(t0);
 
@@ -140,7 +157,7 @@ Plan CemPlanner::plan(const EnergyFn& energy) {
       best_energy = energies_[order_[0]];
       std::copy_n(&params_[static_cast<std::size_t>(order_[0]) * P], P, best_params_.begin());
     }
-    for (int p = 0; p < P; ++p) {
+    for (int p = p0; p < P; ++p) {
       double sum = 0, sq = 0;
       for (int k = 0; k < K; ++k) sum += params_[static_cast<std::size_t>(order_[k]) * P + p];
       const double m = sum / K;
@@ -161,6 +178,8 @@ Plan CemPlanner::plan(const EnergyFn& energy) {
   out.best_energy = best_energy;
   out.best_actions.resize(static_cast<std::size_t>(H) * 3);
   for (int h = 0; h < H; ++h) std::copy_n(&best_params_[constant ? 0 : 3 * h], 3, &out.best_actions[3 * h]);
+  for (int h = 0; constant && h < C; ++h)
+    for (int i = 0; i < 3; ++i) out.best_actions[3 * h + i] = std::clamp(fixed[3 * h + i], lo_[i], hi_[i]);
   out.best_actions_metric.resize(H);
   for (int h = 0; h < H; ++h) out.best_actions_metric[h] = to_metric(&out.best_actions[3 * h]);
   out.best_trajectory = integrate({}, out.best_actions_metric);

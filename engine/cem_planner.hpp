@@ -124,7 +124,10 @@ class CemPlanner {
 
   /// Runs `iterations` CEM iterations. A non-finite energy throws relnwm::Error naming the sample
   /// and the iteration; then no plan is returned and the planner's state is as before the call.
-  Plan plan(const EnergyFn& energy);
+  /// `fixed` [c, 3] (normalised, c < horizon) are the first c actions of every candidate, not
+  /// optimised: the steps the robot executes while the plan is computed (latency compensation,
+  /// docs/design/navigator.md). They are clipped to the bounds; CEM searches the steps after them.
+  Plan plan(const EnergyFn& energy, std::span<const float> fixed = {});
 
   /// The first `steps` actions of the last plan were executed: with warm start on, the mean moves
   /// forward by `steps` and the tail repeats the last step (constant: unchanged). Off: no effect.

@@ -20,6 +20,7 @@ add_library(relnwm_server
   cli/args.cpp
   cli/dispatch.cpp
   cli/cmd_bench.cpp
+  cli/cmd_bench_navigator.cpp
   cli/cmd_bench_viewers.cpp
   cli/cmd_dataset.cpp
   cli/cmd_encode.cpp
@@ -37,11 +38,13 @@ add_library(relnwm_server
   control_lock.cpp
   goal_store.cpp
   image_planner.cpp
-  navigator.cpp)
+  cpus.cpp
+  navigator.cpp
+  plan_executor.cpp)
 target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot relnwm_http PRIVATE OpenMP::OpenMP_CXX Boost::boost)
 # Without the simulator, `relnwm sim` and `relnwm bench sim` say so.
 if(TARGET relnwm_sim)
-  target_sources(relnwm_server PRIVATE eval/navigate_eval.cpp navigator_service.cpp onboard_server.cpp sim_robot.cpp)
+  target_sources(relnwm_server PRIVATE cli/bench_server.cpp eval/navigate_eval.cpp navigator_service.cpp onboard_server.cpp sim_robot.cpp)
   target_link_libraries(relnwm_server PUBLIC relnwm_sim)
   target_compile_definitions(relnwm_server PRIVATE RELNWM_WITH_SIM=1)
 endif()

@@ -9,7 +9,9 @@
 #include <thread>
 
 #include "engine/core/error.hpp"
+#include "engine/core/log.hpp"
 #include "engine/preprocess.hpp"
+#include "server/cpus.hpp"
 
 namespace relnwm::server {
 
@@ -18,12 +20,6 @@ namespace {
 using Clock = std::chrono::steady_clock;
 double ms_since(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
-}
-
-int resolve_threads(int threads) {
-  if (threads > 0) return threads;
-  const unsigned n = std::thread::hardware_concurrency();
-  return n == 0 ? 1 : static_cast<int>(n);
 }
 
 std::string seconds(double s) {
@@ -48,6 +44,7 @@ void NavigatorConfig::validate() const {
   if (!(plan_timeout_s > 0)) throw Error("plan_timeout_s: must be > 0");
   if (image_size < 16) throw Error("image_size: must be >= 16");
   if (threads < 0) throw Error("threads: must be >= 0");
+  if (encoder_threads < 0) throw Error("encoder_threads: must be >= 0");
 }
 
 // T encoded frames, oldest first when read out, with the stamp and odometry pose of each.
@@ -98,6 +95,7 @@ NavigatorConfig fitted(NavigatorConfig c, const engine::VitEncoder& encoder, con
   c.planner.metric_waypoint_spacing = mc.metric_waypoint_spacing;
   c.planner.step_seconds = 1.0 / mc.frame_rate_hz;
   c.threads = resolve_threads(c.threads);
+  if (c.encoder_threads == 0) c.encoder_threads = c.threads;
   c.validate();
   engine::check_compatible(mc, encoder.config(), c.image_size);
   return c;
@@ -105,11 +103,27 @@ NavigatorConfig fitted(NavigatorConfig c, const engine::VitEncoder& encoder, con
 
 }  // namespace
 
-Navigator::Navigator(NavigatorConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model)
+// A plan being computed: everything it starts from (copied: the navigator goes on meanwhile) and
+// what the executor's job fills in.
+struct Navigator::Pending {
+  std::vector<float> context, goal, fixed;  // [T, M, Ds], [M, Ds], [committed, 3] normalised
+  engine::Pose2 origin;
+  double stamp = 0, started = 0, encode_ms = 0;
+  int committed = 0;
+  bool cold = false;  // the robot stood (nothing followed): the waypoints start when the plan is used
+  std::uint64_t generation = 0;
+  engine::Plan plan;
+  std::string error;
+};
+
+Navigator::Navigator(NavigatorConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model,
+                     std::unique_ptr<PlanExecutor> executor)
     : config_(fitted(std::move(config), encoder, model)),
+      executor_(executor ? std::move(executor) : std::make_unique<ModelledLatencyExecutor>(PlanClock::frozen, 0.0, 0.0)),
       encoder_(encoder),
       model_(model),
-      ws_(encoder, {.max_batch = 1, .max_height = config_.image_size, .max_width = config_.image_size, .threads = config_.threads}),
+      ws_(encoder, {.max_batch = 1, .max_height = config_.image_size, .max_width = config_.image_size,
+                    .threads = config_.encoder_threads}),
       rollout_(model, {.max_candidates = config_.planner.samples, .horizon = config_.planner.horizon, .threads = config_.threads}),
       planner_(config_.planner),
       history_(std::make_unique<History>()) {
@@ -124,11 +138,42 @@ Navigator::Navigator(NavigatorConfig config, const engine::VitEncoder& encoder, 
   goal_.assign(state, 0.0f);
 }
 
-Navigator::~Navigator() = default;
+Navigator::~Navigator() { executor_->wait(); }  // the job uses the planner and the rollouts
+
+void Navigator::event(const std::string& name, const std::string& reason) {
+  {
+    auto line = (name == "fault" || name == "estop" || name == "planner_behind") ? log::warn("navigator") : log::info("navigator");
+    line.kv("event", name).kv("mode", config::enum_name(mode_));
+    if (mode_ == NavMode::navigating) line.kv("phase", config::enum_name(phase_));
+    if (!reason.empty()) line.kv("reason", reason);
+  }
+  if (events_.size() >= 256) events_.erase(events_.begin());  // nobody takes them (eval): keep the newest
+  events_.push_back({name, reason});
+}
+
+std::vector<NavEvent> Navigator::take_events() { return std::exchange(events_, {}); }
 
 void Navigator::enter(NavMode mode, const std::string& reason) {
   mode_ = mode;
   reason_ = reason;
+  if (mode != NavMode::navigating) {
+    ++generation_;  // a plan in progress no longer applies
+    following_ = false;
+  }
+  switch (mode) {
+    case NavMode::navigating: event(reason, {}); break;  // "started" | "resumed"
+    case NavMode::arrived: event("arrived", reason); break;
+    case NavMode::stopped: event(reason == "e-stop" ? "estop" : "stopped", reason); break;
+    case NavMode::paused: event("paused", reason); break;
+    case NavMode::fault: event("fault", reason); break;
+    case NavMode::idle: break;
+  }
+}
+
+void Navigator::set_phase(NavPhase phase) {
+  const bool changed = phase != phase_;
+  phase_ = phase;
+  if (changed && mode_ == NavMode::navigating) event(std::string(config::enum_name(phase)));
 }
 
 bool Navigator::encode(const robot::RgbImage& image, std::span<float> state) {
@@ -146,15 +191,17 @@ void Navigator::set_goal(const robot::RgbImage& image) {
   goal_ = std::move(g);
   has_goal_ = true;
   frames_below_ = 0;
-  planner_.reset();  // a warm start toward the old goal means nothing for the new one
-  fresh_goal_ = true;
+  fresh_goal_ = true;  // a warm start toward the old goal means nothing for the new one
+  ++generation_;       // nor does a plan in progress
   goal_energy_.reset();
   if (history_->count > 0) goal_energy_ = energy(history_->newest_state(), goal_, mc.state_tokens(), mc.state_dim);
   if (phase_ != NavPhase::plan) begin_scan();  // what the scan saw was compared with the old goal
 }
 
 void Navigator::begin_scan() {
-  phase_ = NavPhase::scan;
+  set_phase(NavPhase::scan);
+  ++generation_;
+  following_ = false;  // the scan's own commands replace the path
   scan_.clear();
   scan_turned_ = 0;
   scan_started_ = -1;  // set by the first scan command
@@ -170,15 +217,20 @@ void Navigator::start(double now) {
   if (estop_) throw Error("cannot start: the e-stop is latched (release it first)");
   if (!has_goal_) throw Error("cannot start: no goal (upload a goal image first)");
   if (mode_ == NavMode::navigating) return;
-  if (mode_ != NavMode::paused) {
-    planner_.reset();
-    fresh_goal_ = true;
+  const bool resumed = mode_ == NavMode::paused;
+  ++generation_;
+  fresh_goal_ = fresh_goal_ || !resumed;  // the planner starts cold (reset at the next plan)
+  behind_ = false;
+  extensions_ = 0;
+  navigating_s_ = still_s_ = 0;
+  plan_times_.clear();
+  enter(NavMode::navigating, resumed ? "resumed" : "started");
+  if (!resumed) {
     if (config_.scan_on_start) begin_scan();
-    else phase_ = NavPhase::plan;
+    else set_phase(NavPhase::plan);
   } else if (phase_ != NavPhase::plan) {
     begin_scan();  // paused during the look-around: its clocks ran on, so it starts over
   }
-  enter(NavMode::navigating, mode_ == NavMode::paused ? "resumed" : "started");
   started_ = now;
   planned_since_start_ = false;
 }
@@ -217,6 +269,17 @@ void Navigator::on_frame(const robot::RgbImage& frame, double stamp) {
 }
 
 void Navigator::on_odometry(const engine::Pose2& pose, double stamp) {
+  if (mode_ == NavMode::navigating && !odometry_.empty() && stamp > odometry_.back().first) {
+    // the share of navigating time the robot stood still (walking is >= 0.1 m/s, turning >= 0.2 rad/s)
+    const double dt = stamp - odometry_.back().first;
+    const engine::Pose2& q = odometry_.back().second;
+    if (dt < 1.0) {
+      navigating_s_ += dt;
+      const double v = std::hypot(pose.x - q.x, pose.y - q.y) / dt;
+      const double w = std::abs(std::remainder(pose.theta - q.theta, 6.283185307179586)) / dt;
+      if (v < 0.02 && w < 0.05) still_s_ += dt;
+    }
+  }
   pose_ = pose;
   pose_stamp_ = stamp;
   if (!odometry_.empty() && stamp <= odometry_.back().first) odometry_.clear();  // a restarted clock
@@ -294,11 +357,20 @@ MotionCommand Navigator::tick(double now) {
     if (*goal_energy_ < best_energy_ - 0.01f) best_energy_ = *goal_energy_, best_energy_time_ = now;
     else if (now - best_energy_time_ > config_.rescan_after_s) begin_scan();
   }
-  if (mode_ == NavMode::navigating && phase_ != NavPhase::plan) out = look_around(now, encoded);
-  if (mode_ == NavMode::navigating && phase_ == NavPhase::plan && history_->count == history_->capacity) {
+  auto take = [&out](MotionCommand c) {
+    if (c.kind != MotionCommand::Kind::none) out = std::move(c);
+  };
+  if (pending_ && executor_->ready(now)) take(finish_plan(now));
+  if (mode_ == NavMode::navigating && phase_ != NavPhase::plan) take(look_around(now, encoded));
+  if (mode_ == NavMode::navigating && phase_ == NavPhase::plan && history_->count == history_->capacity && !pending_) {
+    // a plan is due when the robot has executed execute_steps of the last one (frames since its
+    // origin; back to back when plans take longer)
     const double period = config_.planner.step_seconds;
     const double newest = history_->stamps[history_->newest()];
-    if (!planned_since_start_ || newest >= last_plan_->stamp + (config_.execute_steps - 0.1) * period) out = plan(now);
+    if (!planned_since_start_ || newest >= last_plan_->t0 + (config_.execute_steps - 0.1) * period) {
+      take(begin_plan(now));
+      if (pending_ && executor_->ready(now)) take(finish_plan(now));  // an executor with no latency
+    }
   }
   if (mode_ != NavMode::navigating && motion_) {
     motion_ = false;
@@ -307,40 +379,120 @@ MotionCommand Navigator::tick(double now) {
   return out;
 }
 
-MotionCommand Navigator::plan(double now) {
+std::vector<Waypoint> Navigator::waypoints_of(const PlanRecord& rec, int steps, double now) const {
+  const double period = config_.planner.step_seconds;
+  const int H = static_cast<int>(rec.plan.best_trajectory.size());
+  std::vector<Waypoint> out;
+  engine::Pose2 T = {};
+  for (int k = 1; k <= steps; ++k) {
+    T = k <= H ? rec.plan.best_trajectory[k - 1] : engine::compose(T, rec.plan.best_actions_metric[H - 1]);
+    const double t = rec.t0 + k * period;
+    if (t > now || k == steps) out.push_back({t, engine::compose(rec.origin, T)});
+  }
+  return out;
+}
+
+MotionCommand Navigator::begin_plan(double now) {
   const auto& mc = model_.config();
   const double period = config_.planner.step_seconds;
-  const int newest = history_->newest();
+  const int H = config_.planner.horizon, newest = history_->newest();
   if (!pose_) {
     enter(NavMode::fault, "no odometry: cannot place waypoints");
     return {};
   }
-  if (planned_since_start_ && !fresh_goal_) {  // the steps executed since the last plan move the warm start
-    const int steps = static_cast<int>(std::lround((history_->stamps[newest] - last_plan_->stamp) / period));
-    planner_.executed(std::clamp(steps, 0, config_.planner.horizon));
+  auto p = std::make_unique<Pending>();
+  p->origin = history_->poses[newest];
+  p->stamp = history_->stamps[newest];
+  p->started = now;
+  p->encode_ms = last_encode_ms_;
+  p->generation = generation_;
+  p->context.resize(static_cast<std::size_t>(mc.history) * history_->state);
+  history_->context(p->context);
+  p->goal = goal_;
+  const bool following = following_ && last_plan_;
+  const int executed = following ? std::max(0, static_cast<int>(std::lround((p->stamp - last_plan_->t0) / period))) : 0;
+  if (fresh_goal_) planner_.reset();
+  else if (planned_since_start_)  // the warm start moves by the steps executed between the two context frames
+    planner_.executed(std::min(executed, H));
+  MotionCommand out;
+  p->cold = !following;
+  if (following) {
+    // The robot goes on along the followed path while this plan is computed: the steps due before
+    // its waypoints can be sent (the expected latency on) are fixed, taken from that path.
+    const double need_s = now + latency_estimate_s_ - p->stamp;
+    const int need = std::clamp(static_cast<int>(std::ceil(need_s / period - 1e-6)), 0, H - config_.execute_steps);
+    if (executed + need > followed_steps_) {  // the plan would end before this one arrives: extend it rather than stand
+      followed_steps_ = executed + need;
+      ++extensions_;
+      out = {MotionCommand::Kind::follow, waypoints_of(*last_plan_, followed_steps_, now), {}};
+    }
+    // behind: a plan takes longer than the steps a plan executes (the cadence of execute_steps
+    // cannot be kept: plans come back to back, each committing more of its predecessor)
+    const bool behind = latency_estimate_s_ > config_.execute_steps * period;
+    if (behind != behind_) {
+      char buf[160];
+      std::snprintf(buf, sizeof buf, "a plan takes %.2f s until it is used, a plan's executed steps last %.2f s",
+                    latency_estimate_s_, config_.execute_steps * period);
+      event(behind ? "planner_behind" : "planner_caught_up", buf);
+      behind_ = behind;
+    }
+    p->committed = need;
+    p->fixed.resize(static_cast<std::size_t>(need) * 3);
+    for (int k = 0; k < need; ++k)  // beyond the followed plan's horizon its last action repeats
+      std::copy_n(&last_plan_->plan.best_actions[3 * std::min(executed + k, H - 1)], 3, &p->fixed[3 * k]);
   }
-  std::vector<float> context(static_cast<std::size_t>(mc.history) * history_->state);
-  history_->context(context);
-  auto rec = std::make_shared<PlanRecord>();
-  try {
-    rollout_.observe(context);
-    const bool every_step = config_.planner.energy == engine::EnergyMode::all;
-    const int horizon = config_.planner.horizon;
-    rec->plan = planner_.plan([&](std::span<const float> actions, int samples, std::span<float> energies) {
-      rollout_.rollout(actions, samples, horizon, goal_, energies, every_step);
-    });
-  } catch (const Error& e) {
-    enter(NavMode::fault, std::string("planning failed: ") + e.what());
+  pending_ = std::move(p);
+  Pending* job = pending_.get();
+  const bool every_step = config_.planner.energy == engine::EnergyMode::all;
+  executor_->start(
+      [this, job, every_step, H] {
+        try {
+          rollout_.observe(job->context);
+          job->plan = planner_.plan(
+              [&](std::span<const float> actions, int samples, std::span<float> energies) {
+                rollout_.rollout(actions, samples, H, job->goal, energies, every_step);
+              },
+              job->fixed);
+        } catch (const std::exception& e) {
+          job->error = e.what();
+        }
+      },
+      now);
+  return out;
+}
+
+MotionCommand Navigator::finish_plan(double now) {
+  const std::unique_ptr<Pending> p = std::move(pending_);
+  if (p->generation != generation_ || mode_ != NavMode::navigating || phase_ != NavPhase::plan) return {};
+  if (!p->error.empty()) {
+    enter(NavMode::fault, "planning failed: " + p->error);
     return {};
   }
-  rec->origin = history_->poses[newest];
-  rec->stamp = history_->stamps[newest];
-  rec->encode_ms = last_encode_ms_;
+  const double period = config_.planner.step_seconds;
+  auto rec = std::make_shared<PlanRecord>();
+  rec->plan = std::move(p->plan);
+  rec->origin = p->origin;
+  rec->stamp = p->stamp;
+  rec->encode_ms = p->encode_ms;
   rec->index = ++plans_;
-  for (int k = 0; k < config_.execute_steps; ++k)
-    rec->waypoints.push_back({rec->stamp + (k + 1) * period, engine::compose(rec->origin, rec->plan.best_trajectory[k])});
+  rec->committed = p->committed;
+  rec->steps = config_.planner.horizon;  // the whole plan: the robot walks on it until the next one replaces it
+  rec->started = p->started;
+  rec->latency_s = now - p->started;
+  rec->frame_age_s = p->started - p->stamp;
+  // from a standstill the plan's motion starts now (on the context frames' grid, so that the next
+  // plan's steps line up with it), at its pace; else it continues the followed path
+  rec->t0 = p->cold ? p->stamp + std::ceil((now - p->stamp) / period - 1e-9) * period : p->stamp;
+  rec->waypoints = waypoints_of(*rec, rec->steps, now);
+  // the next plan's expected latency: up at once, down slowly (a short estimate makes it late)
+  latency_estimate_s_ = planned_since_start_ ? std::max(rec->latency_s, 0.7 * latency_estimate_s_ + 0.3 * rec->latency_s)
+                                             : rec->latency_s;
+  plan_times_.push_back(now);
+  while (plan_times_.size() > 9) plan_times_.pop_front();
   last_plan_ms_ = rec->plan.timings.total_ms;
   last_plan_ = rec;
+  following_ = true;
+  followed_steps_ = rec->steps;
   last_command_time_ = now;
   planned_since_start_ = true;
   fresh_goal_ = false;
@@ -357,6 +509,7 @@ MotionCommand Navigator::look_around(double now, bool encoded) {
   }
   if (!encoded && scan_started_ >= 0) return {};  // one command per new frame
   if (scan_started_ < 0) scan_started_ = now;
+  following_ = false;
   if (phase_ == NavPhase::scan) {
     if (encoded && goal_energy_) {
       const double yaw = history_->poses[history_->newest()].theta;
@@ -375,7 +528,7 @@ MotionCommand Navigator::look_around(double now, bool encoded) {
         if (i + 1 < n) e += scan_[i + 1].energy, ++w;
         if (e / w < best) best = e / w, turn_target_ = scan_[i].yaw;
       }
-      phase_ = NavPhase::turn;
+      set_phase(NavPhase::turn);
       scan_started_ = now;  // the turn's own clock
     }
   }
@@ -384,9 +537,8 @@ MotionCommand Navigator::look_around(double now, bool encoded) {
   const double left = std::remainder(turn_target_ - p.theta, kTwoPi);
   // facing it (or held back for longer than half a circle takes): plan from here, cold
   if (phase_ == NavPhase::turn && (std::abs(left) <= 0.5 * rate * period || now - scan_started_ > 0.5 * kTwoPi / rate + 1.0)) {
-    phase_ = NavPhase::plan;
-    planner_.reset();
-    fresh_goal_ = true;
+    set_phase(NavPhase::plan);
+    fresh_goal_ = true;  // plan from here, cold
     planned_since_start_ = false;
     best_energy_ = goal_energy_.value_or(2.0f);  // the stuck clock starts with the plans
     best_energy_time_ = now;
@@ -419,6 +571,22 @@ NavigatorStatus Navigator::status() const {
   s.plans = plans_;
   s.last_plan_ms = last_plan_ms_;
   s.last_encode_ms = last_encode_ms_;
+  s.planning = pending_ != nullptr;
+  if (plan_times_.size() >= 2) {
+    std::vector<double> gaps;
+    for (std::size_t i = 1; i < plan_times_.size(); ++i) gaps.push_back(plan_times_[i] - plan_times_[i - 1]);
+    std::nth_element(gaps.begin(), gaps.begin() + static_cast<std::ptrdiff_t>(gaps.size() / 2), gaps.end());
+    s.plan_interval_s = gaps[gaps.size() / 2];
+  }
+  if (last_plan_) {
+    s.plan_latency_s = last_plan_->latency_s;
+    s.frame_age_s = last_plan_->frame_age_s;
+    s.committed_steps = last_plan_->committed;
+  }
+  s.planner_behind = behind_;
+  s.plan_extensions = extensions_;
+  s.navigating_s = navigating_s_;
+  s.still_s = still_s_;
   return s;
 }
 

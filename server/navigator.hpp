@@ -2,14 +2,17 @@
 // It owns the history ring (T encoded frames at the model's frame rate), the goal state, the
 // planner and its warm start, arrival detection and the watchdogs. Time is passed in, never read,
 // so the same code runs on the robot (wall-clock seconds) and in `relnwm eval navigate` (simulated
-// seconds that stop while the planner thinks).
+// seconds). Plans are computed by a PlanExecutor while the navigator goes on encoding frames; a
+// plan starts from the newest context with the steps the robot executes meanwhile fixed, and its
+// waypoints continue the current ones (docs/design/navigator.md).
 //
-//   Navigator nav(config, encoder, model);
+//   Navigator nav(config, encoder, model, std::make_unique<ThreadPlanExecutor>());
 //   nav.set_goal(photo);  nav.start(now);
 //   loop: nav.on_frame(image, stamp); nav.on_odometry(pose, stamp);
 //         MotionCommand c = nav.tick(now);   // follow waypoints (odometry frame), stop, or nothing
 //
-// Not thread-safe: one thread (the navigator's) calls everything; others post to it.
+// Not thread-safe: one thread (the navigator's) calls everything; others post to it. The
+// executor's job touches only the planner, the rollouts and the plan it was given.
 #pragma once
 
 #include <deque>
@@ -25,6 +28,7 @@
 #include "engine/world_model_rollout.hpp"
 #include "robot/frame.hpp"
 #include "robot/image_io.hpp"
+#include "server/plan_executor.hpp"
 
 namespace relnwm::server {
 
@@ -57,7 +61,8 @@ struct NavigatorConfig {
   double odometry_timeout_s = 0.5;  // navigating: no odometry for this long stops the robot
   double plan_timeout_s = 3.0;      // navigating: no new plan for this long stops the robot
   int image_size = 224;             // encoder input side
-  int threads = 0;                  // encoder and rollouts; 0 = every core
+  int threads = 0;                  // rollouts; 0 = every CPU this process may use
+  int encoder_threads = 1;          // perception's encoder (0 = as threads)
 
   template <class V>
   void visit(V& v) {
@@ -77,7 +82,10 @@ struct NavigatorConfig {
     v("odometry_timeout_s", odometry_timeout_s, "while navigating, no odometry for this long stops the robot (s)");
     v("plan_timeout_s", plan_timeout_s, "while navigating, no new plan for this long stops the robot (s)");
     v("image_size", image_size, "encoder input size (pixels, a multiple of the patch size)");
-    v("threads", threads, "threads of the encoder and the rollouts (0: every core)");
+    v("threads", threads, "threads of the plan's rollouts (0: every CPU the process may use: affinity, cgroup quota)");
+    v("encoder_threads", encoder_threads,
+      "threads of the perception encoder, which runs beside the rollouts (0: as threads; 1 keeps it off OpenMP barriers "
+      "that the rollouts' threads would stall)");
   }
   void validate() const;
 };
@@ -95,11 +103,17 @@ struct MotionCommand {
 /// The latest plan with what the UI draws, in the robot frame at plan time and in odometry.
 struct PlanRecord {
   engine::Plan plan;
-  engine::Pose2 origin;             // T_odom_robot at plan time
-  std::vector<Waypoint> waypoints;  // the executed part, odometry frame
+  engine::Pose2 origin;             // T_odom_robot at the newest context frame
+  std::vector<Waypoint> waypoints;  // what was sent (the whole plan, less the steps already due), odometry frame
   double stamp = 0;                 // the newest context frame's stamp
+  double t0 = 0;                    // when the robot is at the origin: stamp, or when it was used if the robot stood
   double encode_ms = 0;             // the newest frame's encoding
   int index = 0;                    // plans since start
+  int committed = 0;                // first steps fixed: the robot executed them while this plan was computed
+  int steps = 0;                    // steps of best_trajectory sent as waypoints (from step 1): the horizon
+  double started = 0;               // when it was started (the navigator's clock)
+  double latency_s = 0;             // from its start until its waypoints were sent
+  double frame_age_s = 0;           // the newest context frame's age when it started
 };
 
 /// A snapshot of the navigator for the API.
@@ -118,13 +132,32 @@ struct NavigatorStatus {
   int plans = 0;
   double last_plan_ms = 0;
   double last_encode_ms = 0;
+  bool planning = false;          // a plan is being computed
+  // real time: how plans keep up with the robot (docs/design/navigator.md)
+  double plan_interval_s = 0;     // median gap between the last plans' waypoints
+  double plan_latency_s = 0;      // the last plan: from its start until its waypoints were sent
+  double frame_age_s = 0;         // the last plan: the newest context frame's age when it started
+  int committed_steps = 0;        // the last plan: first steps fixed (executed while it was computed)
+  bool planner_behind = false;    // plans take longer than the steps a plan executes (execute_steps)
+  int plan_extensions = 0;        // times the followed plan ran out before the next could arrive (its last step repeated), since start
+  double navigating_s = 0;        // time navigating since the last start
+  double still_s = 0;             // ... of which the robot stood still
+};
+
+/// A navigator transition for the log and the counters: start, phase changes, arrival, stop,
+/// pause, fault, e-stop, and the planner falling behind or catching up.
+struct NavEvent {
+  std::string event;   // started resumed scan turn plan arrived stopped paused fault estop planner_behind planner_caught_up
+  std::string reason;  // why (a fault's reason, the arrival's energy); may be empty
 };
 
 class Navigator {
  public:
   /// `encoder` and `model` must outlive the navigator. Throws relnwm::Error when they do not fit
-  /// together or the config is invalid.
-  Navigator(NavigatorConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model);
+  /// together or the config is invalid. Without an executor plans are computed inside tick() and
+  /// used at once (a frozen clock: tests).
+  Navigator(NavigatorConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model,
+            std::unique_ptr<PlanExecutor> executor = nullptr);
   ~Navigator();
 
   // ---- operator commands (relnwm::Error when refused, with the reason) ----
@@ -153,6 +186,8 @@ class Navigator {
 
   NavigatorStatus status() const;
   std::shared_ptr<const PlanRecord> last_plan() const { return last_plan_; }
+  /// The transitions since the last call, oldest first (each is also a log line).
+  std::vector<NavEvent> take_events();
   const NavigatorConfig& config() const { return config_; }
   /// 1 − mean_i cos(a_i, b_i) over the tokens of two states [M, Ds].
   static float energy(std::span<const float> a, std::span<const float> b, int tokens, int dim);
@@ -164,7 +199,16 @@ class Navigator {
   void encode_latest();
   /// The image's state [M, Ds] (preprocess, encode, pool); false if any value is not finite.
   bool encode(const robot::RgbImage& image, std::span<float> state);
-  MotionCommand plan(double now);
+  struct Pending;
+  /// Starts a plan from the newest context; may return the followed path extended (planner behind).
+  MotionCommand begin_plan(double now);
+  /// Uses the finished plan: its waypoints, or nothing when navigation moved on meanwhile.
+  MotionCommand finish_plan(double now);
+  /// Waypoints of `rec`'s best trajectory, steps [1, steps] (beyond the horizon: its last action
+  /// repeated), step k due at rec.t0 + k steps; the ones due after `now` (at least the last).
+  std::vector<Waypoint> waypoints_of(const PlanRecord& rec, int steps, double now) const;
+  void event(const std::string& name, const std::string& reason = {});
+  void set_phase(NavPhase phase);
   /// The scan and the turn after it: one rotation command per new history frame.
   MotionCommand look_around(double now, bool encoded);
   void begin_scan();
@@ -174,6 +218,7 @@ class Navigator {
   engine::Pose2 pose_at(double t) const;
 
   NavigatorConfig config_;
+  std::unique_ptr<PlanExecutor> executor_;
   const engine::VitEncoder& encoder_;
   const engine::WorldModel& model_;
   engine::VitWorkspace ws_;
@@ -200,6 +245,16 @@ class Navigator {
   std::optional<float> goal_energy_;
   int frames_below_ = 0;  // consecutive history frames at or below arrival_energy
   std::shared_ptr<const PlanRecord> last_plan_;
+  std::unique_ptr<Pending> pending_;  // the plan being computed (the executor's job owns it meanwhile)
+  std::uint64_t generation_ = 0;      // bumped when a plan in progress no longer applies (goal, start, scan, stop)
+  bool following_ = false;            // the robot follows last_plan_'s waypoints
+  int followed_steps_ = 0;            // ... steps 1..this of it (more when extended)
+  double latency_estimate_s_ = 0;     // what the next plan is expected to take until it is used
+  bool behind_ = false;
+  int extensions_ = 0;
+  std::deque<double> plan_times_;     // when the last plans' waypoints were sent
+  double navigating_s_ = 0, still_s_ = 0;
+  std::vector<NavEvent> events_;
   NavPhase phase_ = NavPhase::plan;
   struct ScanSample {
     double yaw;

@@ -8,19 +8,13 @@ namespace relnwm::server {
 using Clock = std::chrono::steady_clock;
 using robot::seconds_since;
 
-std::vector<Waypoint> start_now_if_late(std::vector<Waypoint> waypoints, double now) {
-  if (waypoints.empty()) return waypoints;
-  const double step = waypoints.size() > 1 ? waypoints[1].t - waypoints[0].t : 0.25;
-  const double lag = now - (waypoints[0].t - step);  // how late the motion's start is
-  if (lag > 0)
-    for (auto& w : waypoints) w.t += lag;
-  return waypoints;
-}
-
 NavigatorService::NavigatorService(NavigatorConfig config, const engine::VitEncoder& encoder,
                                    const engine::WorldModel& model, robot::RobotLink& robot, Clock::time_point epoch,
-                                   double tick_hz)
-    : nav_(std::move(config), encoder, model), robot_(robot), epoch_(epoch), tick_hz_(tick_hz) {
+                                   double tick_hz, ComputeLane* lane)
+    : nav_(std::move(config), encoder, model, std::make_unique<ThreadPlanExecutor>(lane)),
+      robot_(robot),
+      epoch_(epoch),
+      tick_hz_(tick_hz) {
   if (!(tick_hz_ > 0)) throw Error("navigator service: tick_hz must be > 0");
   status_ = nav_.status();
 }
@@ -124,7 +118,7 @@ void NavigatorService::loop() {
         nav_.fault(f);  // it failed during the plan: the plan is not followed
       } else {
         std::lock_guard motion(motion_mu_);
-        if (!estop_pending_.load()) robot_.follow(start_now_if_late(c.waypoints, seconds_since(epoch_)));
+        if (!estop_pending_.load()) robot_.follow(c.waypoints);
       }
     }
     if (c.kind == MotionCommand::Kind::stop) robot_.halt();
@@ -136,9 +130,10 @@ void NavigatorService::loop() {
       status_ = s;
       plan_ = plan;
     }
+    const std::vector<NavEvent> events = nav_.take_events();
     const bool changed = plan != notified_plan_ || s.mode != notified_.mode || s.reason != notified_.reason ||
-                         s.estop != notified_.estop;
-    if (changed && listener) listener(s, plan);
+                         s.estop != notified_.estop || !events.empty();
+    if (changed && listener) listener(s, plan, events);
     notified_ = s;
     notified_plan_ = plan;
     next += period;

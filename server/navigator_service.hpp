@@ -1,7 +1,8 @@
 // The navigator on its own thread (ARCHITECTURE.md: the navigator is the only writer of
 // navigation state). It pulls the newest camera frame and pose from the robot link, runs the
-// commands other threads posted, ticks the Navigator and hands its waypoints to the robot. Other
-// threads post commands and read snapshots; nothing they do waits for a plan.
+// commands other threads posted, ticks the Navigator (which encodes frames) and hands its
+// waypoints to the robot. Plans are computed on a worker thread (ThreadPlanExecutor), so neither
+// perception nor commands wait for a plan.
 //
 //   NavigatorService svc(config, encoder, model, robot);
 //   svc.start();
@@ -21,20 +22,18 @@
 
 namespace relnwm::server {
 
-/// A plan reaches the robot a plan's time after the frame it started from, so on a real-time link
-/// its waypoints (frame stamp + k steps) can all be past by then. Shifted so that the motion starts
-/// at `now` at the planned pace; waypoints that are not late are returned as they are.
-std::vector<Waypoint> start_now_if_late(std::vector<Waypoint> waypoints, double now);
-
 class NavigatorService {
  public:
   using Command = std::function<void(Navigator&, double now)>;
-  /// Called on the navigator thread after every tick that produced a new plan or changed the
-  /// status (the streams' hook).
-  using Listener = std::function<void(const NavigatorStatus&, const std::shared_ptr<const PlanRecord>&)>;
+  /// Called on the navigator thread after every tick that produced a new plan, changed the status
+  /// or made transitions (`events`, oldest first): the streams' and the metrics' hook.
+  using Listener = std::function<void(const NavigatorStatus&, const std::shared_ptr<const PlanRecord>&,
+                                      const std::vector<NavEvent>& events)>;
 
+  /// `lane` (may be null): the plans' rollouts take turns on it with other multi-threaded work.
   NavigatorService(NavigatorConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model,
-                   robot::RobotLink& robot, std::chrono::steady_clock::time_point epoch, double tick_hz = 20.0);
+                   robot::RobotLink& robot, std::chrono::steady_clock::time_point epoch, double tick_hz = 20.0,
+                   ComputeLane* lane = nullptr);
   ~NavigatorService();
   NavigatorService(const NavigatorService&) = delete;
   NavigatorService& operator=(const NavigatorService&) = delete;

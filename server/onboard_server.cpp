@@ -12,6 +12,7 @@
 #include "engine/core/config.hpp"
 #include "engine/core/log.hpp"
 #include "server/control_lock.hpp"
+#include "server/cpus.hpp"
 #include "server/http/multipart.hpp"
 #include "server/http/server.hpp"
 #include "server/image_planner.hpp"
@@ -55,6 +56,7 @@ void ServeConfig::validate() const {
   streams.validate();
   sim.sim.validate();
   if (!(sim.camera_hz > 0) || !(sim.physics_hz > 0)) throw Error("sim.camera_hz and sim.physics_hz must be > 0");
+  sim.follower.validate();
 }
 
 namespace {
@@ -112,6 +114,7 @@ struct OnboardServer::Impl {
   std::unique_ptr<robot::RobotLink> link;
   robot::RobotLink& robot;
   std::unique_ptr<SimViewRenderer> sim_views;  // mode sim-dds: goal views of the peer's world
+  ComputeLane lane;  // the navigator's plans and POST /api/v1/plan take turns (server/plan_executor.hpp)
   NavigatorService nav;
   GoalStore goals;
   ControlLock lock;
@@ -126,6 +129,11 @@ struct OnboardServer::Impl {
   http::Counter& faults;
   http::Counter& estops;
   http::Gauge& goal_energy;
+  http::Gauge& plan_interval;
+  http::Gauge& plan_latency;
+  http::Gauge& frame_age;
+  http::Gauge& still_share;
+  http::Gauge& planner_behind;
 
   // streams: the newest camera JPEG and plan message (newest wins), the path and energy history
   mutable std::mutex mu;
@@ -153,12 +161,11 @@ struct OnboardServer::Impl {
         model(m),
         link(make_link(cfg, epoch, sim_robot)),
         robot(*link),
-        nav(cfg.navigator, e, m, robot, epoch),
+        nav(cfg.navigator, e, m, robot, epoch, 20.0, &lane),
         goals(cfg.goals),
         lock(cfg.control_lease_s),
         http(cfg.http),
-        image_planner(e, m, cfg.plan_threads > 0 ? cfg.plan_threads : static_cast<int>(std::thread::hardware_concurrency()),
-                      cfg.navigator.image_size),
+        image_planner(e, m, resolve_threads(cfg.plan_threads), cfg.navigator.image_size),
         plan_seconds(http.metrics().histogram("relnwm_plan_seconds", "time of one CEM plan of the navigator",
                                               {0.05, 0.1, 0.25, 0.5, 0.75, 1, 1.5, 2, 3, 5, 10})),
         encode_seconds(http.metrics().histogram("relnwm_encode_seconds", "time to encode one camera frame",
@@ -167,11 +174,21 @@ struct OnboardServer::Impl {
         plans(http.metrics().counter("relnwm_plans_total", "plans made by the navigator")),
         faults(http.metrics().counter("relnwm_faults_total", "times the navigator entered fault")),
         estops(http.metrics().counter("relnwm_estops_total", "e-stops received")),
-        goal_energy(http.metrics().gauge("relnwm_goal_energy", "1 - cos(newest observation, goal)")) {
+        goal_energy(http.metrics().gauge("relnwm_goal_energy", "1 - cos(newest observation, goal)")),
+        plan_interval(http.metrics().gauge("relnwm_plan_interval_seconds", "median gap between the navigator's last plans")),
+        plan_latency(http.metrics().gauge("relnwm_plan_latency_seconds",
+                                          "the last plan: from its start until its waypoints were sent")),
+        frame_age(http.metrics().gauge("relnwm_plan_frame_age_seconds",
+                                       "the last plan: age of its newest context frame when it started")),
+        still_share(http.metrics().gauge("relnwm_navigating_still_ratio",
+                                         "share of the time navigating (since the last start) the robot stood still")),
+        planner_behind(http.metrics().gauge("relnwm_planner_behind",
+                                            "1 while plans take longer than a plan's executed steps (the path is extended)")) {
     if (cfg.mode == "sim-dds") sim_views = std::make_unique<SimViewRenderer>(cfg.sim.sim, cfg.sim.seed);
     add_routes();
     http.on_ws_message([this](http::ClientId c, std::string_view m) { on_ws(c, m); });
-    nav.set_listener([this](const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& p) { on_nav(s, p); });
+    nav.set_listener([this](const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& p,
+                            const std::vector<NavEvent>& events) { on_nav(s, p, events); });
   }
 
   double now() const { return seconds_since(epoch); }
@@ -179,7 +196,7 @@ struct OnboardServer::Impl {
   static std::unique_ptr<robot::RobotLink> make_link(const ServeConfig& c, Clock::time_point epoch, SimRobot*& sim) {
     if (c.mode == "sim") {
       auto r = std::make_unique<SimRobot>(c.sim.sim, c.sim.seed,
-                                          SimRobotOptions{.camera_hz = c.sim.camera_hz, .physics_hz = c.sim.physics_hz}, epoch);
+                                          SimRobotOptions{.camera_hz = c.sim.camera_hz, .physics_hz = c.sim.physics_hz, .follower = c.sim.follower}, epoch);
       sim = r.get();
       return r;
     }
@@ -207,6 +224,7 @@ struct OnboardServer::Impl {
     j["phase"] = config::enum_name(s.phase);
     j["plans"] = s.plans;
     j["timings"] = {{"plan_ms", s.last_plan_ms}, {"encode_ms", s.last_encode_ms}};
+    j["realtime"] = realtime_json(s);
     const auto frame = robot.latest_frame();
     const auto pose = robot.latest_pose();
     const double cam_age = frame ? t - frame->stamp : -1, odo_age = pose ? t - pose->second : -1;
@@ -252,9 +270,28 @@ struct OnboardServer::Impl {
     }
   }
 
-  void on_nav(const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& p) {
-    if (s.mode == NavMode::fault && s.reason != last_fault_reason) faults.inc();
-    last_fault_reason = s.mode == NavMode::fault ? s.reason : "";
+  static Json realtime_json(const NavigatorStatus& s) {
+    return {{"planning", s.planning},
+            {"plan_interval_s", s.plan_interval_s},
+            {"plan_latency_s", s.plan_latency_s},
+            {"frame_age_s", s.frame_age_s},
+            {"committed_steps", s.committed_steps},
+            {"planner_behind", s.planner_behind},
+            {"plan_extensions", s.plan_extensions},
+            {"navigating_s", s.navigating_s},
+            {"still_ratio", s.navigating_s > 0 ? s.still_s / s.navigating_s : 0.0}};
+  }
+
+  void on_nav(const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& p, const std::vector<NavEvent>& events) {
+    for (const auto& e : events) {
+      http.metrics().counter("relnwm_navigator_events_total", "navigator transitions by event", "event=\"" + e.event + "\"").inc();
+      if (e.event == "fault") faults.inc();
+    }
+    plan_interval.set(s.plan_interval_s);
+    plan_latency.set(s.plan_latency_s);
+    frame_age.set(s.frame_age_s);
+    still_share.set(s.navigating_s > 0 ? s.still_s / s.navigating_s : 0.0);
+    planner_behind.set(s.planner_behind ? 1.0 : 0.0);
     if (p && p != last_plan) {
       last_plan = p;
       plans.inc();
@@ -262,6 +299,9 @@ struct OnboardServer::Impl {
       if (p->encode_ms > 0) encode_seconds.observe(p->encode_ms / 1000.0);
       Json j = plan_json(p->plan, &p->origin);
       j["index"] = p->index;
+      j["committed_steps"] = p->committed;
+      j["latency_s"] = p->latency_s;
+      j["frame_age_s"] = p->frame_age_s;
       j["time"] = p->stamp;
       j["origin"] = pose_json(p->origin);
       Json wps = Json::array();
@@ -280,7 +320,6 @@ struct OnboardServer::Impl {
     http.broadcast(http::Channel::state, state_json(false).dump());  // the change; the histories follow at history_hz
   }
   std::atomic<std::uint64_t> sample_seed{0};
-  std::string last_fault_reason;            // navigator thread only
   std::shared_ptr<const PlanRecord> last_plan;  // navigator thread only
 
   void streams_loop() {
@@ -682,6 +721,7 @@ struct OnboardServer::Impl {
     if (!g.owns_lock()) throw HttpError(503, "planner busy", "one POST /api/v1/plan at a time; retry");
     ImagePlanner::Result res;
     try {
+      const auto turn = lane.enter();  // after the navigator's plan in progress, if any
       res = image_planner.plan(context, *goal, pc);
     } catch (const Error& e) {
       throw HttpError(400, "bad request", e.what());

@@ -48,12 +48,14 @@ struct SimLinkConfig {
   std::uint64_t seed = 7;  // the world
   double camera_hz = 10;   // rendered frames per second
   double physics_hz = 50;
+  robot::FollowerConfig follower;  // the motion layer (the DDS link's, on a G1)
   robot::sim::SimConfig sim;
   template <class V>
   void visit(V& v) {
     v("seed", seed, "procedural world seed");
     v("camera_hz", camera_hz, "camera frames rendered per second");
     v("physics_hz", physics_hz, "control updates per second");
+    v("follower", follower, "the waypoint follower that drives the simulated base (the G1 link's motion layer)");
     sim.visit(v);
   }
 };

@@ -4,7 +4,6 @@
 
 #include "engine/rng.hpp"
 
-#include "server/eval/navigate_eval.hpp"
 
 namespace relnwm::server {
 
@@ -47,6 +46,7 @@ std::optional<std::pair<engine::Pose2, double>> SimRobot::latest_pose() const {
 void SimRobot::follow(std::vector<Waypoint> waypoints) {
   std::lock_guard lock(mu_);
   waypoints_ = std::move(waypoints);
+  new_path_ = true;
 }
 
 nlohmann::json SimRobot::describe() const {
@@ -56,6 +56,7 @@ nlohmann::json SimRobot::describe() const {
 void SimRobot::halt() {
   std::lock_guard lock(mu_);
   waypoints_.clear();
+  new_path_ = true;
 }
 
 std::pair<engine::Pose2, robot::RgbImage> sample_goal_view(sim::Simulator& s, const sim::Pose2& from, double min_m,
@@ -110,16 +111,20 @@ std::pair<engine::Pose2, robot::RgbImage> SimViewRenderer::sample_goal_view(cons
 
 void SimRobot::loop() {
   const double dt = 1.0 / options_.physics_hz, frame_period = 1.0 / options_.camera_hz;
+  robot::WaypointFollower follower(options_.follower);
   double next_frame = seconds_since(epoch_);
   auto next_step = Clock::now();
   while (running_.load()) {
     const double now = seconds_since(epoch_);
     const sim::Pose2 p = sim_->pose();
-    std::vector<Waypoint> w;
     std::deque<std::pair<std::function<void(sim::Simulator&)>, std::promise<void>>> tasks;
     {
       std::lock_guard lock(mu_);
-      w = waypoints_;
+      if (new_path_) {
+        if (waypoints_.empty()) follower.clear();  // ramps down to standstill within the limits
+        else follower.set_path(waypoints_);
+        new_path_ = false;
+      }
       pose_ = {{p.x, p.y, p.yaw}, now};
       tasks.swap(tasks_);
     }
@@ -142,7 +147,8 @@ void SimRobot::loop() {
       std::lock_guard lock(mu_);
       frame_ = std::move(f);
     }
-    sim_->step(dt, follow_waypoints(p, w, now));
+    const robot::Velocity v = follower.step({p.x, p.y, p.yaw}, now, dt);
+    sim_->step(dt, {v.vx, v.vy, v.omega});
     collisions_.store(sim_->collisions());
     next_step += std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(dt));
     if (next_step < Clock::now()) next_step = Clock::now();  // real time, never catching up in a burst

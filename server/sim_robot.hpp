@@ -1,6 +1,7 @@
 // The embedded simulator as the robot (runtime mode `sim`, ARCHITECTURE.md): one thread owns the
-// MuJoCo world and its OpenGL context, steps physics in real time under the velocity that follows
-// the latest waypoints, and renders the chest camera at a fixed rate. Everything else reads the
+// MuJoCo world and its OpenGL context, steps physics in real time under the velocity that the
+// motion layer's WaypointFollower (the one the DDS link runs on a G1) commands toward the latest
+// waypoints, and renders the chest camera at a fixed rate. Everything else reads the
 // newest frame and pose (newest wins, nothing queues) and hands over waypoints.
 //
 //   SimRobot robot(sim_config, seed, {.camera_hz = 10});
@@ -22,6 +23,7 @@
 #include "robot/image_io.hpp"
 #include "robot/robot_link.hpp"
 #include "robot/sim/simulator.hpp"
+#include "robot/waypoint_follower.hpp"
 #include "server/navigator.hpp"
 
 namespace relnwm::server {
@@ -32,6 +34,7 @@ using robot::StampedFrame;
 struct SimRobotOptions {
   double camera_hz = 10.0;   // frames rendered per second of wall time
   double physics_hz = 50.0;  // control updates per second (each advances the physics by 1/physics_hz)
+  robot::FollowerConfig follower;  // the motion layer, as on the G1
 };
 
 class SimRobot final : public robot::RobotLink {
@@ -72,6 +75,7 @@ class SimRobot final : public robot::RobotLink {
   std::shared_ptr<const StampedFrame> frame_;
   std::optional<std::pair<engine::Pose2, double>> pose_;
   std::vector<Waypoint> waypoints_;
+  bool new_path_ = false;  // waypoints_ changed since the loop last took them
   std::deque<std::pair<std::function<void(robot::sim::Simulator&)>, std::promise<void>>> tasks_;  // under mu_
 };
 

@@ -154,6 +154,12 @@ function renderState() {
   const phaseText = { scan: 'looking around', turn: 'turning to the goal' }[s.phase];
   phase.hidden = s.mode !== 'navigating' || !phaseText;
   phase.textContent = phaseText ?? '';
+  // plans take longer than the steps a plan executes: the robot keeps walking the extended path
+  const rt = s.realtime || {};
+  const behind = $('behind');
+  behind.hidden = s.mode !== 'navigating' || !rt.planner_behind;
+  behind.title = `a plan takes ${fmt(rt.plan_latency_s, 2)} s until its waypoints are sent, longer than the steps it ` +
+    `executes: the path being followed is extended while it thinks (${rt.plan_extensions ?? 0} times)`;
   $('estop-latched').hidden = !s.estop;
   $('estop-release').hidden = !s.estop;
   document.body.dataset.mode = s.mode;
@@ -162,7 +168,9 @@ function renderState() {
   $('reason').textContent = s.reason || '–';
   $('energy').textContent = s.goal?.id ? fmt(s.goal.energy, 3) : 'no goal';
   $('pose').textContent = s.pose ? `x ${fmt(s.pose.x)} m, y ${fmt(s.pose.y)} m, yaw ${fmt(s.pose.yaw * 180 / Math.PI, 0)}°` : '–';
-  $('plans').textContent = `${s.plans ?? 0} (history ${s.history_frames ?? 0} frames)`;
+  $('plans').textContent = `${s.plans ?? 0} (history ${s.history_frames ?? 0} frames)` +
+    (rt.plan_interval_s ? `, every ${fmt(rt.plan_interval_s, 2)} s, ${rt.committed_steps ?? 0} steps committed` : '') +
+    (rt.navigating_s ? `, stood still ${fmt(100 * (rt.still_ratio ?? 0), 0)} % of the time` : '');
   renderTimings();
   const l = s.link || {};
   const linkEl = $('link');

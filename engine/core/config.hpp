@@ -17,6 +17,7 @@
 #include <limits>
 #include <nlohmann/json.hpp>
 #include <set>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <type_traits>
@@ -37,6 +38,15 @@ std::string_view enum_name(E value) {
   for (const auto& [v, name] : enum_table(value))
     if (v == value) return name;
   return "?";
+}
+
+/// The value named `name`, or none.
+template <class E>
+  requires Enum<E>
+std::optional<E> enum_value(std::string_view name) {
+  for (const auto& [v, n] : enum_table(E{}))
+    if (n == name) return v;
+  return std::nullopt;
 }
 
 template <class E>

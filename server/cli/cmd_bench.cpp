@@ -423,7 +423,8 @@ int bench_sim(const ParsedArgs& a) {
 
 int cmd_bench(std::span<const std::string> argv) {
   if (!argv.empty() && argv[0] == "viewers") return bench_viewers(argv.subspan(1));
-  ArgParser p("bench encoder|planner|sim|viewers [--weights W] [--model M] [--runs N]",
+  if (!argv.empty() && argv[0] == "navigator") return bench_navigator(argv.subspan(1));
+  ArgParser p("bench encoder|planner|sim|viewers|navigator [--weights W] [--model M] [--runs N]",
               "Benchmarks that print figures, ending with one summary line.\n"
               "encoder: a 224x224 frame at batch 1 and 8 with 1 and 2 threads, the GEMM ceiling of this build,\n"
               "and the libtorch reference on the same input.\n"
@@ -432,7 +433,8 @@ int cmd_bench(std::span<const std::string> argv) {
               "the libtorch world model (when built with the trainer). Random weights of the default model\n"
               "unless --model; --dim, --depth, --heads, --mlp-ratio and --state-pool change the random model's size.\n"
               "sim: the simulator's chest-camera frame (render only) and physics step, on the world of --seed.\n"
-              "viewers: the onboard server with N WebSocket viewers (relnwm bench viewers --help).");
+              "viewers: the onboard server with N WebSocket viewers (relnwm bench viewers --help).\n"
+              "navigator: the navigator in real time through the server's API (relnwm bench navigator --help).");
   p.positionals("encoder|planner|sim", "what to benchmark", 1, 1)
       .option("weights", "W", "encoder: weights (default: random ViT-S/16 weights, seed 0)")
       .option("model", "M", "planner: world model (default: random weights of the default config, seed 0)")

@@ -31,6 +31,7 @@
 #include "server/http/auth.hpp"
 
 #if RELNWM_WITH_SIM
+#include "server/cli/bench_server.hpp"
 #include "server/onboard_server.hpp"
 #endif
 
@@ -46,29 +47,6 @@ namespace net = boost::asio;
 using tcp = net::ip::tcp;
 using Json = nlohmann::json;
 using Clock = std::chrono::steady_clock;
-
-std::string http_call(int port, const std::string& method, const std::string& target, const std::string& token,
-                      const std::string& body = "", const std::string& type = "") {
-  net::io_context ioc;
-  tcp::socket s(ioc);
-  s.connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)});
-  bhttp::request<bhttp::string_body> req;
-  req.method_string(method);
-  req.target(target);
-  req.version(11);
-  req.set(bhttp::field::host, "127.0.0.1");
-  req.set(bhttp::field::authorization, "Bearer " + token);
-  if (!type.empty()) req.set(bhttp::field::content_type, type);
-  req.body() = body;
-  req.prepare_payload();
-  bhttp::write(s, req);
-  beast::flat_buffer b;
-  bhttp::response<bhttp::string_body> res;
-  bhttp::read(s, b, res);
-  if (res.result_int() >= 400)
-    throw Error(method + " " + target + ": " + std::to_string(res.result_int()) + " " + res.body());
-  return res.body();
-}
 
 long rss_kb() {
   std::ifstream in("/proc/self/status");
@@ -134,27 +112,14 @@ int bench_viewers(std::span<const std::string> argv) {
   const double camera_hz = a.get_double("camera-hz"), seconds = a.get_double("seconds");
   if (!(camera_hz > 0 && camera_hz <= 60)) throw UsageError("--camera-hz must be in (0, 60]");
   if (!(seconds >= 1)) throw UsageError("--seconds must be >= 1");
-  std::string config_path = a.has("config") ? a.get("config") : (config_dir().empty() ? "" : config_dir() + "/default.json");
-  if (config_path.empty()) throw UsageError("no --config, and no config/ folder beside or above the executable");
-  const auto base = std::filesystem::absolute(config_path).parent_path();
-  auto cfg = config::from_json<server::ServeConfig>(config::load_file(config_path), "");
-  cfg.model = a.has("model") ? a.get("model") : (std::filesystem::path(cfg.model).is_absolute() ? cfg.model : (base / cfg.model).string());
-  if (!cfg.encoder_weights.empty() && !std::filesystem::path(cfg.encoder_weights).is_absolute())
-    cfg.encoder_weights = (base / cfg.encoder_weights).string();
-  cfg.http.port = 0;
-  cfg.http.bind_address = "127.0.0.1";
-  cfg.http.token = server::http::random_token();
-  cfg.http.static_dir.clear();
+  auto cfg = bench_serve_config(a);
   cfg.streams.camera_hz = camera_hz;
   cfg.navigator.arrival_energy = 0;  // never arrives: it plans for the whole run
-  if (!std::filesystem::exists(cfg.model)) throw Error("model " + cfg.model + " does not exist (pass --model)");
-  const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(cfg.model));
-  const engine::WorldModel model(mc, mw);
-  const engine::VitEncoder encoder = server_encoder(cfg.encoder_weights, mc, cfg.model);
-  server::OnboardServer srv(cfg, encoder, model);
-  srv.start();
-  const int port = srv.port();
-  const std::string& token = cfg.http.token;
+  BenchServer bench(cfg);
+  server::OnboardServer& srv = *bench.server;
+  const auto& mc = bench.model_config;
+  const int port = bench.port;
+  const std::string& token = bench.token();
   std::printf("bench viewers: model %s (D %d, depth %d), planner %d samples x %d iterations x %d steps, %d viewers, "
               "camera %.0f Hz, %.0f s per phase\n",
               cfg.model.c_str(), mc.dim, mc.depth, cfg.navigator.planner.samples, cfg.navigator.planner.iterations,
@@ -243,7 +208,6 @@ int bench_viewers(std::span<const std::string> argv) {
   for (int s : sockets)
     if (s >= 0) ::shutdown(s, SHUT_RDWR);
   for (auto& t : threads) t.join();
-  srv.stop();
 
   std::vector<double> latency;
   long frames = -frames0, plans = 0;

@@ -12,6 +12,7 @@
 #include "robot/image_io.hpp"
 #include "server/cli/args.hpp"
 #include "server/cli/commands.hpp"
+#include "server/cpus.hpp"
 
 namespace relnwm::cli {
 
@@ -30,10 +31,7 @@ engine::RopePeriods parse_periods(const std::string& s) {
 
 }  // namespace
 
-int default_threads() {
-  const unsigned n = std::thread::hardware_concurrency();
-  return n == 0 ? 1 : static_cast<int>(n);
-}
+int default_threads() { return server::available_cpus(); }
 
 int cmd_encode(std::span<const std::string> argv) {
   ArgParser p("encode IMAGE... --weights W [--pool P] [--out FILE.safetensors]",

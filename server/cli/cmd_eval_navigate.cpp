@@ -42,7 +42,8 @@ int eval_navigate(std::span<const std::string> argv) {
   ArgParser p("eval navigate --seed S --episodes N --json FILE [--model M] [--weights E] [--config FILE]",
               "Image-goal episodes in procedural worlds of seeds training never used: a start pose, a goal photo\n"
               "rendered 2-5 m of free path away, the navigator plans and walks until it declares arrival or the step\n"
-              "limit. Writes FILE (summary + one record per episode), FILE.md and a top-down PNG per episode beside it.\n"
+              "limit; simulated time runs on while the planner thinks (--clock). Writes FILE (summary + one record per\n"
+              "episode), FILE.md and a top-down PNG per episode beside it.\n"
               "Resumable: each finished episode goes to FILE's .episodes.jsonl journal; the same command again (or\n"
               "with more episodes) starts after them.");
   p.option("seed", "S", "evaluation seed (episode i uses the world of a hash of S and i)", "1000")
@@ -51,7 +52,11 @@ int eval_navigate(std::span<const std::string> argv) {
       .option("model", "M", "world model (default: the shipped demo model, config/demo/model.safetensors)")
       .option("weights", "E", "encoder weights (default: the deterministic random ViT-S/16 of seed 0, as the demo)")
       .option("config", "FILE", "evaluation config as JSON (fields below)")
-      .option("threads", "N", "threads", std::to_string(default_threads()))
+      .option("clock", "C",
+              "simulated time while the planner thinks: measured (the plan's compute time x --latency-factor), fixed "
+              "(the config's fixed_latency_s), frozen (stands still: a diagnostic); default: the config's (measured)")
+      .option("latency-factor", "F", "with --clock measured: latency = F x the plan's compute time (default: the config's, 1)")
+      .option("threads", "N", "threads of the encoder and the rollouts (they take turns here)", std::to_string(default_threads()))
       .flag("no-progress", "plain log lines even on a terminal");
 #if RELNWM_WITH_SIM
   p.epilog("config fields (--config):\n" + config::describe<server::NavigateEvalConfig>(""));
@@ -71,6 +76,13 @@ int eval_navigate(std::span<const std::string> argv) {
   server::NavigateEvalConfig cfg;
   if (auto path = a.maybe("config")) cfg = config::from_json<server::NavigateEvalConfig>(config::load_file(*path), "");
   cfg.navigator.threads = static_cast<int>(a.get_int("threads", 1, 256));
+  cfg.navigator.encoder_threads = 0;  // as the rollouts: nothing runs beside the encoder here
+  if (auto c = a.maybe("clock")) {
+    const auto clock = config::enum_value<server::PlanClock>(*c);
+    if (!clock) throw UsageError("--clock: expected measured, fixed or frozen, got '" + *c + "'");
+    cfg.clock = *clock;
+  }
+  if (a.has("latency-factor")) cfg.latency_factor = a.get_double("latency-factor");
   cfg.validate();
   const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(model_path));
   const engine::WorldModel model(mc, mw);

@@ -19,6 +19,7 @@ int cmd_encode(std::span<const std::string> args);
 int cmd_encoder(std::span<const std::string> args);
 int cmd_bench(std::span<const std::string> args);
 int bench_viewers(std::span<const std::string> args);  // relnwm bench viewers
+int bench_navigator(std::span<const std::string> args);  // relnwm bench navigator
 int cmd_model(std::span<const std::string> args);
 int cmd_plan(std::span<const std::string> args);
 int cmd_dataset(std::span<const std::string> args);
@@ -36,7 +37,7 @@ engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelCon
 int cmd_train(std::span<const std::string> args);
 int cmd_bench_rollouts(std::span<const std::string> args);
 
-/// Threads to use by default: the machine's cores.
+/// Threads to use by default: the CPUs this process may use (affinity, cgroup quota).
 int default_threads();
 
 /// The encoder identifier a weights file carries (`relnwm.encoder_id`, as `encoder init` writes it),

@@ -22,21 +22,15 @@ void NavigateEvalConfig::validate() const {
   if (!(success_radius_m > 0)) throw Error("success_radius_m: must be > 0");
   if (max_steps < 1) throw Error("max_steps: must be >= 1");
   if (!(goal_clearance_m >= 0)) throw Error("goal_clearance_m: must be >= 0");
+  if (!(latency_factor >= 0 && std::isfinite(latency_factor))) throw Error("latency_factor: must be >= 0");
+  if (!(fixed_latency_s >= 0 && std::isfinite(fixed_latency_s))) throw Error("fixed_latency_s: must be >= 0");
+  if (!(control_hz >= 4 && control_hz <= 1000)) throw Error("control_hz: must be in [4, 1000]");
+  follower.validate();
 }
 
 std::uint64_t episode_seed(std::uint64_t seed, int episode) {
   engine::Rng r(seed ^ engine::Rng::stream_of("relnwm-eval-navigate"), static_cast<std::uint64_t>(episode) + 1);
   return r.next_u64();
-}
-
-sim::Command follow_waypoints(const sim::Pose2& pose, const std::vector<Waypoint>& waypoints, double now) {
-  for (const auto& w : waypoints) {
-    const double dt = w.t - now;
-    if (dt <= 1e-6) continue;  // already due: aim at the next one
-    const engine::Pose2 d = engine::between({pose.x, pose.y, pose.yaw}, w.pose);
-    return {d.x / dt, d.y / dt, d.theta / dt};
-  }
-  return {};  // nothing left to follow: stand still
 }
 
 namespace {
@@ -105,34 +99,49 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
     s.reset(r.start);
   }
 
-  Navigator nav(config.navigator, encoder, model);
+  Navigator nav(config.navigator, encoder, model,
+                std::make_unique<ModelledLatencyExecutor>(config.clock, config.latency_factor, config.fixed_latency_s));
   nav.set_goal(sim::to_rgb_image(s.render_at(r.goal)));
+  // control ticks at control_hz (the follower, odometry), a camera frame every model period
   const double period = nav.config().planner.step_seconds;
-  double now = 0, plan_ms = 0;
+  const int ticks_per_frame = std::max(1, static_cast<int>(std::lround(period * config.control_hz)));
+  const double dt = period / ticks_per_frame;
+  robot::WaypointFollower follower(config.follower);
+  double now = 0, plan_ms = 0, latency_s = 0;
   nav.start(now);
-  std::vector<Waypoint> waypoints;
   r.path.push_back(r.start);
   r.end_reason = "step limit";
-  for (r.steps = 0; r.steps < config.max_steps; ++r.steps) {
+  const long long ticks = static_cast<long long>(config.max_steps) * ticks_per_frame;
+  for (long long tick = 0; tick < ticks; ++tick) {
     const sim::Pose2 p = s.pose();
-    nav.on_frame(sim::to_rgb_image(s.render()), now);
+    if (tick % ticks_per_frame == 0) nav.on_frame(sim::to_rgb_image(s.render()), now);
     nav.on_odometry({p.x, p.y, p.yaw}, now);
     const int plans_before = nav.status().plans;
-    const MotionCommand c = nav.tick(now);  // simulated time stands still while it plans
-    if (nav.status().plans > plans_before) plan_ms += nav.status().last_plan_ms;
-    if (c.kind == MotionCommand::Kind::follow) waypoints = c.waypoints;
-    if (c.kind == MotionCommand::Kind::stop) waypoints.clear();
-    const NavMode mode = nav.status().mode;
-    if (mode != NavMode::navigating) {
-      r.arrived = mode == NavMode::arrived;
-      r.end_reason = nav.status().reason;
+    const MotionCommand c = nav.tick(now);  // a plan started here is used when the clock has run on by its latency
+    if (nav.status().plans > plans_before) {
+      plan_ms += nav.status().last_plan_ms;
+      latency_s += nav.last_plan()->latency_s;
+    }
+    if (c.kind == MotionCommand::Kind::follow) follower.set_path(c.waypoints);
+    if (c.kind == MotionCommand::Kind::stop) follower.clear();
+    const NavigatorStatus st = nav.status();
+    if (st.mode != NavMode::navigating) {
+      r.arrived = st.mode == NavMode::arrived;
+      r.end_reason = st.reason;
       break;
     }
-    s.step(period, follow_waypoints(p, waypoints, now));
-    now += period;
+    const robot::Velocity v = follower.step({p.x, p.y, p.yaw}, now, dt);
+    s.step(dt, {v.vx, v.vy, v.omega});
+    now = static_cast<double>(tick + 1) * dt;
     r.path_m += distance(p, s.pose());
-    r.path.push_back(s.pose());
+    if ((tick + 1) % ticks_per_frame == 0) {
+      r.path.push_back(s.pose());
+      r.steps = static_cast<int>((tick + 1) / ticks_per_frame);
+    }
   }
+  const NavigatorStatus st = nav.status();
+  r.plan_extensions = st.plan_extensions;
+  r.still_ratio = st.navigating_s > 0 ? st.still_s / st.navigating_s : 0.0;
   r.final_pose = s.pose();
   r.final_distance_m = distance(r.final_pose, r.goal);
   measure_approach(r, config.success_radius_m);
@@ -141,6 +150,7 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
   r.collisions = s.collisions();
   r.plans = nav.status().plans;
   r.mean_plan_ms = r.plans ? plan_ms / r.plans : 0.0;
+  r.mean_latency_s = r.plans ? latency_s / r.plans : 0.0;
   return r;
 }
 
@@ -165,7 +175,7 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
   s.episodes = static_cast<int>(episodes.size());
   if (episodes.empty()) return s;
   int plans = 0;
-  double plan_ms = 0;
+  double plan_ms = 0, latency = 0;
   for (const auto& e : episodes) {
     s.success_rate += e.success;
     s.spl += e.spl;
@@ -175,7 +185,11 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
     if (e.reached) s.reached_spl += e.shortest_path_m / std::max(e.reached_path_m, e.shortest_path_m);
     plans += e.plans;
     plan_ms += e.mean_plan_ms * e.plans;
+    latency += e.mean_latency_s * e.plans;
+    s.still_ratio += e.still_ratio;
   }
+  s.mean_latency_s = plans ? latency / plans : 0.0;
+  s.still_ratio /= s.episodes;
   s.success_rate /= s.episodes;
   s.spl /= s.episodes;
   s.mean_final_distance_m /= s.episodes;
@@ -212,6 +226,9 @@ config::Json episode_json(const EpisodeResult& e) {
           {"collisions", e.collisions},
           {"plans", e.plans},
           {"mean_plan_ms", e.mean_plan_ms},
+          {"mean_latency_s", e.mean_latency_s},
+          {"plan_extensions", e.plan_extensions},
+          {"still_ratio", e.still_ratio},
           {"end_reason", e.end_reason},
           {"path", std::move(path)}};
 }
@@ -237,6 +254,9 @@ EpisodeResult episode_from_json(const config::Json& j) {
   e.collisions = j.at("collisions").get<int>();
   e.plans = j.at("plans").get<int>();
   e.mean_plan_ms = j.at("mean_plan_ms").get<double>();
+  e.mean_latency_s = j.at("mean_latency_s").get<double>();
+  e.plan_extensions = j.at("plan_extensions").get<int>();
+  e.still_ratio = j.at("still_ratio").get<double>();
   e.end_reason = j.at("end_reason").get<std::string>();
   for (const auto& p : j.at("path")) e.path.push_back({p.at(0).get<double>(), p.at(1).get<double>(), p.at(2).get<double>()});
   return e;
@@ -248,6 +268,8 @@ config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSumma
                     {"spl", summary.spl},
                     {"collisions", summary.collisions},
                     {"mean_plan_ms", summary.mean_plan_ms},
+                    {"mean_latency_s", summary.mean_latency_s},
+                    {"still_ratio", summary.still_ratio},
                     {"mean_final_distance_m", summary.mean_final_distance_m},
                     {"reached_rate", summary.reached_rate},
                     {"reached_spl", summary.reached_spl},

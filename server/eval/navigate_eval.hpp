@@ -1,7 +1,9 @@
 // Closed-loop image-goal navigation in the simulator (issue 4 §4, spec §8): episodes in worlds of
-// seeds that training never saw, driven by the same Navigator the server runs. Simulated time
-// advances only in sim.step(), so the planner's speed does not change the outcome; its time is
-// measured and reported.
+// seeds that training never saw, driven by the same Navigator the server runs, through the same
+// motion layer (the WaypointFollower of the G1 link) at the control rate. Simulated time runs on
+// while the planner thinks (`clock`): by the plan's measured compute time times a factor (a slower
+// or faster onboard computer), by a fixed latency (repeatable), or not at all (`frozen`, a
+// diagnostic: a robot that stops the world while it plans).
 //
 //   NavigateEvalConfig cfg;                         // sim, navigator, goal distances, step limit
 //   EpisodeResult r = run_episode(cfg, encoder, model, episode_seed(seed, i), i);
@@ -17,7 +19,9 @@
 
 #include "engine/core/config.hpp"
 #include "robot/sim/simulator.hpp"
+#include "robot/waypoint_follower.hpp"
 #include "server/navigator.hpp"
+#include "server/plan_executor.hpp"
 
 namespace relnwm::server {
 
@@ -39,6 +43,11 @@ struct NavigateEvalConfig {
   double goal_clearance_m = 0.4;  // goal poses keep this far from obstacles
   GoalHeading goal_heading = GoalHeading::path;
   bool goal_in_view = false;  // diagnostic: a goal in straight, free line of sight, the start facing it
+  PlanClock clock = PlanClock::measured;  // how simulated time runs while the planner thinks
+  double latency_factor = 1.0;            // measured: latency = factor × the plan's compute time
+  double fixed_latency_s = 1.0;           // fixed: every plan takes this long
+  double control_hz = 20.0;               // the follower's rate (the DDS link's)
+  robot::FollowerConfig follower;         // the motion layer
 
   template <class V>
   void visit(V& v) {
@@ -54,6 +63,13 @@ struct NavigateEvalConfig {
     v("goal_in_view", goal_in_view,
       "diagnostic: only goals on a free straight line from the start, the start turned to see it (within the "
       "camera's field of view less 10 degrees each side)");
+    v("clock", clock,
+      "simulated time while the planner thinks: measured (runs on by latency_factor x the plan's compute time), fixed "
+      "(by fixed_latency_s), frozen (stands still: a diagnostic)");
+    v("latency_factor", latency_factor, "clock measured: latency = this x the plan's measured compute time (a slower computer: > 1)");
+    v("fixed_latency_s", fixed_latency_s, "clock fixed: the latency of every plan (s)");
+    v("control_hz", control_hz, "rate of the waypoint follower and of the odometry (Hz)");
+    v("follower", follower, "the waypoint follower that drives the base (the G1 link's motion layer)");
   }
   void validate() const;
 };
@@ -76,6 +92,9 @@ struct EpisodeResult {
   int collisions = 0;
   int plans = 0;
   double mean_plan_ms = 0;
+  double mean_latency_s = 0;   // simulated seconds from a plan's start until its waypoints were sent
+  int plan_extensions = 0;     // the path extended for a slow plan
+  double still_ratio = 0;      // share of the time navigating that the robot stood still
   std::string end_reason;  // the navigator's reason, or "step limit"
   std::vector<robot::sim::Pose2> path;  // poses every 0.25 s
 };
@@ -86,6 +105,8 @@ struct NavigateSummary {
   double spl = 0;
   int collisions = 0;
   double mean_plan_ms = 0;
+  double mean_latency_s = 0;
+  double still_ratio = 0;  // mean over episodes
   double mean_final_distance_m = 0;
   // What a perfect arrival test would make of the same paths: the share that came within the
   // success radius, and the SPL had they stopped there. An episode ended by a false arrival counts
@@ -120,9 +141,5 @@ config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSumma
 std::string navigate_markdown(const NavigateSummary& summary, const std::vector<EpisodeResult>& episodes);
 /// A top-down PNG of one episode: the world, the executed path, the start (green) and the goal (red).
 void write_episode_png(const std::string& path, const NavigateEvalConfig& config, const EpisodeResult& episode);
-
-/// The motion layer of the simulated robot: follows the navigator's timed waypoints with the
-/// velocity that reaches the next one on time (clamped to the robot's limits by the simulator).
-robot::sim::Command follow_waypoints(const robot::sim::Pose2& pose, const std::vector<Waypoint>& waypoints, double now);
 
 }  // namespace relnwm::server

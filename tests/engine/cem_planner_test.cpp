@@ -199,6 +199,37 @@ TEST(CemPlanner, EveryCandidateOfEveryIterationIsWithinTheBounds) {
   }
 }
 
+TEST(CemPlanner, FixedFirstStepsAreEveryCandidatesAndTheRestIsOptimised) {
+  for (auto param : {Parameterization::per_step, Parameterization::constant}) {
+    PlannerConfig c = converging_config(param);
+    c.iterations = 10;
+    CemPlanner planner(c);
+    // the committed steps: the second one beyond the forward bound (clipped, as every action)
+    const std::vector<float> fixed = {0.2f, 0.05f, -0.1f, 5.0f, 0.0f, 0.2f};
+    const std::vector<float> want_fixed = {0.2f, 0.05f, -0.1f, planner.upper_bound()[0], 0.0f, 0.2f};
+    std::vector<float> target;
+    for (int h = 0; h < 8; ++h) target.insert(target.end(), {0.55f, -0.12f, 0.08f});
+    Recorder rec;
+    const Plan p = planner.plan(rec.wrap(quadratic_bowl(target)), fixed);
+    ASSERT_EQ(rec.actions.size(), 10u);
+    for (const auto& a : rec.actions)
+      for (int s = 0; s < c.samples; ++s)
+        for (int i = 0; i < 6; ++i) ASSERT_EQ(a[s * 24 + i], want_fixed[i]) << "s=" << s << " i=" << i;
+    for (int i = 0; i < 6; ++i) EXPECT_EQ(p.best_actions[i], want_fixed[i]);
+    // the free steps still find the optimum (the bowl's fixed part is a constant offset)
+    for (int h = 2; h < 8; ++h)
+      for (int d = 0; d < 3; ++d) EXPECT_NEAR(p.best_actions[h * 3 + d], target[h * 3 + d], 0.01) << "h=" << h;
+    EXPECT_NEAR(p.best_trajectory[0].x, want_fixed[0] * c.metric_waypoint_spacing, 1e-6);
+  }
+}
+
+TEST(CemPlanner, RefusesAFixedPartThatLeavesNothingToPlan) {
+  CemPlanner planner(test_config());
+  const std::vector<float> fixed(8 * 3, 0.1f), ragged(4, 0.1f);
+  RELNWM_EXPECT_THROW_MESSAGE(planner.plan(quadratic_bowl(per_step_target(8)), fixed), Error, "fixed actions");
+  RELNWM_EXPECT_THROW_MESSAGE(planner.plan(quadratic_bowl(per_step_target(8)), ragged), Error, "fixed actions");
+}
+
 TEST(CemPlanner, IsDeterministicForASeed) {
   const auto target = per_step_target(8);
   for (auto param : {Parameterization::per_step, Parameterization::constant}) {

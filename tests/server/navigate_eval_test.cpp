@@ -15,22 +15,6 @@
 namespace relnwm::server {
 namespace {
 
-TEST(FollowWaypoints, ReachesTheNextWaypointOnTime) {
-  const std::vector<Waypoint> w = {{0.25, {0.1, 0.05, 0.1}}, {0.5, {0.2, 0.1, 0.2}}};
-  const auto c = follow_waypoints({0, 0, 0}, w, 0.0);
-  EXPECT_NEAR(c.vx, 0.4, 1e-9);
-  EXPECT_NEAR(c.vy, 0.2, 1e-9);
-  EXPECT_NEAR(c.wz, 0.4, 1e-9);
-  // the first is due: aim at the second, in the robot's frame (facing +y)
-  const auto d = follow_waypoints({0.1, 0.05, 1.5707963267948966}, w, 0.25);
-  EXPECT_NEAR(d.vx, 0.2, 1e-6);   // +y in the world is forward
-  EXPECT_NEAR(d.vy, -0.4, 1e-6);  // +x in the world is to the right
-  EXPECT_NEAR(d.wz, (0.2 - 1.5707963267948966) / 0.25, 1e-6);  // the simulator clamps it
-  const auto none = follow_waypoints({0, 0, 0}, w, 0.6);
-  EXPECT_EQ(none.vx, 0.0);
-  EXPECT_EQ(none.wz, 0.0);
-}
-
 // Short episodes with a small one-iteration planner on one thread.
 NavigateEvalConfig tiny_eval(int max_steps, int samples, int elites) {
   NavigateEvalConfig c;
@@ -39,6 +23,8 @@ NavigateEvalConfig tiny_eval(int max_steps, int samples, int elites) {
   c.navigator.planner.iterations = 1;
   c.navigator.planner.elites = elites;
   c.navigator.threads = 1;
+  c.clock = PlanClock::fixed;  // repeatable: the measured clock depends on the machine
+  c.fixed_latency_s = 0.3;
   return c;
 }
 
@@ -80,6 +66,43 @@ TEST(NavigateEval, RunsAnEpisodeAndRecordsIt) {
   write_episode_png(dir.file("e.png"), cfg, r);
   const auto img = robot::load_image(dir.file("e.png"));
   EXPECT_GT(img.width, 50);
+}
+
+// The evaluation sees the clock: with a latency the robot walks on what it was sent while the
+// planner thinks, plans come back to back (fewer than with the clock frozen), and the latency is
+// reported; frozen, plans are used at once.
+TEST(NavigateEval, TheClockRunsOnWhileThePlannerThinks) {
+  const test::SmallNets nets;
+  NavigateEvalConfig cfg = tiny_eval(24, 12, 3);
+  cfg.navigator.arrival_energy = 0;
+  cfg.navigator.scan_on_start = false;
+  cfg.fixed_latency_s = 1.5;
+  const auto slow = run_episode(cfg, nets.encoder, nets.model, episode_seed(7, 0), 0);
+  cfg.clock = PlanClock::frozen;
+  const auto frozen = run_episode(cfg, nets.encoder, nets.model, episode_seed(7, 0), 0);
+  EXPECT_NEAR(slow.mean_latency_s, 1.5, 1e-6);
+  EXPECT_EQ(frozen.mean_latency_s, 0.0);
+  EXPECT_LT(slow.plans, frozen.plans);  // one every 1.5 s against one every 2 frames (0.5 s)
+  EXPECT_GT(slow.plan_extensions, 0);   // a plan's 2 s end before the next arrives: extended
+  EXPECT_EQ(frozen.plan_extensions, 0);
+  EXPECT_GT(slow.path_m, 0.0);
+  EXPECT_LT(slow.still_ratio, 0.5);  // it walks while it thinks (it stands only before the first plan)
+}
+
+// The motion layer is the G1 link's WaypointFollower with its limits, not an ideal one.
+TEST(NavigateEval, TheWaypointFollowerDrivesTheRobot) {
+  const test::SmallNets nets;
+  NavigateEvalConfig cfg = tiny_eval(16, 12, 3);
+  cfg.navigator.arrival_energy = 0;
+  cfg.navigator.scan_on_start = false;
+  const auto free = run_episode(cfg, nets.encoder, nets.model, episode_seed(7, 0), 0);
+  cfg.follower.limits.max_forward_mps = 0.1;
+  cfg.follower.limits.max_lateral_mps = 0.05;
+  cfg.follower.limits.max_yaw_rate_rps = 0.1;
+  const auto slow = run_episode(cfg, nets.encoder, nets.model, episode_seed(7, 0), 0);
+  EXPECT_GT(free.path_m, 0.0);
+  EXPECT_LE(slow.path_m, 16 * 0.25 * std::hypot(0.1, 0.05) + 1e-3);  // the follower's limits, not the simulator's 0.8 m/s
+  EXPECT_LT(slow.path_m, free.path_m);
 }
 
 // What a perfect arrival test would have made of a path: the first pose within the radius, the

@@ -43,7 +43,7 @@ TEST(NavigatorService, PlansMoveTheRobotAndTheEstopHaltsIt) {
   SimRobot robot(sc, 3, {.camera_hz = 8.0}, epoch);
   NavigatorService svc(nc, enc, model, robot, epoch);
   std::atomic<int> plans_heard{0}, stops_heard{0};
-  svc.set_listener([&](const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& plan) {
+  svc.set_listener([&](const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& plan, const std::vector<NavEvent>&) {
     if (plan) plans_heard = plan->index;
     if (s.estop) ++stops_heard;
   });
@@ -78,26 +78,6 @@ TEST(NavigatorService, PlansMoveTheRobotAndTheEstopHaltsIt) {
   svc.stop();
   EXPECT_THROW(svc.call([](Navigator&, double) {}), Error);  // stopped: refused, never a hang
   robot.stop();
-}
-
-}  // namespace
-}  // namespace relnwm::server
-
-namespace relnwm::server {
-namespace {
-
-// A plan reaches the robot a plan's time after its frame: waypoints that are all past are shifted
-// to start now at the planned pace (else the follower finds each "already due" and stands still).
-TEST(NavigatorService, LateWaypointsStartNow) {
-  const std::vector<Waypoint> planned = {{10.25, {0.05, 0, 0}}, {10.5, {0.1, 0, 0}}};
-  const auto late = start_now_if_late(planned, 11.0);  // the plan took a second
-  ASSERT_EQ(late.size(), 2u);
-  EXPECT_DOUBLE_EQ(late[0].t, 11.25);
-  EXPECT_DOUBLE_EQ(late[1].t, 11.5);
-  EXPECT_DOUBLE_EQ(late[1].pose.x, 0.1);  // where, unchanged
-  const auto on_time = start_now_if_late(planned, 10.0);
-  EXPECT_DOUBLE_EQ(on_time[0].t, 10.25);
-  EXPECT_TRUE(start_now_if_late({}, 5.0).empty());
 }
 
 }  // namespace

@@ -48,8 +48,8 @@ struct Fixture {
   Navigator nav;
   double now = 0;
   explicit Fixture(engine::WorldModelWeights w = engine::init_world_model_weights(small_model(), 2, false),
-                   NavigatorConfig c = small_nav())
-      : model(small_model(), std::move(w)), nav(c, encoder, model) {}
+                   NavigatorConfig c = small_nav(), std::unique_ptr<PlanExecutor> executor = nullptr)
+      : model(small_model(), std::move(w)), nav(c, encoder, model, std::move(executor)) {}
   // one camera period: a frame and a pose at `now`, then a tick
   MotionCommand step(int k, const Pose2& pose = {}) {
     nav.on_frame(image(k), now);
@@ -71,10 +71,10 @@ TEST(Navigator, PlansOnceTheHistoryIsFullAndStopsWhenPaused) {
   const double stamp = f.now;
   const auto c = f.step(3, pose);
   ASSERT_EQ(c.kind, MotionCommand::Kind::follow);
-  ASSERT_EQ(c.waypoints.size(), 2u);  // execute_steps
+  ASSERT_EQ(c.waypoints.size(), 8u);  // the whole plan: the robot walks on it until the next one
   const auto plan = f.nav.last_plan();
   ASSERT_TRUE(plan);
-  for (int k = 0; k < 2; ++k) {  // the plan's trajectory, moved to the odometry frame
+  for (int k = 0; k < 8; ++k) {  // the plan's trajectory, moved to the odometry frame
     const Pose2 want = engine::compose(pose, plan->plan.best_trajectory[k]);
     EXPECT_NEAR(c.waypoints[k].pose.x, want.x, 1e-9);
     EXPECT_NEAR(c.waypoints[k].pose.y, want.y, 1e-9);
@@ -354,6 +354,177 @@ TEST(Navigator, ScansTurnsToTheGoalsHeadingThenPlans) {
     EXPECT_EQ(f.nav.status().mode, NavMode::navigating) << f.nav.status().reason;
     EXPECT_GE(k, 40);  // the scan's 1.5 circles' time at least
   }
+}
+
+// ---- real time: plans computed while perception goes on, their latency compensated ----
+
+// An ideal motion layer: the pose at time t on the latest waypoints (linear between them, from
+// where the robot was when they came; standing after the last).
+struct IdealRobot {
+  Pose2 pose{1.0, 2.0, 0.3};
+  std::vector<Waypoint> path;
+  double from_t = 0;
+  Pose2 from;
+  void follow(const std::vector<Waypoint>& w, double now) {
+    from = at(now);
+    from_t = now;
+    path = w;
+  }
+  Pose2 at(double t) const {
+    Pose2 a = from;
+    double ta = from_t;
+    for (const auto& w : path) {
+      if (t <= w.t) {
+        const double u = w.t > ta ? std::clamp((t - ta) / (w.t - ta), 0.0, 1.0) : 1.0;
+        return {a.x + u * (w.pose.x - a.x), a.y + u * (w.pose.y - a.y),
+                a.theta + u * std::remainder(w.pose.theta - a.theta, 6.283185307179586)};
+      }
+      a = w.pose, ta = w.t;
+    }
+    return path.empty() ? from : path.back().pose;
+  }
+};
+
+// Plans that take 1 s (4 camera periods) on the navigator's clock, the robot walking meanwhile.
+struct RealTime {
+  Fixture f;
+  IdealRobot robot;
+  std::vector<MotionCommand> commands;
+  std::vector<std::shared_ptr<const PlanRecord>> plans;
+  int ran_out = 0;  // ticks after the first plan at which the robot had no waypoint ahead
+  explicit RealTime(double latency_s, NavigatorConfig c = small_nav())
+      : f(engine::init_world_model_weights(small_model(), 2, false), c,
+          std::make_unique<ModelledLatencyExecutor>(PlanClock::fixed, 0.0, latency_s)) {
+    f.nav.set_goal(image(40));
+    f.nav.start(0);
+    robot.from = robot.pose;
+  }
+  // ticks at 20 Hz, a frame every 0.25 s
+  long tick = 0;
+  void run_until(double until) {
+    for (; (f.now = static_cast<double>(tick) * 0.05) < until - 1e-9; ++tick) {
+      const Pose2 p = robot.at(f.now);
+      if (tick % 5 == 0) f.nav.on_frame(image(static_cast<int>(tick / 5)), f.now);
+      f.nav.on_odometry(p, f.now);
+      const MotionCommand c = f.nav.tick(f.now);
+      if (c.kind == MotionCommand::Kind::follow) {
+        robot.follow(c.waypoints, f.now);
+        commands.push_back(c);
+      }
+      if (f.nav.last_plan() && (plans.empty() || plans.back() != f.nav.last_plan())) plans.push_back(f.nav.last_plan());
+      if (!robot.path.empty() && robot.path.back().t < f.now + 0.05 - 1e-9) ++ran_out;
+      ASSERT_EQ(f.nav.status().mode, NavMode::navigating) << f.nav.status().reason;
+      if (f.now > 1.0) ASSERT_EQ(f.nav.status().history_frames, 4) << "at " << f.now;  // never emptied by a plan
+    }
+  }
+};
+
+TEST(Navigator, PerceptionGoesOnWhilePlansAreComputed) {
+  RealTime rt(1.0);
+  rt.run_until(1.55);  // the first plan started at 0.75 (4 frames) and is used at 1.75
+  EXPECT_TRUE(rt.f.nav.status().planning);
+  EXPECT_EQ(rt.f.nav.status().plans, 0);
+  EXPECT_DOUBLE_EQ(rt.f.nav.status().history_stamp, 1.5);  // frames still enter the ring
+  rt.run_until(1.8);
+  ASSERT_EQ(rt.f.nav.status().plans, 1);
+  const auto first = rt.f.nav.last_plan();
+  EXPECT_DOUBLE_EQ(first->stamp, 0.75);
+  EXPECT_NEAR(first->latency_s, 1.0, 1e-9);
+  EXPECT_EQ(first->committed, 0);  // from a standstill: nothing was being executed
+  // ... so its motion starts when it is used, at the planned pace
+  ASSERT_FALSE(first->waypoints.empty());
+  EXPECT_NEAR(first->waypoints[0].t, 1.75 + 0.25, 1e-9);
+}
+
+TEST(Navigator, ASlowPlanStartsFromTheStepsExecutedMeanwhileAndContinuesThem) {
+  RealTime rt(1.5);
+  rt.run_until(9.0);
+  ASSERT_GE(rt.plans.size(), 4u);
+  // after the first (from a standstill) back to back: each plan starts when the one before is
+  // used, 6 steps of it committed (1.5 s)
+  for (std::size_t i = 1; i < rt.plans.size(); ++i) {
+    const auto& a = *rt.plans[i - 1];
+    const auto& b = *rt.plans[i];
+    if (i >= 2) EXPECT_NEAR(b.started, a.started + 1.5, 1e-6) << i;
+    EXPECT_EQ(b.committed, 6) << i;
+    // the committed steps are the followed plan's from the step it had reached at b's newest frame
+    const int executed = static_cast<int>(std::lround((b.stamp - a.t0) / 0.25));
+    for (int k = 0; k < b.committed; ++k)
+      for (int d = 0; d < 3; ++d)
+        EXPECT_EQ(b.plan.best_actions[3 * k + d], a.plan.best_actions[3 * std::min(executed + k, 7) + d])
+            << "plan " << i << " step " << k;
+    // ... so they lead where the followed plan's steps lead (the robot followed it exactly)
+    auto step_pose = [](const PlanRecord& r, int n) {  // where step n of r's plan ends, odometry frame
+      Pose2 T = {};
+      for (int k = 0; k < n; ++k) T = engine::compose(T, r.plan.best_actions_metric[std::min(k, 7)]);
+      return engine::compose(r.origin, T);
+    };
+    for (int k = 1; k <= b.committed; ++k) {
+      const Pose2 pb = step_pose(b, k), pa = step_pose(a, executed + k);
+      EXPECT_NEAR(pb.x, pa.x, 1e-5) << "plan " << i << " step " << k;
+      EXPECT_NEAR(pb.y, pa.y, 1e-5) << "plan " << i << " step " << k;
+    }
+    for (const auto& w : b.waypoints) EXPECT_GT(w.t, b.started + b.latency_s - 1e-9) << "sent when already due";
+  }
+  EXPECT_EQ(rt.ran_out, 0);  // the path was extended, never ended before the next plan
+  // plans take 1.5 s, a plan executes 2 steps (0.5 s): behind; a plan (8 steps, 2 s) ends before
+  // the next can arrive (6 executed + 6 committed), so it was extended each time
+  const NavigatorStatus s = rt.f.nav.status();
+  EXPECT_TRUE(s.planner_behind);
+  EXPECT_GE(s.plan_extensions, 3);
+  EXPECT_NEAR(s.plan_interval_s, 1.5, 1e-6);
+  EXPECT_NEAR(s.plan_latency_s, 1.5, 1e-6);
+  EXPECT_EQ(s.committed_steps, 6);
+  EXPECT_LT(s.still_s, 2.6);  // stood only until the first plan was used (at 2.25) and started on the frames' grid (2.5)
+  EXPECT_GT(s.navigating_s, 8.5);
+  bool behind_event = false;
+  for (const auto& e : rt.f.nav.take_events()) behind_event = behind_event || e.event == "planner_behind";
+  EXPECT_TRUE(behind_event);
+}
+
+TEST(Navigator, APlanFasterThanItsExecutedStepsIsNotBehind) {
+  RealTime rt(0.1);
+  rt.run_until(5.0);
+  const NavigatorStatus s = rt.f.nav.status();
+  EXPECT_FALSE(s.planner_behind);
+  EXPECT_EQ(s.plan_extensions, 0);
+  EXPECT_EQ(s.committed_steps, 1);  // the 0.1 s until it is used fall in the first step
+  EXPECT_NEAR(s.plan_interval_s, 0.5, 0.051);  // every execute_steps frames
+}
+
+TEST(Navigator, APlanForAnOldGoalIsDropped) {
+  RealTime rt(1.0);
+  rt.run_until(1.0);  // the first plan is being computed
+  ASSERT_TRUE(rt.f.nav.status().planning);
+  rt.f.nav.set_goal(image(41));
+  rt.run_until(1.8);  // it was ready at 1.75: dropped, and the next one started
+  EXPECT_EQ(rt.f.nav.status().plans, 0);
+  EXPECT_TRUE(rt.f.nav.status().planning);
+  rt.run_until(2.8);  // ... and used at 2.75
+  EXPECT_EQ(rt.f.nav.status().plans, 1);
+  EXPECT_EQ(rt.f.nav.last_plan()->committed, 0);
+}
+
+TEST(Navigator, EveryTransitionIsAnEvent) {
+  NavigatorConfig c = small_nav();
+  c.scan_on_start = true;
+  c.scan_yaw_rate_rps = 1.0;
+  Fixture f(engine::init_world_model_weights(small_model(), 2, false), c);
+  f.nav.set_goal(image(40));
+  f.nav.start(f.now);
+  for (int k = 0; k < 60 && f.nav.status().phase != NavPhase::plan; ++k) f.step(k);
+  f.nav.pause();
+  f.nav.resume(f.now);
+  f.nav.stop();
+  f.nav.start(f.now);
+  f.nav.fault("camera: no frame for 1.2 s");
+  f.nav.estop();
+  std::vector<std::string> names;
+  for (const auto& e : f.nav.take_events()) names.push_back(e.event);
+  const std::vector<std::string> want = {"started", "scan", "turn", "plan", "paused", "resumed", "stopped",
+                                         "started", "scan", "fault", "estop"};
+  EXPECT_EQ(names, want);
+  EXPECT_TRUE(f.nav.take_events().empty());  // taken
 }
 
 TEST(Navigator, RefusesAModelThatDoesNotFitTheEncoder) {

@@ -25,7 +25,9 @@ function serverConfig(dir) {
     encoder_weights: '',
     http: { static_dir: path.join(root, 'web') },
     // generous watchdogs: this tests the UI on a shared CI machine, not the navigator's real-time budget
-    navigator: { planner: { samples: 16, iterations: 1 }, plan_timeout_s: 60, camera_timeout_s: 30, odometry_timeout_s: 30 },
+    // a plan (120 samples) takes longer than the one step (0.25 s) it executes: the planner is behind
+    navigator: { planner: { samples: 120, iterations: 1 }, execute_steps: 1, plan_timeout_s: 60, camera_timeout_s: 30,
+      odometry_timeout_s: 30 },
     // 5 Hz camera (rendered and streamed): still ≥ the model's 4 Hz, and half the CPU of the default
     // 10 Hz, so a loaded 2-core machine keeps the history ring filled (a gap > 2.5 steps empties it)
     sim: { seed: 3, camera_hz: 5 },
@@ -178,6 +180,11 @@ test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t
     const planIndex = await until('a plan drawn on the canvas', () => page.getAttribute('#topdown', 'data-plan-index'), { timeoutMs: 120000 });
     assert.ok(Number(planIndex) >= 1);
     await shot('plan.png');
+    // ... slower than the steps it executes: the state and the UI say so
+    await until('the state to say the planner is behind', async () =>
+      (await (await api('/api/v1/state')).json()).realtime?.planner_behind === true, { timeoutMs: 60000 });
+    await until('the planner-behind badge', () => page.isVisible('#behind'), { timeoutMs: 15000 });
+    assert.match(await page.getAttribute('#behind', 'title'), /a plan takes \d+\.\d+ s/);
 
     // Pause and resume.
     await page.click('#pause');
