@@ -600,7 +600,9 @@ void WorldModelRollout::step(Workspace& ws, int k, int bc, std::span<const float
   // the state: ŝ_{k+1} = ŝ_k + h·W_outᵀ + b_out now, or once at the end from Σ h
   const float* b_out = w.head_out.bias.data();
   if (every_step || k + 1 == horizon) {
-    if (!every_step) add_inplace(h, ws.h_sum.data(), bm_rows * d);
+    // h_sum holds steps 0..k-1 of this rollout only from k = 1 on; at k = 0 (horizon 1) it still
+    // holds an earlier rollout's sum
+    if (!every_step && k > 0) add_inplace(h, ws.h_sum.data(), bm_rows * d);
     head_out_.forward(rows, h, d, ws.state.data(), ds, ws.gemm, /*accumulate=*/true);
     const float steps = every_step ? 1.0f : static_cast<float>(horizon);
     for (std::size_t row = 0; row < bm_rows; ++row)

@@ -145,6 +145,35 @@ TEST(WorldModelRollout, CandidatesAreIndependentAndObserveResets) {
   EXPECT_EQ(test::max_abs_diff(r.final_state(1), first), 0.0f);
 }
 
+// The planner's `last` energy (every_step = false) sums the head's outputs over the steps; a
+// horizon-1 rollout has no sum of its own and must not pick up the previous rollout's.
+TEST(WorldModelRollout, LastOnlyHorizonOneIgnoresAnEarlierLongerRollout) {
+  const auto c = small_config(ActionFusion::film, HistoryBlock::cross_attention);
+  const WorldModel model(c, init_world_model_weights(c, 15, false));
+  const int m = c.state_tokens(), ds = c.state_dim, b_count = 3;
+  const auto history = test::random_normal(static_cast<std::size_t>(c.history) * m * ds, 16);
+  const auto goal = test::random_normal(static_cast<std::size_t>(m) * ds, 17);
+  const RolloutOptions options{.max_candidates = b_count, .horizon = 8, .chunk = 2};
+  WorldModelRollout used(model, options), fresh(model, options);
+  used.observe(history);
+  fresh.observe(history);
+  const auto long_actions = test::random_normal(static_cast<std::size_t>(b_count) * 8 * 3, 18, 0.6f);
+  std::vector<float> long_energies(static_cast<std::size_t>(b_count) * 8);
+  used.rollout(long_actions, b_count, 8, goal, long_energies, /*every_step=*/false);
+
+  const auto actions = test::random_normal(static_cast<std::size_t>(b_count) * 3, 19, 0.6f);
+  std::vector<float> got(b_count), want(b_count);
+  used.rollout(actions, b_count, 1, goal, got, /*every_step=*/false);
+  fresh.rollout(actions, b_count, 1, goal, want, /*every_step=*/false);
+  for (int b = 0; b < b_count; ++b) {
+    const auto naive = model.rollout_naive(history, std::span<const float>(actions).subspan(static_cast<std::size_t>(b) * 3, 3));
+    EXPECT_LT(relative_error(used.final_state(b), naive), 1e-5) << "candidate " << b;
+    EXPECT_EQ(test::max_abs_diff(used.final_state(b), fresh.final_state(b)), 0.0f) << "candidate " << b;
+    EXPECT_NEAR(got[b], energy(naive, goal, m, ds), 1e-5) << "candidate " << b;
+    EXPECT_EQ(got[b], want[b]) << "candidate " << b;
+  }
+}
+
 TEST(WorldModelRollout, BadCallsAreClearErrors) {
   const auto c = small_config(ActionFusion::film, HistoryBlock::cross_attention);
   const WorldModel model(c, init_world_model_weights(c, 11));
