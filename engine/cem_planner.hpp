@@ -3,7 +3,7 @@
 // cosine energy against the goal state).
 //
 //   PlannerConfig cfg = ...;                 // from JSON
-//   cfg.metric_waypoint_spacing = model_config.metric_waypoint_spacing;
+//   cfg = fit_to_model(cfg, model_config);   // the model's units and time step (world_model.hpp)
 //   CemPlanner planner(cfg);
 //   Plan p = planner.plan(energy_fn);        // p.best_trajectory[k]: pose after step k+1, metres
 //   send(p.best_trajectory[0..execute_steps));
@@ -75,7 +75,7 @@ struct PlannerConfig {
     v("max_backward_mps", max_backward_mps, "robot limit: backward speed (m/s); 0 = never reverse");
     v("max_lateral_mps", max_lateral_mps, "robot limit: sideways speed either way (m/s)");
     v("max_yaw_rate_rps", max_yaw_rate_rps, "robot limit: yaw rate either way (rad/s)");
-    v("step_seconds", step_seconds, "duration of one action step (s); 0.25 at 4 Hz");
+    v("step_seconds", step_seconds, "duration of one action step (s); set to 1 / the world model's frame_rate_hz");
     v("metric_waypoint_spacing", metric_waypoint_spacing,
       "metres per normalised unit of x, y; set from the world model's file");
   }

@@ -6,6 +6,7 @@
 #include <set>
 #include <type_traits>
 
+#include "engine/cem_planner.hpp"
 #include "engine/kernels.hpp"
 #include "engine/rng.hpp"
 #include "engine/safetensors.hpp"
@@ -310,6 +311,12 @@ void check_compatible(const WorldModelConfig& model, const VitConfig& encoder, i
     throw Error("world model grid " + std::to_string(model.grid) + " differs from the encoder's patch grid " +
                 std::to_string(grid) + " at " + std::to_string(image_size) + "x" + std::to_string(image_size) +
                 " (patch_size " + std::to_string(encoder.patch_size) + ")");
+}
+
+PlannerConfig fit_to_model(PlannerConfig planner, const WorldModelConfig& model) {
+  planner.metric_waypoint_spacing = model.metric_waypoint_spacing;
+  planner.step_seconds = 1.0 / model.frame_rate_hz;
+  return planner;
 }
 
 // ---- action encoding ---------------------------------------------------------------------------

@@ -23,6 +23,7 @@ namespace relnwm::engine {
 
 class SafetensorsFile;
 struct VitConfig;
+struct PlannerConfig;
 
 /// How the action enters the tokens (§3 step 5): FiLM, or the "passive concatenation" baseline.
 enum class ActionFusion { film, concat };
@@ -171,6 +172,12 @@ std::pair<WorldModelConfig, WorldModelWeights> read_world_model(const Safetensor
 /// Refuses a model that cannot consume this encoder's states at `image_size`²: state_dim must be the
 /// encoder's embed_dim and grid its patch grid side. The message names the differing field.
 void check_compatible(const WorldModelConfig& model, const VitConfig& encoder, int image_size = 224);
+
+/// `planner` in the model's units and time step: metric_waypoint_spacing from the model file and
+/// step_seconds = 1 / frame_rate_hz, since one action step is one frame of the model's training
+/// data. Every planner that rolls this model out takes its config through here (the config
+/// files' values of the two are overridden).
+PlannerConfig fit_to_model(PlannerConfig planner, const WorldModelConfig& model);
 
 /// The action encoding's F frequencies ω_i = exp(i/(F-1)·ln 100), 1 … 100 geometric (§3 step 3),
 /// computed in double and rounded to float once.

@@ -27,7 +27,7 @@ ImagePlanner::Result ImagePlanner::plan(std::span<const robot::RgbImage> context
   if (static_cast<int>(context.size()) != t)
     throw Error(std::to_string(context.size()) + " context image" + (context.size() == 1 ? "" : "s") +
                 " given, but the model needs history T = " + std::to_string(t));
-  pc.metric_waypoint_spacing = mc.metric_waypoint_spacing;
+  pc = engine::fit_to_model(std::move(pc), mc);
   pc.validate();
 
   const auto t0 = std::chrono::steady_clock::now();

@@ -23,8 +23,9 @@ class ImagePlanner {
     engine::Plan plan;
     double encode_ms = 0;  // preprocessing and encoding of T + 1 images
   };
-  /// `context` must hold the model's T images. The config's metric_waypoint_spacing is replaced by
-  /// the model's. Throws relnwm::Error for a wrong count or an invalid config.
+  /// `context` must hold the model's T images. The config's metric_waypoint_spacing and
+  /// step_seconds are replaced by the model's (engine::fit_to_model). Throws relnwm::Error for a
+  /// wrong count or an invalid config.
   Result plan(std::span<const robot::RgbImage> context, const robot::RgbImage& goal, engine::PlannerConfig config);
 
  private:

@@ -94,9 +94,7 @@ namespace {
 
 NavigatorConfig fitted(NavigatorConfig c, const engine::VitEncoder& encoder, const engine::WorldModel& model) {
   const auto& mc = model.config();
-  // the planner speaks the model's units and time step
-  c.planner.metric_waypoint_spacing = mc.metric_waypoint_spacing;
-  c.planner.step_seconds = 1.0 / mc.frame_rate_hz;
+  c.planner = engine::fit_to_model(std::move(c.planner), mc);
   c.threads = resolve_threads(c.threads);
   c.validate();
   engine::check_compatible(mc, encoder.config(), c.image_size);

@@ -270,8 +270,8 @@ int bench_planner(const ParsedArgs& a) {
   const engine::WorldModel model(cfg, weights);
   const int t = cfg.history, m = cfg.state_tokens(), ds = cfg.state_dim;
 
-  engine::PlannerConfig pc;  // the robot setting of spec §7: 120 samples x 3 iterations x 8 steps
-  pc.metric_waypoint_spacing = cfg.metric_waypoint_spacing;
+  // the robot setting of spec §7: 120 samples x 3 iterations x 8 steps
+  const engine::PlannerConfig pc = engine::fit_to_model({}, cfg);
   const int samples = pc.samples, iterations = pc.iterations, horizon = pc.horizon;
   const double plan_flops = iterations * rollout_flops(cfg, samples, horizon, pc.energy == engine::EnergyMode::all);
   std::printf("relnwm bench planner: build %s, Eigen SIMD %s, %d cores, %d thread%s\n", RELNWM_ARCH,

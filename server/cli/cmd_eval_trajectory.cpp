@@ -215,11 +215,14 @@ int eval_trajectory(std::span<const std::string> argv) {
   if (names.empty()) throw Error(data + ": split '" + split + "' has no trajectories");
   const auto model = engine::WorldModel::load(model_path);
   const auto& mc = model.config();
-  pc.metric_waypoint_spacing = mc.metric_waypoint_spacing;
+  pc = engine::fit_to_model(std::move(pc), mc);
   pc.validate();
   if (std::abs(mc.metric_waypoint_spacing - spacing) > 1e-9 * spacing)
     log::warn("spacing_mismatch").kv("model", mc.metric_waypoint_spacing).kv("dataset", spacing).kv(
         "note", "the planner acts in the model's units; positions are compared in metres and the dataset's units");
+  if (std::abs(mc.frame_rate_hz - ds.info().frame_rate_hz) > 1e-9 * ds.info().frame_rate_hz)
+    log::warn("frame_rate_mismatch").kv("model", mc.frame_rate_hz).kv("dataset", ds.info().frame_rate_hz).kv(
+        "note", "the goal is horizon dataset frames ahead, but the planner's steps are the model's frames");
   StateSource source(mc, threads, batch);
   if (a.has("cache")) {
     source.use_cache(a.get("cache"));

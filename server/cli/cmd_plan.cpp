@@ -102,7 +102,7 @@ int cmd_plan(std::span<const std::string> argv_in) {
   if (static_cast<int>(context.size()) != t)
     throw UsageError("--context: " + std::to_string(context.size()) + " image" + (context.size() == 1 ? "" : "s") +
                      " given, but the model " + model_path + " needs history T = " + std::to_string(t));
-  pc.metric_waypoint_spacing = mc.metric_waypoint_spacing;
+  pc = engine::fit_to_model(std::move(pc), mc);
   pc.validate();
 
   // decode, preprocess, encode the T context images and the goal in one batch
@@ -149,6 +149,7 @@ int cmd_plan(std::span<const std::string> argv_in) {
     j["iterations"] = plan.iterations;
     j["seed"] = pc.seed;
     j["metric_waypoint_spacing"] = pc.metric_waypoint_spacing;
+    j["step_seconds"] = pc.step_seconds;
     j["bounds"] = {{"lower", planner.lower_bound()}, {"upper", planner.upper_bound()}};
     j["best"] = {{"actions", actions_json(plan.best_actions)},
                  {"actions_metric", poses_json(plan.best_actions_metric)},
@@ -176,10 +177,10 @@ int cmd_plan(std::span<const std::string> argv_in) {
               std::string(config::enum_name(mc.action_fusion)).c_str(),
               std::string(config::enum_name(mc.history_block)).c_str());
   std::printf("planner: %d samples x %d iterations x %d steps, %d elites, %s, energy %s, seed %llu, "
-              "%.3f m per unit\n",
+              "%.3f m per unit, %.3f s per step\n",
               pc.samples, pc.iterations, pc.horizon, pc.elites, std::string(config::enum_name(pc.parameterization)).c_str(),
               std::string(config::enum_name(pc.energy)).c_str(), static_cast<unsigned long long>(pc.seed),
-              pc.metric_waypoint_spacing);
+              pc.metric_waypoint_spacing, pc.step_seconds);
   std::printf("best plan: energy %.6f\n", plan.best_energy);
   std::printf("  step   dx [m]   dy [m] dtheta [rad]  |   x [m]    y [m] theta [rad]\n");
   for (int k = 0; k < plan.horizon; ++k) {

@@ -8,6 +8,7 @@
 #include <functional>
 #include <iterator>
 
+#include "engine/cem_planner.hpp"
 #include "engine/safetensors.hpp"
 #include "engine/vit_encoder.hpp"
 #include "tests/test_util.hpp"
@@ -722,6 +723,20 @@ TEST(WorldModelCompatibility, RefusesAnotherEncoderNamingTheField) {
   coarse.state_pool = 1;
   RELNWM_EXPECT_THROW_MESSAGE(check_compatible(coarse, vits), Error, "grid 7 differs from the encoder's patch grid 14");
   EXPECT_NO_THROW(check_compatible(coarse, vits, 112));
+}
+
+TEST(WorldModelCompatibility, FitsThePlannerToTheModelsUnitsAndTimeStep) {
+  WorldModelConfig m;
+  m.metric_waypoint_spacing = 0.2;
+  m.frame_rate_hz = 2.0;
+  PlannerConfig p;
+  p.samples = 7;
+  p.step_seconds = 0.25;
+  p.metric_waypoint_spacing = 1.0;
+  const PlannerConfig f = fit_to_model(p, m);
+  EXPECT_EQ(f.step_seconds, 0.5);
+  EXPECT_EQ(f.metric_waypoint_spacing, 0.2);
+  EXPECT_EQ(f.samples, 7);  // the rest is the caller's
 }
 
 }  // namespace

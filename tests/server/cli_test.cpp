@@ -197,6 +197,26 @@ TEST(Cli, PlanEndToEnd) {
   EXPECT_NE(text.out.find("timing:"), std::string::npos) << text.out;
 }
 
+// One action step is one frame of the model's data: a 2 Hz model plans 0.5 s steps whatever the
+// planner config's step_seconds (0.25 here, the 4 Hz default), so the bounds double.
+TEST(Cli, PlanStepsAtTheModelsFrameRate) {
+  test::TempDir dir;
+  const auto enc = small_weights(dir);
+  const auto wm = small_model(dir, "wm2hz", R"(, "frame_rate_hz": 2.0)");
+  std::ofstream(dir.file("planner.json")) << R"({"samples": 8, "iterations": 1, "elites": 2, "step_seconds": 0.25})";
+  const auto r = run("plan --model " + wm + " --weights " + enc + context_args(4) + " --goal " + kRoom + " --config " +
+                     dir.file("planner.json") + " --threads 1 --json");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  const auto hi = j.at("bounds").at("upper").get<std::vector<float>>();
+  ASSERT_EQ(hi.size(), 3u);
+  // the default robot limits at 0.5 s per step, 1 m per unit: x up to 0.4, y ±0.15, θ ±0.5
+  EXPECT_NEAR(hi[0], 0.4f, 1e-6f);
+  EXPECT_NEAR(hi[1], 0.15f, 1e-6f);
+  EXPECT_NEAR(hi[2], 0.5f, 1e-6f);
+  EXPECT_EQ(j.value("step_seconds", 0.0), 0.5);
+}
+
 TEST(Cli, PlanChecksItsInputs) {
   test::TempDir dir;
   const auto enc = small_weights(dir);

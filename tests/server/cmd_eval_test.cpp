@@ -147,6 +147,28 @@ TEST(CliEval, TrajectoryWritesTableJsonAndPlot) {
   EXPECT_FALSE(std::filesystem::exists(f.dir.file("out1/trajectory_eval.json")));
 }
 
+// One action step is one frame of the model's data: a 2 Hz model plans 0.5 s steps whatever the
+// planner file says (0.25 s here), and a dataset at another rate (this one's 4 Hz) is flagged.
+TEST(CliEval, TrajectoryPlansAtTheModelsFrameRate) {
+  Fixture f;
+  const std::string model = f.dir.file("model2hz.safetensors");
+  std::ofstream(f.dir.file("model2hz.json"))
+      << R"({"state_dim": 32, "dim": 32, "tokens": 4, "depth": 1, "heads": 2, "frequencies": 4, "action_dim": 12,
+            "tl_hidden": 16, "metric_waypoint_spacing": 0.25, "frame_rate_hz": 2.0,
+            "encoder_id": "dinov3_vits16_random_seed1"})";
+  auto r = run("model init --seed 3 --out " + model + " --config " + f.dir.file("model2hz.json"));
+  ASSERT_EQ(r.code, 0) << r.err;
+  std::ofstream(f.planner) << R"({"samples": 8, "iterations": 1, "elites": 2, "step_seconds": 0.25})";
+  const std::string out = f.dir.file("out");
+  r = run("eval trajectory --data " + f.data + " --model " + model + " --planner " + f.planner +
+          " --threads 1 --batch 1 --no-progress --weights " + f.weights + " --out " + out + " --max-samples 1 --plots 0");
+  ASSERT_EQ(r.code, 0) << r.err << r.out;
+  const auto j = load_json(out + "/trajectory_eval.json");
+  EXPECT_DOUBLE_EQ(j["config"]["planner"]["step_seconds"].get<double>(), 0.5);
+  EXPECT_DOUBLE_EQ(j["config"]["planner"]["metric_waypoint_spacing"].get<double>(), 0.25);
+  EXPECT_NE(r.err.find("frame_rate_mismatch"), std::string::npos) << r.err;
+}
+
 TEST(CliEval, TrajectoryFromAFeatureCacheAndItsChecks) {
   Fixture f;
   const std::string cache = f.dir.file("cache"), out = f.dir.file("out");

@@ -356,6 +356,17 @@ TEST(Navigator, ScansTurnsToTheGoalsHeadingThenPlans) {
   }
 }
 
+// One action step is one frame of the model's data: a 2 Hz model plans (and executes) 0.5 s steps.
+TEST(Navigator, StepsAtTheModelsFrameRate) {
+  const engine::VitEncoder enc{small_vit(), engine::init_vit_weights(small_vit(), 1)};
+  auto mc = small_model();
+  mc.frame_rate_hz = 2.0;
+  const engine::WorldModel model(mc, engine::init_world_model_weights(mc, 2));
+  const Navigator nav(small_nav(), enc, model);
+  EXPECT_EQ(nav.config().planner.step_seconds, 0.5);
+  EXPECT_EQ(nav.config().planner.metric_waypoint_spacing, mc.metric_waypoint_spacing);
+}
+
 TEST(Navigator, RefusesAModelThatDoesNotFitTheEncoder) {
   const engine::VitEncoder enc{small_vit(), engine::init_vit_weights(small_vit(), 1)};
   auto mc = small_model();
