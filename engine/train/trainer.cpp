@@ -15,6 +15,7 @@
 #include "engine/core/log.hpp"
 #include "engine/rng.hpp"
 #include "engine/se2.hpp"
+#include "engine/train/train_step.hpp"
 #include "engine/train/world_model_torch.hpp"
 
 namespace relnwm::train {
@@ -339,6 +340,28 @@ void TrainConfig::validate() const {
   if (device != "cpu" && device != "cuda") throw Error("device: expected cpu or cuda, got '" + device + "'");
 }
 
+double train_step(WorldModelTorch& model, torch::optim::AdamW& opt, const torch::Tensor& history,
+                  const torch::Tensor& actions, const torch::Tensor& future, const TrainConfig& cfg, int step) {
+  const auto pred = model.rollout(history, actions);
+  const auto loss = total_loss(loss_terms(pred, future), cfg.lambda);
+  // checked before backward: a non-finite loss gives non-finite gradients, and AdamW would write
+  // them into the weights and the moments
+  const double lv = loss.item<double>();
+  if (!std::isfinite(lv)) {
+    const bool bad_input = !torch::isfinite(history).all().item<bool>() || !torch::isfinite(future).all().item<bool>() ||
+                           !torch::isfinite(actions).all().item<bool>();
+    throw Error("train: the loss is " + std::to_string(lv) + " at step " + std::to_string(step) + " (" +
+                (bad_input ? "the batch holds non-finite states or actions: check the feature cache"
+                           : "the batch is finite: the model diverged") +
+                "); step " + std::to_string(step) + " was not applied");
+  }
+  opt.zero_grad();
+  loss.backward();
+  if (cfg.clip > 0) torch::nn::utils::clip_grad_norm_(model.parameters(), cfg.clip);
+  opt.step();
+  return lv;
+}
+
 std::string checkpoint_path_for(const std::string& out) { return stem_path(out) + ".ckpt"; }
 std::string history_csv_path_for(const std::string& out) { return stem_path(out) + ".history.csv"; }
 
@@ -462,14 +485,7 @@ TrainResult run_training(const TrainJob& job) {
     const std::uint64_t base = static_cast<std::uint64_t>(s.step) * static_cast<std::uint64_t>(cfg.batch);
     for (std::size_t j = 0; j < picks.size(); ++j) picks[j] = order.at(base + j);
     const Batch batch = make_batch(cache, actions, train_windows, picks, T, N, device);
-    opt.zero_grad();
-    const auto pred = model.rollout(batch.history, batch.actions);
-    const auto loss = total_loss(loss_terms(pred, batch.future), cfg.lambda);
-    loss.backward();
-    if (cfg.clip > 0) torch::nn::utils::clip_grad_norm_(model.parameters(), cfg.clip);
-    opt.step();
-    const double lv = loss.item<double>();
-    if (!std::isfinite(lv)) throw Error("train: the loss became " + std::to_string(lv) + " at step " + std::to_string(s.step + 1));
+    const double lv = train_step(model, opt, batch.history, batch.actions, batch.future, cfg, s.step + 1);
     ++s.step;
     s.acc_sum += lv;
     ++s.acc_n;

@@ -16,6 +16,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <numbers>
 #include <sstream>
 #include <string>
@@ -28,6 +29,7 @@
 #include "engine/rng.hpp"
 #include "engine/safetensors.hpp"
 #include "engine/se2.hpp"
+#include "engine/train/train_step.hpp"
 #include "engine/train/world_model_torch.hpp"
 #include "engine/world_model.hpp"
 #include "engine/world_model_rollout.hpp"
@@ -181,6 +183,84 @@ TEST(Trainer, ModelConfigComesFromTheCache) {
   RELNWM_EXPECT_THROW_MESSAGE(model_config_for(info, tiny_model(), config::Json{{"state_dim", 384}}), Error,
                               "state_dim is 384 but the feature cache's is 16");
   EXPECT_NO_THROW(model_config_for(info, tiny_model(), config::Json{{"state_dim", kStateDim}, {"dim", 32}}));
+}
+
+// A non-finite loss stops training before backward and the optimizer step: the weights and the
+// optimizer state stay those of the step before, so a model trained alongside without the bad
+// batch stays bit-identical, now and after the next good step.
+TEST(Trainer, ANonFiniteLossLeavesWeightsAndOptimizerUntouched) {
+  WorldModelConfig mc = tiny_model(16);
+  mc.grid = kGrid;
+  mc.state_pool = 1;
+  mc.state_dim = kStateDim;
+  mc.validate();
+  TrainConfig cfg;
+  cfg.clip = 1.0;
+  torch::manual_seed(11);
+  const auto history = torch::randn({2, mc.history, mc.state_tokens(), kStateDim});
+  const auto future = torch::randn({2, 2, mc.state_tokens(), kStateDim});
+  const auto actions = 0.3 * torch::randn({2, 2, 3});
+  auto bad = history.clone();
+  bad[1][0][5][3] = std::numeric_limits<float>::quiet_NaN();  // one value of one state
+  torch::manual_seed(3);
+  WorldModelTorch a(mc);
+  torch::manual_seed(3);
+  WorldModelTorch b(mc);
+  torch::optim::AdamW opt_a(a.parameters(), torch::optim::AdamWOptions(1e-3));
+  torch::optim::AdamW opt_b(b.parameters(), torch::optim::AdamWOptions(1e-3));
+  auto same = [&](const char* when) {
+    const auto pa = a.parameters(), pb = b.parameters();
+    ASSERT_EQ(pa.size(), pb.size());
+    for (std::size_t i = 0; i < pa.size(); ++i) EXPECT_TRUE(torch::equal(pa[i], pb[i])) << "parameter " << i << " " << when;
+  };
+  train_step(a, opt_a, history, actions, future, cfg, 1);  // the optimizer has moments to lose
+  train_step(b, opt_b, history, actions, future, cfg, 1);
+  RELNWM_EXPECT_THROW_MESSAGE(train_step(a, opt_a, bad, actions, future, cfg, 2), Error, "at step 2");
+  same("after the refused step");
+  train_step(a, opt_a, history, actions, future, cfg, 2);
+  train_step(b, opt_b, history, actions, future, cfg, 2);
+  same("after the next step");
+}
+
+// The honest route to a non-finite loss: a feature cache with a non-finite state (the cache
+// does not scan its states on open). run_training names the step and the cause and writes no checkpoint.
+TEST(Trainer, ANonFiniteStateInTheCacheStopsTrainingNamingTheStep) {
+  TempDir d;
+  const std::string data = d.file("cache");
+  {
+    const FeatureField field(4);
+    engine::FeatureCacheInfo info;
+    info.encoder_id = "synthetic_field";
+    info.grid = kGrid;
+    info.state_pool = 1;
+    info.state_dim = kStateDim;
+    info.metric_waypoint_spacing = kSpacing;
+    engine::FeatureCacheWriter w(data, info);
+    std::vector<Pose2> poses;
+    std::vector<float> states;
+    for (int k = 0; k < 6; ++k) {
+      poses.push_back({0.2 * k, 0.0, 0.0});
+      field.state(poses.back(), states);
+      states[states.size() - 7] = std::numeric_limits<float>::quiet_NaN();  // in every frame
+    }
+    w.add("walk_nan", states, poses);
+    w.finish();
+  }
+  const auto cache = FeatureCache::open(data);
+  TrainJob job;
+  job.model = tiny_model(16);
+  job.train.steps = 3;
+  job.train.batch = 2;
+  job.train.rollout_steps = 2;
+  job.train.val_fraction = 0;
+  job.train.checkpoint_every = 1;
+  job.train.threads = 1;
+  job.data = &cache;
+  job.data_path = data;
+  job.out = d.file("wm.safetensors");
+  RELNWM_EXPECT_THROW_MESSAGE(run_training(job), Error, "at step 1");
+  RELNWM_EXPECT_THROW_MESSAGE(run_training(job), Error, "non-finite");
+  EXPECT_FALSE(std::filesystem::exists(checkpoint_path_for(job.out)));
 }
 
 // The whole path: synthetic dataset -> training -> export -> engine rollouts -> CEM recovers actions.
