@@ -123,7 +123,7 @@ int bench_navigator(std::span<const std::string> argv) {
     api = std::thread([&, jpeg] { api_plans(port, token, jpeg, history, stop, api_done, api_busy); });
   }
   std::vector<Sample> samples;
-  std::vector<double> plan_ms, plan_published, frame_age, committed, latency;
+  std::vector<double> plan_ms, plan_published, frame_age, committed, latency, encode_ms;
   long last_index = -1;
   int behind_samples = 0, other_phase = 0;
   double plan_phase = 0, last_t = -1;
@@ -146,7 +146,8 @@ int bench_navigator(std::span<const std::string> argv) {
     samples.push_back({t, s["pose"]["x"].get<double>(), s["pose"]["y"].get<double>(), s["pose"]["yaw"].get<double>(),
                        s["history_frames"].get<int>()});
     if (s["realtime"]["planner_behind"].get<bool>()) ++behind_samples;
-    if (s["plans"].get<long>() != last_index) {
+    encode_ms.push_back(s["timings"]["encode_ms"].get<double>());
+    if (s["plans"].get<long>() > 0 && s["plans"].get<long>() != last_index) {
       const Json pl = Json::parse(http_call(port, "GET", "/api/v1/plan", token));
       const long index = pl["index"].get<long>();
       if (index == last_index + 1 && last_index >= 0) plan_published.push_back(pl["published"].get<double>());
@@ -184,15 +185,16 @@ int bench_navigator(std::span<const std::string> argv) {
   std::printf("robot moving: %.1f %% of %d 0.5 s windows (target >= 80 %%)\n", moving_pct, windows);
   std::printf("plans: %zu, median gap %.2f s, median plan time %.2f s (target: gap <= plan + 0.4 s), median latency to "
               "waypoints %.2f s, median frame age at start %.3f s, median committed steps %.0f; planner behind in %.0f %% of "
-              "samples, still %.1f %% of the time navigating\n",
+              "samples, still %.1f %% of the time navigating; frame encoding %.0f ms (median)\n",
               plan_ms.size(), gap, plan_s, median(latency), median(frame_age), median(committed),
               samples.empty() ? 0.0 : 100.0 * behind_samples / static_cast<double>(samples.size()),
-              100 * final_state["realtime"]["still_ratio"].get<double>());
+              100 * final_state["realtime"]["still_ratio"].get<double>(), median(encode_ms));
   if (a.has("api-plans")) std::printf("POST /api/v1/plan beside it: %d plans, %d refused busy\n", api_done.load(), api_busy.load());
   std::printf("bench navigator: cpus=%d history_full_pct=%.1f moving_pct=%.1f plan_gap_median_s=%.2f plan_median_s=%.2f "
-              "latency_median_s=%.2f frame_age_median_s=%.3f committed_median=%.0f plans=%zu api_plans=%d targets=%s\n",
+              "latency_median_s=%.2f frame_age_median_s=%.3f committed_median=%.0f encode_ms_median=%.0f plans=%zu api_plans=%d "
+              "targets=%s\n",
               server::available_cpus(), full_pct, moving_pct, gap, plan_s, median(latency), median(frame_age),
-              median(committed), plan_ms.size(), api_done.load(), ok ? "met" : "missed");
+              median(committed), median(encode_ms), plan_ms.size(), api_done.load(), ok ? "met" : "missed");
   return 0;
 #endif
 }
