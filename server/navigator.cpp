@@ -141,7 +141,7 @@ Navigator::~Navigator() { executor_->wait(); }  // the job uses the planner and 
 void Navigator::event(const std::string& name, const std::string& reason) {
   {
     auto line = (name == "fault" || name == "estop" || name == "planner_behind") ? log::warn("navigator") : log::info("navigator");
-    line.kv("event", name).kv("mode", config::enum_name(mode_));
+    line.kv("transition", name).kv("mode", config::enum_name(mode_));
     if (mode_ == NavMode::navigating) line.kv("phase", config::enum_name(phase_));
     if (!reason.empty()) line.kv("reason", reason);
   }

@@ -32,8 +32,14 @@ for stage in "${stages[@]}"; do
             [ -f "$work/model.ckpt" ] && resume=(--resume "$work/model.ckpt")
             "$relnwm" train --data "$work/sim-cache" --out "$work/model.safetensors" --config "$here/model.json" \
               --train-config "$here/train.json" --no-progress "${resume[@]}" ;;
-    eval)   "$relnwm" eval navigate --seed 1000 --episodes 50 --model "$work/model.safetensors" --weights "$weights" \
-              --config "$here/eval-navigate.json" --json "$work/eval/navigate.json" --no-progress ;;
+    eval)   # the reported figure: simulated time runs on by a 1 s latency per plan (eval-navigate.json), the
+            # robot walking meanwhile; beside it the same episodes with the clock frozen (a diagnostic)
+            for clock in fixed frozen; do
+              out="$work/eval/navigate.json"
+              [ "$clock" = frozen ] && out="$work/eval/navigate-frozen.json"
+              "$relnwm" eval navigate --seed 1000 --episodes 50 --model "$work/model.safetensors" --weights "$weights" \
+                --config "$here/eval-navigate.json" --clock "$clock" --json "$out" --no-progress
+            done ;;
     ablation)  # the paper's Table 3 on simulator data: the same recipe for the full model and both baselines
             for variant in full concat cnn; do
               cfg="$here/model.json"

@@ -44,7 +44,7 @@ TEST(NavigateEval, RunsAnEpisodeAndRecordsIt) {
   EXPECT_FALSE(r.success);
   EXPECT_EQ(r.spl, 0.0);
   EXPECT_EQ(r.end_reason, "step limit");
-  EXPECT_GE(r.plans, 3);  // from the 4th frame on, every 2 steps
+  EXPECT_GE(r.plans, 2);  // from the 4th frame on, each 0.3 s late, then every 2 steps it walks
   EXPECT_GT(r.path_m, 0.0);  // it moved
   EXPECT_LE(r.path_m, 10 * 0.25 * 0.8 + 1e-6);  // within the speed limit
   double closest = 1e9;  // the episode's approach is measured on its own path

@@ -289,6 +289,12 @@ TEST(Serve, GoalsNavigationAndThePlan) {
   EXPECT_EQ(st["mode"], "navigating") << st.dump();
   EXPECT_EQ(st["goal"]["id"], g1["id"]);
   EXPECT_FALSE(st["energy_history"].empty());
+  // how plans keep up: in the state, the plan and /metrics
+  for (const char* key : {"planning", "plan_interval_s", "plan_latency_s", "frame_age_s", "committed_steps", "planner_behind",
+                          "plan_extensions", "navigating_s", "still_ratio"})
+    EXPECT_TRUE(st["realtime"].contains(key)) << key << " in " << st.dump();
+  EXPECT_GT(p["latency_s"].get<double>(), 0.0);
+  EXPECT_TRUE(p.contains("committed_steps"));
 
   EXPECT_EQ(s.call("POST", "/api/v1/navigation/pause").json()["mode"], "paused");
   EXPECT_EQ(s.call("POST", "/api/v1/navigation/resume").json()["mode"], "navigating");
@@ -325,7 +331,17 @@ TEST(Serve, GoalsNavigationAndThePlan) {
   const auto metrics = s.get("/metrics");
   EXPECT_NE(metrics.body.find("relnwm_plan_seconds_bucket"), std::string::npos);
   EXPECT_NE(metrics.body.find("relnwm_camera_frames_total"), std::string::npos);
+  // every navigator transition is counted and logged
+  for (const char* event : {"started", "paused", "resumed", "stopped"})
+    EXPECT_NE(metrics.body.find(std::string("relnwm_navigator_events_total{event=\"") + event + "\"} 1"), std::string::npos)
+        << event << "\n" << metrics.body;
+  for (const char* name : {"relnwm_plan_interval_seconds", "relnwm_plan_latency_seconds", "relnwm_plan_frame_age_seconds",
+                           "relnwm_navigating_still_ratio", "relnwm_planner_behind"})
+    EXPECT_NE(metrics.body.find(name), std::string::npos) << name;
   EXPECT_EQ(s.stop(), 0) << s.err();
+  const std::string log = s.err();
+  EXPECT_NE(log.find("event=navigator transition=started"), std::string::npos) << log;
+  EXPECT_NE(log.find("event=navigator transition=stopped mode=stopped reason=\"goal cleared"), std::string::npos) << log;
 }
 
 TEST(Serve, EstopLatchesForAnyClientAndIsReleasedByTheController) {
