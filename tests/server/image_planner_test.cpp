@@ -12,17 +12,7 @@
 namespace relnwm::server {
 namespace {
 
-// A 64x48 image whose content depends on `k`.
-robot::RgbImage image(int k) {
-  robot::RgbImage im{64, 48, {}};
-  for (int y = 0; y < im.height; ++y)
-    for (int x = 0; x < im.width; ++x) {
-      im.data.push_back(0.5f + 0.5f * std::sin(0.2f * x + 0.7f * k));
-      im.data.push_back(0.5f + 0.5f * std::cos(0.15f * y - 0.3f * k));
-      im.data.push_back(static_cast<float>((x + y + 5 * k) % 17) / 16.0f);
-    }
-  return im;
-}
+using test::pattern_image;
 
 // One action step is one frame of the model's training data: a 2 Hz model plans 0.5 s steps, so
 // the forward bound is max_forward_mps · 0.5 s / spacing, whatever step_seconds the config says.
@@ -38,8 +28,8 @@ TEST(ImagePlanner, StepsAtTheModelsFrameRate) {
   pc.elites = 4;
   pc.init_std = {5.0, 0.1, 0.1};  // wide in x: many samples clip at the forward bound
   std::vector<robot::RgbImage> context;
-  for (int k = 0; k < mc.history; ++k) context.push_back(image(k));
-  const auto r = planner.plan(context, image(9), pc);
+  for (int k = 0; k < mc.history; ++k) context.push_back(pattern_image(k));
+  const auto r = planner.plan(context, pattern_image(9), pc);
 
   const float hi = static_cast<float>(pc.max_forward_mps * 0.5 / mc.metric_waypoint_spacing);  // 2 units
   const auto& a = r.plan.candidate_actions;

@@ -30,17 +30,7 @@ NavigatorConfig small_nav() {
   return c;
 }
 
-// A 64x48 image whose content depends on `k`.
-robot::RgbImage image(int k) {
-  robot::RgbImage im{64, 48, {}};
-  for (int y = 0; y < im.height; ++y)
-    for (int x = 0; x < im.width; ++x) {
-      im.data.push_back(0.5f + 0.5f * std::sin(0.2f * x + 0.7f * k));
-      im.data.push_back(0.5f + 0.5f * std::cos(0.15f * y - 0.3f * k));
-      im.data.push_back(static_cast<float>((x + y + 5 * k) % 17) / 16.0f);
-    }
-  return im;
-}
+using test::pattern_image;
 
 struct Fixture {
   engine::VitEncoder encoder{small_vit(), engine::init_vit_weights(small_vit(), 1)};
@@ -52,7 +42,7 @@ struct Fixture {
       : model(small_model(), std::move(w)), nav(c, encoder, model, std::move(executor)) {}
   // one camera period: a frame and a pose at `now`, then a tick
   MotionCommand step(int k, const Pose2& pose = {}) {
-    nav.on_frame(image(k), now);
+    nav.on_frame(pattern_image(k), now);
     nav.on_odometry(pose, now);
     auto c = nav.tick(now);
     now += 0.25;
@@ -63,7 +53,7 @@ struct Fixture {
 TEST(Navigator, PlansOnceTheHistoryIsFullAndStopsWhenPaused) {
   Fixture f;
   EXPECT_THROW(f.nav.start(0), Error);  // no goal
-  f.nav.set_goal(image(40));
+  f.nav.set_goal(pattern_image(40));
   f.nav.start(f.now);
   EXPECT_EQ(f.nav.status().mode, NavMode::navigating);
   const Pose2 pose{1.0, 2.0, 1.5707963};
@@ -102,11 +92,11 @@ TEST(Navigator, PlansOnceTheHistoryIsFullAndStopsWhenPaused) {
 // A new goal while navigating takes over at the next plan; the watchdogs keep their clocks.
 TEST(Navigator, NewGoalWhileNavigatingKeepsPlanning) {
   Fixture f;
-  f.nav.set_goal(image(40));
+  f.nav.set_goal(pattern_image(40));
   f.nav.start(f.now);
   for (int k = 0; k < 20; ++k) f.step(k);  // 5 s of navigating
   const int plans = f.nav.status().plans;
-  f.nav.set_goal(image(41));
+  f.nav.set_goal(pattern_image(41));
   EXPECT_EQ(f.step(20).kind, MotionCommand::Kind::none);
   EXPECT_EQ(f.step(21).kind, MotionCommand::Kind::follow);
   EXPECT_EQ(f.nav.status().mode, NavMode::navigating);
@@ -115,7 +105,7 @@ TEST(Navigator, NewGoalWhileNavigatingKeepsPlanning) {
 
 TEST(Navigator, EstopLatchesUntilReleased) {
   Fixture f;
-  f.nav.set_goal(image(40));
+  f.nav.set_goal(pattern_image(40));
   f.nav.start(f.now);
   for (int k = 0; k < 4; ++k) f.step(k);
   f.nav.estop();
@@ -132,7 +122,7 @@ TEST(Navigator, EstopLatchesUntilReleased) {
 TEST(Navigator, WatchdogsStopTheRobotAndSayWhy) {
   {  // no camera at all: a grace period of camera_timeout_s from the start, then a fault
     Fixture f;
-    f.nav.set_goal(image(40));
+    f.nav.set_goal(pattern_image(40));
     f.nav.start(10.0);
     f.nav.on_odometry({}, 10.5);
     EXPECT_EQ(f.nav.tick(10.5).kind, MotionCommand::Kind::none);
@@ -144,7 +134,7 @@ TEST(Navigator, WatchdogsStopTheRobotAndSayWhy) {
   }
   {  // the camera goes silent
     Fixture f;
-    f.nav.set_goal(image(40));
+    f.nav.set_goal(pattern_image(40));
     f.nav.start(f.now);
     for (int k = 0; k < 4; ++k) f.step(k);
     f.nav.on_odometry({}, f.now + 2.0);
@@ -155,20 +145,20 @@ TEST(Navigator, WatchdogsStopTheRobotAndSayWhy) {
   }
   {  // odometry goes silent
     Fixture f;
-    f.nav.set_goal(image(40));
+    f.nav.set_goal(pattern_image(40));
     f.nav.start(f.now);
     for (int k = 0; k < 4; ++k) f.step(k);
-    f.nav.on_frame(image(9), f.now + 0.8);
+    f.nav.on_frame(pattern_image(9), f.now + 0.8);
     const auto c = f.nav.tick(f.now + 0.8);
     EXPECT_EQ(c.kind, MotionCommand::Kind::stop);
     EXPECT_NE(f.nav.status().reason.find("stale odometry"), std::string::npos) << f.nav.status().reason;
   }
   {  // frames arrive but never four in a row one period apart: no plan
     Fixture f;
-    f.nav.set_goal(image(40));
+    f.nav.set_goal(pattern_image(40));
     f.nav.start(0);
     for (double t = 0; t < 4.0; t += 0.75) {  // gaps > 2.5 periods restart the ring
-      f.nav.on_frame(image(1), t);
+      f.nav.on_frame(pattern_image(1), t);
       f.nav.on_odometry({}, t);
       f.nav.tick(t);
     }
@@ -179,7 +169,7 @@ TEST(Navigator, WatchdogsStopTheRobotAndSayWhy) {
 
 TEST(Navigator, ARobotLinkFaultStopsNavigationAndOnlyThen) {
   Fixture f;
-  f.nav.set_goal(image(40));
+  f.nav.set_goal(pattern_image(40));
   f.nav.fault("odometry: none for 0.60 s");  // idle: nothing to stop, the mode stays
   EXPECT_EQ(f.nav.status().mode, NavMode::idle);
   f.nav.start(f.now);
@@ -194,7 +184,7 @@ TEST(Navigator, ARobotLinkFaultStopsNavigationAndOnlyThen) {
 
 TEST(Navigator, ArrivesWhenTheViewMatchesTheGoal) {
   Fixture f;
-  f.nav.set_goal(image(5));
+  f.nav.set_goal(pattern_image(5));
   f.nav.start(f.now);
   for (int k = 0; k < 5; ++k) EXPECT_EQ(f.step(k).kind, k == 3 ? MotionCommand::Kind::follow : MotionCommand::Kind::none);
   EXPECT_EQ(f.step(5).kind, MotionCommand::Kind::stop);  // the newest frame is the goal photo
@@ -207,7 +197,7 @@ TEST(Navigator, ArrivalCanNeedSeveralFramesInARow) {
   NavigatorConfig c = small_nav();
   c.arrival_frames = 2;
   Fixture f(engine::init_world_model_weights(small_model(), 2, false), c);
-  f.nav.set_goal(image(5));
+  f.nav.set_goal(pattern_image(5));
   f.nav.start(f.now);
   for (int k = 0; k < 5; ++k) f.step(k);
   f.step(5);  // one frame like the goal: not yet
@@ -224,7 +214,7 @@ TEST(Navigator, NonFiniteModelOutputIsAFaultWithoutWaypoints) {
   auto w = engine::init_world_model_weights(small_model(), 2, false);
   w.head_out.weight[0] = std::nanf("");
   Fixture f(std::move(w));
-  f.nav.set_goal(image(40));
+  f.nav.set_goal(pattern_image(40));
   f.nav.start(f.now);
   for (int k = 0; k < 3; ++k) f.step(k);
   const auto c = f.step(3);
@@ -239,14 +229,14 @@ TEST(Navigator, NonFiniteModelOutputIsAFaultWithoutWaypoints) {
 // plan would start from the wrong heading).
 TEST(Navigator, AFramesPoseIsTheOdometryAtItsStamp) {
   Fixture f;
-  f.nav.set_goal(image(40));
+  f.nav.set_goal(pattern_image(40));
   f.nav.start(0);
   auto odo = [](double t) { return Pose2{0.5 * t, 0.1 * t, 0.8 * t}; };  // a robot driving and turning
   MotionCommand c;
   for (int k = 0; k < 4; ++k) {
     const double frame_t = 0.25 * k;
     for (double t = frame_t; t <= frame_t + 0.2001; t += 0.05) f.nav.on_odometry(odo(t), t);  // odometry runs 0.2 s ahead
-    f.nav.on_frame(image(k), frame_t + 0.01);
+    f.nav.on_frame(pattern_image(k), frame_t + 0.01);
     c = f.nav.tick(frame_t + 0.2);
   }
   ASSERT_EQ(c.kind, MotionCommand::Kind::follow);
@@ -269,7 +259,7 @@ TEST(Navigator, ScansTurnsToTheGoalsHeadingThenPlans) {
   cfg.scan_on_start = true;
   cfg.arrival_energy = 0;
   auto sector = [&](double yaw) { return static_cast<int>(std::floor(std::remainder(yaw, 2 * kPi) / (kPi / 4) + 8.5)) % 8; };
-  auto goal = image(5);
+  auto goal = pattern_image(5);
   for (auto& v : goal.data) v = std::min(1.0f, v + 0.02f);
   {
     Fixture f(engine::init_world_model_weights(small_model(), 2, false), cfg);
@@ -395,7 +385,7 @@ struct RealTime {
   explicit RealTime(double latency_s, NavigatorConfig c = small_nav())
       : f(engine::init_world_model_weights(small_model(), 2, false), c,
           std::make_unique<ModelledLatencyExecutor>(PlanClock::fixed, 0.0, latency_s)) {
-    f.nav.set_goal(image(40));
+    f.nav.set_goal(pattern_image(40));
     f.nav.start(0);
     robot.from = robot.pose;
   }
@@ -404,7 +394,7 @@ struct RealTime {
   void run_until(double until) {
     for (; (f.now = static_cast<double>(tick) * 0.05) < until - 1e-9; ++tick) {
       const Pose2 p = robot.at(f.now);
-      if (tick % 5 == 0) f.nav.on_frame(image(static_cast<int>(tick / 5)), f.now);
+      if (tick % 5 == 0) f.nav.on_frame(pattern_image(static_cast<int>(tick / 5)), f.now);
       f.nav.on_odometry(p, f.now);
       const MotionCommand c = f.nav.tick(f.now);
       if (c.kind == MotionCommand::Kind::follow) {
@@ -496,7 +486,7 @@ TEST(Navigator, APlanForAnOldGoalIsDropped) {
   RealTime rt(1.0);
   rt.run_until(1.0);  // the first plan is being computed
   ASSERT_TRUE(rt.f.nav.status().planning);
-  rt.f.nav.set_goal(image(41));
+  rt.f.nav.set_goal(pattern_image(41));
   rt.run_until(1.8);  // it was ready at 1.75: dropped, and the next one started
   EXPECT_EQ(rt.f.nav.status().plans, 0);
   EXPECT_TRUE(rt.f.nav.status().planning);
@@ -510,7 +500,7 @@ TEST(Navigator, EveryTransitionIsAnEvent) {
   c.scan_on_start = true;
   c.scan_yaw_rate_rps = 1.0;
   Fixture f(engine::init_world_model_weights(small_model(), 2, false), c);
-  f.nav.set_goal(image(40));
+  f.nav.set_goal(pattern_image(40));
   f.nav.start(f.now);
   for (int k = 0; k < 60 && f.nav.status().phase != NavPhase::plan; ++k) f.step(k);
   f.nav.pause();

@@ -2,8 +2,11 @@
 // test the mechanics, not navigation skill, so the networks are tiny and untrained.
 #pragma once
 
+#include <cmath>
+
 #include "engine/vit_encoder.hpp"
 #include "engine/world_model.hpp"
+#include "robot/image_io.hpp"
 
 namespace relnwm::test {
 
@@ -35,5 +38,17 @@ struct SmallNets {
   engine::VitEncoder encoder{small_vit(), engine::init_vit_weights(small_vit(), 1)};
   engine::WorldModel model{small_model(), engine::init_world_model_weights(small_model(), 2, false)};
 };
+
+/// A 64x48 image whose content depends on `k` (frames and goals that differ).
+inline robot::RgbImage pattern_image(int k) {
+  robot::RgbImage im{64, 48, {}};
+  for (int y = 0; y < im.height; ++y)
+    for (int x = 0; x < im.width; ++x) {
+      im.data.push_back(0.5f + 0.5f * std::sin(0.2f * x + 0.7f * k));
+      im.data.push_back(0.5f + 0.5f * std::cos(0.15f * y - 0.3f * k));
+      im.data.push_back(static_cast<float>((x + y + 5 * k) % 17) / 16.0f);
+    }
+  return im;
+}
 
 }  // namespace relnwm::test

@@ -97,8 +97,7 @@ Pose2 random_action(engine::Rng& rng) {
 }
 
 // `trajectories` random walks of `frames` frames through one field, written with the cache writer.
-void write_synthetic_cache(const std::string& dir, int trajectories, int frames, std::uint64_t seed) {
-  const FeatureField field(seed);
+engine::FeatureCacheInfo synthetic_cache_info() {
   engine::FeatureCacheInfo info;
   info.encoder_id = "synthetic_field";
   info.grid = kGrid;
@@ -106,7 +105,12 @@ void write_synthetic_cache(const std::string& dir, int trajectories, int frames,
   info.state_dim = kStateDim;
   info.metric_waypoint_spacing = kSpacing;
   info.frame_rate_hz = 4.0;
-  engine::FeatureCacheWriter w(dir, info);
+  return info;
+}
+
+void write_synthetic_cache(const std::string& dir, int trajectories, int frames, std::uint64_t seed) {
+  const FeatureField field(seed);
+  engine::FeatureCacheWriter w(dir, synthetic_cache_info());
   for (int t = 0; t < trajectories; ++t) {
     engine::Rng rng(seed, 100 + static_cast<std::uint64_t>(t));
     std::vector<Pose2> poses{{20.0 * rng.uniform_pm1(), 20.0 * rng.uniform_pm1(), std::numbers::pi * rng.uniform_pm1()}};
@@ -229,13 +233,7 @@ TEST(Trainer, ANonFiniteStateInTheCacheStopsTrainingNamingTheStep) {
   const std::string data = d.file("cache");
   {
     const FeatureField field(4);
-    engine::FeatureCacheInfo info;
-    info.encoder_id = "synthetic_field";
-    info.grid = kGrid;
-    info.state_pool = 1;
-    info.state_dim = kStateDim;
-    info.metric_waypoint_spacing = kSpacing;
-    engine::FeatureCacheWriter w(data, info);
+    engine::FeatureCacheWriter w(data, synthetic_cache_info());
     std::vector<Pose2> poses;
     std::vector<float> states;
     for (int k = 0; k < 6; ++k) {
