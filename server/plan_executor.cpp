@@ -6,6 +6,30 @@
 
 namespace relnwm::server {
 
+ComputeLane::Turn ComputeLane::enter(bool priority) {
+  std::unique_lock lock(mu_);
+  if (priority) ++priority_waiting_;
+  ++waiting_;
+  cv_.wait(lock, [&] { return !busy_ && (priority || priority_waiting_ == 0); });
+  --waiting_;
+  if (priority) --priority_waiting_;
+  busy_ = true;
+  return Turn(this);
+}
+
+int ComputeLane::waiting() const {
+  std::lock_guard lock(mu_);
+  return waiting_;
+}
+
+void ComputeLane::leave() {
+  {
+    std::lock_guard lock(mu_);
+    busy_ = false;
+  }
+  cv_.notify_all();
+}
+
 ThreadPlanExecutor::ThreadPlanExecutor(ComputeLane* lane) : lane_(lane), thread_([this] { loop(); }) {}
 
 ThreadPlanExecutor::~ThreadPlanExecutor() {
@@ -44,9 +68,10 @@ void ThreadPlanExecutor::loop() {
     auto job = std::move(job_);
     job_ = nullptr;
     lock.unlock();
-    {
-      std::unique_lock<std::mutex> turn;
-      if (lane_) turn = lane_->enter();
+    if (lane_) {
+      const auto turn = lane_->enter(/*priority=*/true);
+      job();
+    } else {
       job();
     }
     lock.lock();

@@ -31,13 +31,33 @@ class PlanExecutor {
   virtual void wait() = 0;
 };
 
-/// One multi-threaded computation at a time (see the file comment).
+/// One multi-threaded computation at a time (see the file comment). A priority entrant (the
+/// navigator's plans: the robot walks on them) goes before those waiting without (POST /api/v1/plan).
 class ComputeLane {
  public:
-  std::unique_lock<std::mutex> enter() { return std::unique_lock<std::mutex>(mu_); }
+  class Turn {  // held while computing
+   public:
+    explicit Turn(ComputeLane* lane) : lane_(lane) {}
+    Turn(Turn&& o) noexcept : lane_(std::exchange(o.lane_, nullptr)) {}
+    Turn& operator=(Turn&&) = delete;
+    ~Turn() {
+      if (lane_) lane_->leave();
+    }
+
+   private:
+    ComputeLane* lane_;
+  };
+  /// Waits for the lane (a priority entrant only for the computation in progress).
+  [[nodiscard]] Turn enter(bool priority = false);
+  /// Entrants waiting now.
+  int waiting() const;
 
  private:
-  std::mutex mu_;
+  void leave();
+  mutable std::mutex mu_;
+  std::condition_variable cv_;
+  bool busy_ = false;
+  int priority_waiting_ = 0, waiting_ = 0;
 };
 
 class ThreadPlanExecutor final : public PlanExecutor {

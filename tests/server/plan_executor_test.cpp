@@ -6,7 +6,9 @@
 
 #include <atomic>
 #include <chrono>
+#include <mutex>
 #include <thread>
+#include <vector>
 
 #include "engine/core/error.hpp"
 
@@ -38,11 +40,36 @@ TEST(ThreadPlanExecutor, TakesTurnsOnTheComputeLane) {
   {
     const auto turn = lane.enter();  // someone else's computation
     ex.start([&] { ran = true; }, 0.0);
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    while (lane.waiting() < 1) std::this_thread::yield();
     EXPECT_FALSE(ran.load());  // it waits for the lane
   }
   ex.wait();
   EXPECT_TRUE(ran.load());
+}
+
+TEST(ComputeLane, ThePriorityEntrantGoesFirst) {
+  ComputeLane lane;
+  std::vector<int> order;
+  std::mutex mu;
+  std::thread api, nav;
+  {
+    const auto busy = lane.enter();  // a computation in progress
+    api = std::thread([&] {
+      const auto t = lane.enter();
+      std::lock_guard g(mu);
+      order.push_back(1);
+    });
+    while (lane.waiting() < 1) std::this_thread::yield();  // the API plan waits first
+    nav = std::thread([&] {
+      const auto t = lane.enter(/*priority=*/true);
+      std::lock_guard g(mu);
+      order.push_back(2);
+    });
+    while (lane.waiting() < 2) std::this_thread::yield();
+  }
+  api.join();
+  nav.join();
+  EXPECT_EQ(order, (std::vector<int>{2, 1}));
 }
 
 TEST(ModelledLatencyExecutor, ReleasesThePlanWhenTheClockHasRunOn) {
