@@ -68,6 +68,18 @@ TEST(CliEvalNavigate, WritesSummaryRecordsAndPictures) {
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.err.find("dinov3_vits16_random_seed0"), std::string::npos) << r.err;
   EXPECT_EQ(run("eval navigate --episodes 1 --model " + model).code, 2);  // no --json
+  // the clock: the default measures the plans; --clock frozen stands still while they are computed
+  EXPECT_EQ(j["config"]["clock"], "measured");
+  EXPECT_GT(j["mean_latency_s"].get<double>(), 0.0);
+  r = run("eval navigate --seed 5 --episodes 1 --clock frozen --json " + dir.file("frozen.json") + " --model " + model +
+          " --weights " + weights + " --config " + dir.file("eval.json") + " --threads 1 --no-progress");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto jf = nlohmann::json::parse(slurp(dir.file("frozen.json")));
+  EXPECT_EQ(jf["config"]["clock"], "frozen");
+  EXPECT_EQ(jf["mean_latency_s"].get<double>(), 0.0);
+  r = run("eval navigate --episodes 1 --clock later --json " + dir.file("z.json") + " --model " + model);
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.err.find("--clock: expected measured, fixed or frozen"), std::string::npos) << r.err;
   // without --model: the shipped demo model (config/demo/model.safetensors), or a usage error saying so
   r = run("eval navigate --episodes 1 --json " + dir.file("y.json"));
   if (!std::filesystem::exists(std::string(RELNWM_TEST_DATA_DIR) + "/../../config/demo/model.safetensors")) {

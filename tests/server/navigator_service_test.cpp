@@ -80,5 +80,28 @@ TEST(NavigatorService, PlansMoveTheRobotAndTheEstopHaltsIt) {
   robot.stop();
 }
 
+// The embedded simulator is driven by the motion layer of the G1 link (robot/waypoint_follower):
+// its limits hold, whatever pace the waypoints ask for.
+TEST(SimRobot, FollowsWaypointsThroughTheWaypointFollower) {
+  robot::sim::SimConfig sc;
+  sc.camera.samples = 0;
+  robot::FollowerConfig fc;
+  fc.limits.max_forward_mps = 0.1;
+  fc.limits.max_lateral_mps = 0.05;
+  const auto epoch = Clock::now();
+  SimRobot robot(sc, 3, {.camera_hz = 4.0, .follower = fc}, epoch);
+  robot.start();
+  ASSERT_TRUE(eventually([&] { return robot.latest_pose().has_value(); }, 5.0));
+  const auto [p0, t0] = *robot.latest_pose();
+  // 2 m ahead within 1 s: 2 m/s asked for, 0.1 m/s allowed
+  robot.follow({{t0 + 1.0, engine::compose(p0, {2.0, 0.0, 0.0})}});
+  ASSERT_TRUE(eventually([&] { return robot.latest_pose()->second >= t0 + 1.5; }, 10.0));
+  const auto [p1, t1] = *robot.latest_pose();
+  const double moved = std::hypot(p1.x - p0.x, p1.y - p0.y);
+  EXPECT_GT(moved, 0.01);
+  EXPECT_LE(moved, 0.1 * (t1 - t0) + 0.01) << "moved " << moved << " m in " << (t1 - t0) << " s";
+  robot.stop();
+}
+
 }  // namespace
 }  // namespace relnwm::server
