@@ -4,7 +4,6 @@
 
 #include "engine/rng.hpp"
 
-
 namespace relnwm::server {
 
 namespace sim = robot::sim;
