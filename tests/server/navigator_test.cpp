@@ -404,7 +404,9 @@ struct RealTime {
       if (f.nav.last_plan() && (plans.empty() || plans.back() != f.nav.last_plan())) plans.push_back(f.nav.last_plan());
       if (!robot.path.empty() && robot.path.back().t < f.now + 0.05 - 1e-9) ++ran_out;
       ASSERT_EQ(f.nav.status().mode, NavMode::navigating) << f.nav.status().reason;
-      if (f.now > 1.0) ASSERT_EQ(f.nav.status().history_frames, 4) << "at " << f.now;  // never emptied by a plan
+      if (f.now > 1.0) {
+        ASSERT_EQ(f.nav.status().history_frames, 4) << "at " << f.now;  // never emptied by a plan
+      }
     }
   }
 };
@@ -435,7 +437,9 @@ TEST(Navigator, ASlowPlanStartsFromTheStepsExecutedMeanwhileAndContinuesThem) {
   for (std::size_t i = 1; i < rt.plans.size(); ++i) {
     const auto& a = *rt.plans[i - 1];
     const auto& b = *rt.plans[i];
-    if (i >= 2) EXPECT_NEAR(b.started, a.started + 1.5, 1e-6) << i;
+    if (i >= 2) {
+      EXPECT_NEAR(b.started, a.started + 1.5, 1e-6) << i;
+    }
     EXPECT_EQ(b.committed, 6) << i;
     // the committed steps are the followed plan's from the step it had reached at b's newest frame
     const int executed = static_cast<int>(std::lround((b.stamp - a.t0) / 0.25));
