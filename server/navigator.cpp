@@ -474,14 +474,14 @@ MotionCommand Navigator::finish_plan(double now) {
   rec->encode_ms = p->encode_ms;
   rec->index = ++plans_;
   rec->committed = p->committed;
-  rec->steps = config_.planner.horizon;  // the whole plan: the robot walks on it until the next one replaces it
   rec->started = p->started;
   rec->latency_s = now - p->started;
   rec->frame_age_s = p->started - p->stamp;
   // from a standstill the plan's motion starts now (on the context frames' grid, so that the next
   // plan's steps line up with it), at its pace; else it continues the followed path
   rec->t0 = p->cold ? p->stamp + std::ceil((now - p->stamp) / period - 1e-9) * period : p->stamp;
-  rec->waypoints = waypoints_of(*rec, rec->steps, now);
+  // the whole plan: the robot walks on it until the next one replaces it
+  rec->waypoints = waypoints_of(*rec, config_.planner.horizon, now);
   // the next plan's expected latency: up at once, down slowly (a short estimate makes it late)
   latency_estimate_s_ = planned_since_start_ ? std::max(rec->latency_s, 0.7 * latency_estimate_s_ + 0.3 * rec->latency_s)
                                              : rec->latency_s;
@@ -490,7 +490,7 @@ MotionCommand Navigator::finish_plan(double now) {
   last_plan_ms_ = rec->plan.timings.total_ms;
   last_plan_ = rec;
   following_ = true;
-  followed_steps_ = rec->steps;
+  followed_steps_ = config_.planner.horizon;
   last_command_time_ = now;
   planned_since_start_ = true;
   fresh_goal_ = false;

@@ -110,7 +110,6 @@ struct PlanRecord {
   double encode_ms = 0;             // the newest frame's encoding
   int index = 0;                    // plans since start
   int committed = 0;                // first steps fixed: the robot executed them while this plan was computed
-  int steps = 0;                    // steps of best_trajectory sent as waypoints (from step 1): the horizon
   double started = 0;               // when it was started (the navigator's clock)
   double latency_s = 0;             // from its start until its waypoints were sent
   double frame_age_s = 0;           // the newest context frame's age when it started
