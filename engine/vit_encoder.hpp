@@ -21,10 +21,9 @@
 
 #include "engine/core/config.hpp"
 #include "engine/gemm.hpp"
+#include "engine/safetensors.hpp"
 
 namespace relnwm::engine {
-
-class SafetensorsFile;
 
 /// Which RoPE period table to use (spec §5): `exact` = fp32 100^(k/16), what the HF model
 /// computes (the default); `bf16` = those values rounded to bfloat16, what the original .pth stores.
@@ -106,10 +105,12 @@ VitWeights init_vit_weights(const VitConfig& config, std::uint64_t seed);
 /// Checks every tensor size against `config`; throws relnwm::Error naming the first that differs.
 void check_vit_weights(const VitConfig& config, const VitWeights& weights);
 
-/// Writes weights in `layout` with the config in `relnwm.vit_config` metadata. The HF layout has no
-/// K bias, so writing it requires the K part of every qkv_b to be zero.
+/// Writes weights in `layout` with the config in `relnwm.vit_config` metadata, every tensor stored
+/// as `storage` (F32, F16 or BF16; the reader converts to fp32). The HF layout has no K bias, so
+/// writing it requires the K part of every qkv_b to be zero.
 void write_vit_weights(const std::string& path, const VitConfig& config, const VitWeights& weights,
-                       WeightsLayout layout, const std::map<std::string, std::string>& extra_metadata = {});
+                       WeightsLayout layout, const std::map<std::string, std::string>& extra_metadata = {},
+                       DType storage = DType::F32);
 
 struct VitWorkspaceOptions {
   int max_batch = 1;

@@ -210,8 +210,11 @@ VitWeights init_vit_weights(const VitConfig& c, std::uint64_t seed) {
 }
 
 void write_vit_weights(const std::string& path, const VitConfig& config, const VitWeights& weights,
-                       WeightsLayout layout, const std::map<std::string, std::string>& extra_metadata) {
+                       WeightsLayout layout, const std::map<std::string, std::string>& extra_metadata,
+                       DType storage) {
   check_vit_weights(config, weights);
+  if (storage != DType::F32 && storage != DType::F16 && storage != DType::BF16)
+    throw Error(path + ": weights are stored as F32, F16 or BF16, not " + std::string(dtype_name(storage)));
   const std::size_t d = config.embed_dim;
   VitWeights w = weights;  // manifest() wants mutable destinations; we only read them
   Manifest m = manifest(layout, config, w);
@@ -250,7 +253,7 @@ void write_vit_weights(const std::string& path, const VitConfig& config, const V
   }
   m.extra["mask_token"].assign(d, 0.0f);
   // every slot points at a member of w or an entry of m.extra, filled above
-  for (const Slot& s : m.slots) out.push_back({s.name, s.shape, *s.dest, DType::F32});
+  for (const Slot& s : m.slots) out.push_back({s.name, s.shape, *s.dest, storage});
   std::map<std::string, std::string> meta = extra_metadata;
   meta["format"] = "pt";
   meta[kConfigKey] = config::to_json(config).dump();

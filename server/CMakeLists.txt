@@ -62,7 +62,8 @@ set_target_properties(relnwm PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINAR
 # relnwm-train: the libtorch commands (train, the libtorch side of bench planner). `relnwm train`
 # runs it, so relnwm itself never loads libtorch. The loss plot is drawn here with OpenCV.
 if(TARGET relnwm_engine_train)
-  add_executable(relnwm-train train_main.cpp cli/cmd_train.cpp cli/cmd_bench_rollouts.cpp)
+  add_executable(relnwm-train train_main.cpp cli/cmd_train.cpp cli/cmd_encoder_train.cpp cli/train_plot.cpp
+                              cli/cmd_bench_rollouts.cpp)
   target_link_libraries(relnwm-train PRIVATE relnwm_server relnwm_engine_train opencv_core opencv_imgproc
                                              opencv_imgcodecs)
   set_target_properties(relnwm-train PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR})

@@ -13,12 +13,13 @@
 
 namespace {
 
-int cmd_train(std::span<const std::string> args) {
+// Replaces this process with `relnwm-train COMMAND ARGS...`.
+[[noreturn]] void run_trainer(const char* command, std::span<const std::string> args) {
   const std::string exe = relnwm::cli::self_dir() + "/relnwm-train";
   if (!std::filesystem::exists(exe))
     throw relnwm::Error("this build has no trainer (" + exe +
                         " is absent: install libtorch-dev and reconfigure with -DRELNWM_WITH_TRAINER=ON)");
-  std::vector<std::string> owned = {exe, "train"};
+  std::vector<std::string> owned = {exe, command};
   owned.insert(owned.end(), args.begin(), args.end());
   std::vector<char*> argv;
   for (auto& s : owned) argv.push_back(s.data());
@@ -28,10 +29,18 @@ int cmd_train(std::span<const std::string> args) {
   throw relnwm::Error("cannot run " + exe);
 }
 
+int cmd_train(std::span<const std::string> args) { run_trainer("train", args); }
+
+// `encoder train ...` is the trainer's; `encoder init` is this binary's
+int cmd_encoder(std::span<const std::string> args) {
+  if (!args.empty() && args[0] == "train") run_trainer("encoder-train", args.subspan(1));
+  return relnwm::cli::cmd_encoder(args);
+}
+
 constexpr relnwm::cli::Command kCommands[] = {
     {"serve", "the onboard server: HTTP API, live streams, web UI (embedded sim by default)", relnwm::cli::cmd_serve},
     {"encode", "encode images into DINOv3 features", relnwm::cli::cmd_encode},
-    {"encoder", "manage encoder weights (init)", relnwm::cli::cmd_encoder},
+    {"encoder", "encoder weights: init (random), train (on posed frames; runs relnwm-train)", cmd_encoder},
     {"model", "manage world-model weights (init)", relnwm::cli::cmd_model},
     {"plan", "plan actions from context images to a goal image", relnwm::cli::cmd_plan},
     {"dataset", "datasets: encode a GNM-layout dataset into a feature cache", relnwm::cli::cmd_dataset},

@@ -7,6 +7,7 @@ namespace {
 
 constexpr relnwm::cli::Command kCommands[] = {
     {"train", "train the world model on a feature cache", relnwm::cli::cmd_train},
+    {"encoder-train", "train an encoder on posed frames (relnwm encoder train)", relnwm::cli::cmd_encoder_train},
     {"bench-rollouts", "time the libtorch world model's rollouts (for relnwm bench planner)",
      relnwm::cli::cmd_bench_rollouts},
 };

@@ -137,8 +137,9 @@ if(RELNWM_WITH_TRAINER)
     LIBS relnwm_torch_reference relnwm_engine)
 
   relnwm_gtest(train_tests SOURCES train/world_model_parity_test.cpp train/trainer_test.cpp
-               LIBS relnwm_engine_train relnwm_engine)
-  add_dependencies(train_tests relnwm relnwm-train)  # trainer_test runs `relnwm train` for the plot
+                                   train/encoder_trainer_test.cpp
+               LIBS relnwm_engine_train relnwm_engine relnwm_robot)
+  add_dependencies(train_tests relnwm relnwm-train)  # the CLI tests run `relnwm train`, `relnwm encoder train`
   add_dependencies(cli_tests relnwm-train)  # bench planner times libtorch through it
 endif()
 

@@ -1,21 +1,18 @@
 #include "engine/train/trainer.hpp"
 
 #include <algorithm>
-#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <limits>
 #include <map>
-#include <mutex>
-#include <numbers>
 
 #include "engine/core/error.hpp"
 #include "engine/core/log.hpp"
 #include "engine/rng.hpp"
 #include "engine/se2.hpp"
 #include "engine/train/train_step.hpp"
+#include "engine/train/train_util.hpp"
 #include "engine/train/world_model_torch.hpp"
 
 namespace relnwm::train {
@@ -107,10 +104,7 @@ Terms loss_terms(const torch::Tensor& pred, const torch::Tensor& target) {
 torch::Tensor total_loss(const Terms& t, double lambda) { return t.one_minus_cos.mean() + lambda * t.sqnorm.mean(); }
 
 double learning_rate(const TrainConfig& c, int step, int total) {  // step: 0-based index of the step taken
-  if (c.warmup_steps > 0 && step < c.warmup_steps) return c.lr * static_cast<double>(step + 1) / c.warmup_steps;
-  const int decay = std::max(1, total - c.warmup_steps);
-  const double progress = std::clamp(static_cast<double>(step - c.warmup_steps) / decay, 0.0, 1.0);
-  return c.min_lr + 0.5 * (c.lr - c.min_lr) * (1.0 + std::cos(std::numbers::pi * progress));
+  return cosine_lr(c.lr, c.min_lr, c.warmup_steps, step, total);
 }
 
 // The data order: epoch e is a Fisher-Yates permutation of the training windows drawn from
@@ -161,37 +155,10 @@ Validation validate(WorldModelTorch& model, const FeatureCache& c, const std::ve
   return {loss_sum / n, cos_sum / n};
 }
 
-std::string fmt_duration(double seconds) {
-  if (!std::isfinite(seconds) || seconds < 0) return "?";
-  const long s = std::lround(seconds);
-  char buf[32];
-  if (s >= 3600)
-    std::snprintf(buf, sizeof buf, "%ld:%02ld:%02ld", s / 3600, (s / 60) % 60, s % 60);
-  else
-    std::snprintf(buf, sizeof buf, "%ld:%02ld", s / 60, s % 60);
-  return buf;
-}
-
-std::string csv_number(double v) {
-  if (!std::isfinite(v)) return "";
-  char buf[64];
-  std::snprintf(buf, sizeof buf, "%.9g", v);
-  return buf;
-}
-
 void write_csv(const std::string& path, const std::vector<HistoryRow>& rows) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::trunc);
-    out << "step,train_loss,val_loss,val_cos8,lr\n";
-    for (const auto& r : rows)
-      out << r.step << ',' << csv_number(r.train_loss) << ',' << csv_number(r.val_loss) << ',' << csv_number(r.val_cos8)
-          << ',' << csv_number(r.lr) << '\n';
-    if (!out) throw Error(tmp + ": cannot write");
-  }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) throw Error(path + ": cannot rename into place: " + ec.message());
+  std::vector<std::vector<double>> out;
+  for (const auto& r : rows) out.push_back({static_cast<double>(r.step), r.train_loss, r.val_loss, r.val_cos8, r.lr});
+  write_csv_atomic(path, "step,train_loss,val_loss,val_cos8,lr", out);
 }
 
 torch::Tensor history_tensor(const std::vector<HistoryRow>& rows) {
@@ -243,16 +210,8 @@ void save_checkpoint(const std::string& path, WorldModelTorch& model, torch::opt
   archive.write("history", history_tensor(s.history));
   archive.write("acc", torch::tensor({s.acc_sum, static_cast<double>(s.acc_n), s.initial.loss, s.initial.cos8},
                                      torch::kFloat64));
-  {
-    auto gen = at::detail::getDefaultCPUGenerator();
-    std::lock_guard<std::mutex> lock(gen.mutex());
-    archive.write("rng_cpu", gen.get_state());
-  }
-  const std::string tmp = path + ".tmp";
-  archive.save_to(tmp);
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) throw Error(path + ": cannot rename into place: " + ec.message());
+  save_torch_rng(archive);
+  save_archive_atomic(archive, path);
 }
 
 TrainState load_checkpoint(const std::string& path, WorldModelTorch& model, torch::optim::AdamW& opt,
@@ -298,22 +257,13 @@ TrainState load_checkpoint(const std::string& path, WorldModelTorch& model, torc
     s.acc_sum = a[0];
     s.acc_n = static_cast<int>(a[1]);
     s.initial = {a[2], a[3]};
-    const auto t = read_tensor("rng_cpu");
-    auto gen = at::detail::getDefaultCPUGenerator();
-    std::lock_guard<std::mutex> lock(gen.mutex());
-    gen.set_state(t);
+    load_torch_rng(archive);
   } catch (const c10::Error& e) {
     throw Error(path + ": " + e.what_without_backtrace());
   } catch (const Error& e) {
     throw e.with_context(path);
   }
   return s;
-}
-
-std::string stem_path(const std::string& out) {
-  fs::path p(out);
-  if (p.extension() == ".safetensors") p.replace_extension();
-  return p.string();
 }
 
 }  // namespace
@@ -470,13 +420,13 @@ TrainResult run_training(const TrainJob& job) {
 
   Order order(train_windows.size(), cfg.seed);
   std::vector<std::size_t> picks(static_cast<std::size_t>(cfg.batch));
-  const auto t0 = std::chrono::steady_clock::now();
   const int start_step = s.step;
   double ema = kNaN;
   Validation last_val{s.history.empty() ? kNaN : s.history.back().val_loss, kNaN};
   for (const auto& r : s.history)
     if (std::isfinite(r.val_loss)) last_val = {r.val_loss, r.val_cos8};
   const int stop = job.stop_after > 0 ? std::min(job.stop_after, total) : total;
+  ProgressLine progress(start_step, stop, total);
 
   model.train();
   while (s.step < stop) {
@@ -517,15 +467,9 @@ TrainResult run_training(const TrainJob& job) {
       }
     }
     if (job.progress_bar) {
-      const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      const double rate = (s.step - start_step) / std::max(elapsed, 1e-9);
-      const int width = 24, filled = static_cast<int>(static_cast<double>(width) * s.step / total);
-      std::string bar(static_cast<std::size_t>(filled), '#');
-      bar.resize(static_cast<std::size_t>(width), '.');
-      std::fprintf(stderr, "\r[%s] %d/%d loss %.4f val %.4f cos8 %.3f lr %.2e %.1f it/s ETA %s   ", bar.c_str(), s.step,
-                   total, ema, last_val.loss, last_val.cos8, lr, rate, fmt_duration((stop - s.step) / rate).c_str());
-      if (s.step == stop) std::fputc('\n', stderr);
-      std::fflush(stderr);
+      char text[128];
+      std::snprintf(text, sizeof text, "loss %.4f val %.4f cos8 %.3f lr %.2e", ema, last_val.loss, last_val.cos8, lr);
+      progress.update(s.step, text);
     }
     if ((cfg.checkpoint_every > 0 && s.step % cfg.checkpoint_every == 0) || s.step == stop)
       save_checkpoint(ckpt, model, opt, s, mc, cfg);

@@ -35,6 +35,7 @@ std::string eval_model_path(const ParsedArgs& a);
 engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path);
 // relnwm-train only (libtorch):
 int cmd_train(std::span<const std::string> args);
+int cmd_encoder_train(std::span<const std::string> args);  // relnwm-train encoder-train
 int cmd_bench_rollouts(std::span<const std::string> args);
 
 /// Threads to use by default: the CPUs this process may use (affinity, cgroup quota).
