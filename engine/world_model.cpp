@@ -313,6 +313,12 @@ void check_compatible(const WorldModelConfig& model, const VitConfig& encoder, i
                 " (patch_size " + std::to_string(encoder.patch_size) + ")");
 }
 
+int image_size_for(const WorldModelConfig& model, const VitConfig& encoder, int requested) {
+  const int size = requested > 0 ? requested : model.grid * encoder.patch_size;
+  check_compatible(model, encoder, size);
+  return size;
+}
+
 PlannerConfig fit_to_model(PlannerConfig planner, const WorldModelConfig& model) {
   planner.metric_waypoint_spacing = model.metric_waypoint_spacing;
   planner.step_seconds = 1.0 / model.frame_rate_hz;

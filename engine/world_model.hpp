@@ -173,6 +173,10 @@ std::pair<WorldModelConfig, WorldModelWeights> read_world_model(const Safetensor
 /// encoder's embed_dim and grid its patch grid side. The message names the differing field.
 void check_compatible(const WorldModelConfig& model, const VitConfig& encoder, int image_size = 224);
 
+/// The encoder input side whose patch grid is the model's: model.grid × encoder.patch_size (224 for
+/// ViT-S/16 with grid 14; 112 for a patch-8 encoder). `requested` > 0 is checked against it instead.
+int image_size_for(const WorldModelConfig& model, const VitConfig& encoder, int requested = 0);
+
 /// `planner` in the model's units and time step: metric_waypoint_spacing from the model file and
 /// step_seconds = 1 / frame_rate_hz, since one action step is one frame of the model's training
 /// data. Every planner that rolls this model out takes its config through here (the config

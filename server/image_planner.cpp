@@ -10,11 +10,10 @@ namespace relnwm::server {
 
 ImagePlanner::ImagePlanner(const engine::VitEncoder& encoder, const engine::WorldModel& model, int threads,
                            int image_size)
-    : encoder_(encoder), model_(model), threads_(threads), size_(image_size) {
-  engine::check_compatible(model.config(), encoder.config(), image_size);
+    : encoder_(encoder), model_(model), threads_(threads), size_(engine::image_size_for(model.config(), encoder.config(), image_size)) {
   ws_ = std::make_unique<engine::VitWorkspace>(
-      encoder, engine::VitWorkspaceOptions{.max_batch = model.config().history + 1, .max_height = image_size,
-                                           .max_width = image_size, .threads = threads});
+      encoder, engine::VitWorkspaceOptions{.max_batch = model.config().history + 1, .max_height = size_,
+                                           .max_width = size_, .threads = threads});
 }
 
 ImagePlanner::~ImagePlanner() = default;

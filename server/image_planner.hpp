@@ -16,7 +16,7 @@ namespace relnwm::server {
 class ImagePlanner {
  public:
   /// `encoder` and `model` must outlive the planner; throws relnwm::Error when they do not fit.
-  ImagePlanner(const engine::VitEncoder& encoder, const engine::WorldModel& model, int threads, int image_size = 224);
+  ImagePlanner(const engine::VitEncoder& encoder, const engine::WorldModel& model, int threads, int image_size = 0);
   ~ImagePlanner();
 
   struct Result {

@@ -42,7 +42,7 @@ void NavigatorConfig::validate() const {
   if (!(camera_timeout_s > 0)) throw Error("camera_timeout_s: must be > 0");
   if (!(odometry_timeout_s > 0)) throw Error("odometry_timeout_s: must be > 0");
   if (!(plan_timeout_s > 0)) throw Error("plan_timeout_s: must be > 0");
-  if (image_size < 16) throw Error("image_size: must be >= 16");
+  if (image_size != 0 && image_size < 8) throw Error("image_size: must be 0 (from the model and encoder) or >= 8");
   if (threads < 0) throw Error("threads: must be >= 0");
   if (encoder_threads < 0) throw Error("encoder_threads: must be >= 0");
 }
@@ -95,7 +95,7 @@ NavigatorConfig fitted(NavigatorConfig c, const engine::VitEncoder& encoder, con
   c.threads = resolve_threads(c.threads);
   if (c.encoder_threads == 0) c.encoder_threads = c.threads;
   c.validate();
-  engine::check_compatible(mc, encoder.config(), c.image_size);
+  c.image_size = engine::image_size_for(mc, encoder.config(), c.image_size);
   return c;
 }
 

@@ -60,7 +60,7 @@ struct NavigatorConfig {
   double camera_timeout_s = 1.0;    // navigating: no frame for this long stops the robot
   double odometry_timeout_s = 0.5;  // navigating: no odometry for this long stops the robot
   double plan_timeout_s = 3.0;      // navigating: no new plan for this long stops the robot
-  int image_size = 224;             // encoder input side
+  int image_size = 0;               // encoder input side; 0: the model's grid x the encoder's patch size
   int threads = 0;                  // rollouts; 0 = every CPU this process may use
   int encoder_threads = 1;          // perception's encoder (0 = as threads)
 
@@ -81,7 +81,7 @@ struct NavigatorConfig {
     v("camera_timeout_s", camera_timeout_s, "while navigating, no camera frame for this long stops the robot (s)");
     v("odometry_timeout_s", odometry_timeout_s, "while navigating, no odometry for this long stops the robot (s)");
     v("plan_timeout_s", plan_timeout_s, "while navigating, no new plan for this long stops the robot (s)");
-    v("image_size", image_size, "encoder input size (pixels, a multiple of the patch size)");
+    v("image_size", image_size, "encoder input size (pixels); 0 = the model's grid x the encoder's patch size (224 for ViT-S/16)");
     v("threads", threads, "threads of the plan's rollouts (0: every CPU the process may use: affinity, cgroup quota)");
     v("encoder_threads", encoder_threads,
       "threads of the perception encoder, which runs beside the rollouts (0: as threads; 1 keeps it off OpenMP barriers "

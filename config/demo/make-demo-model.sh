@@ -1,30 +1,45 @@
 #!/usr/bin/env bash
-# Reproduces the shipped demo world model (config/demo/): simulator data -> features of the
-# deterministic random-init ViT-S/16 (the official DINOv3 weights can be neither shipped nor
-# downloaded here) -> training -> evaluation. Every stage is resumable: run it again after an
-# interruption and finished work is kept.
+# Reproduces the shipped demo encoder and world model (config/demo/): simulator data -> an encoder of
+# the DINOv3 architecture trained on the training worlds' posed frames (the official DINOv3 weights
+# can be neither shipped nor downloaded here) -> features -> world-model training -> evaluation.
+# Every stage is resumable: run it again after an interruption and finished work is kept.
 #
-#   config/demo/make-demo-model.sh WORK_DIR [STAGE...]     stages: data encode train eval ablation sizes
-#                                                           (default: data encode train eval)
+#   config/demo/make-demo-model.sh WORK_DIR [STAGE...]     stages: data encoder encode train eval ablation sizes
+#                                                           (default: data encoder encode train eval)
 #
+# RELNWM_RANDOM_ENCODER=1 uses the deterministic random-init ViT-S/16 of seed 0 instead (the demo
+# before it had a trained encoder).
 # Needs a build with the simulator and the trainer (cmake --preset native && cmake --build --preset native).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
-work="${1:?usage: make-demo-model.sh WORK_DIR [data|encode|train|eval|ablation|sizes ...]}"
+work="${1:?usage: make-demo-model.sh WORK_DIR [data|encoder|encode|train|eval|ablation|sizes ...]}"
 shift || true
 stages=("$@")
-[ ${#stages[@]} -eq 0 ] && stages=(data encode train eval)
+[ ${#stages[@]} -eq 0 ] && stages=(data encoder encode train eval)
 bin="${RELNWM_BIN:-$root/build-native}"
 relnwm="$bin/relnwm"
 [ -x "$relnwm" ] || { echo "make-demo-model: $relnwm not built (cmake --preset native && cmake --build --preset native)" >&2; exit 1; }
 mkdir -p "$work"
-weights="$work/dinov3-vits16-random-seed0.safetensors"
-[ -f "$weights" ] || "$relnwm" encoder init --seed 0 --out "$weights"
+if [ "${RELNWM_RANDOM_ENCODER:-0}" = 1 ]; then
+  weights="$work/dinov3-vits16-random-seed0.safetensors"
+  [ -f "$weights" ] || "$relnwm" encoder init --seed 0 --out "$weights"
+else
+  weights="$work/encoder.safetensors"
+fi
 
 for stage in "${stages[@]}"; do
   case "$stage" in
     data)   "$relnwm" dataset generate --worlds 60 --seed 0 --out "$work/sim-data" --no-progress ;;
+    encoder) # the training split's worlds only (the test worlds stay unseen); each world's trajectories
+            # share its frame (names w0003_t01), so revisits across runs are positives
+            if [ "${RELNWM_RANDOM_ENCODER:-0}" != 1 ] && [ ! -f "$weights" ]; then
+              resume=()
+              [ -f "$work/encoder.ckpt" ] && resume=(--resume "$work/encoder.ckpt")
+              "$relnwm" encoder train --data "$work/sim-data" --split train --frame-groups prefix:_t \
+                --config "$here/encoder.json" --train-config "$here/encoder-train.json" \
+                --encoder-id relnwm_demo_vit_s16_112 --out "$weights" --no-progress "${resume[@]}"
+            fi ;;
     encode) # training sees the train split's worlds only; the test split's worlds stay unseen for eval trajectory
             "$relnwm" dataset encode --data "$work/sim-data" --split train --weights "$weights" --out "$work/sim-cache" --no-progress
             "$relnwm" dataset encode --data "$work/sim-data" --split test --weights "$weights" --out "$work/sim-test-cache" --no-progress ;;
@@ -72,6 +87,6 @@ for stage in "${stages[@]}"; do
             for h in "$work/ablation/full.history.csv" "$work"/sizes/*.history.csv; do
               [ -f "$h" ] && echo "sizes: $(basename "$h" .history.csv) $(tail -1 "$h")  (step,train_loss,val_loss,val_cos8,lr)"
             done ;;
-    *) echo "make-demo-model: unknown stage '$stage' (data, encode, train, eval, ablation, sizes)" >&2; exit 2 ;;
+    *) echo "make-demo-model: unknown stage '$stage' (data, encoder, encode, train, eval, ablation, sizes)" >&2; exit 2 ;;
   esac
 done

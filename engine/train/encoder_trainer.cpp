@@ -33,6 +33,10 @@ constexpr double kNearM = 0.5, kFarM = 2.0, kSuccessM = 1.0, kValHeading = 45 * 
 
 double heading_diff(double a, double b) { return std::abs(engine::wrap_angle(a - b)); }
 double dist(const Frame& a, const Frame& b) { return std::hypot(a.x - b.x, a.y - b.y); }
+// within two frames of each other in one trajectory
+bool adjacent(const Frame& a, const Frame& b) {
+  return a.trajectory == b.trajectory && std::abs(static_cast<long>(a.index) - static_cast<long>(b.index)) <= 2;
+}
 
 // Candidate positives of every training frame: same group, within the radius and heading, not itself.
 struct PlaceIndex {
@@ -64,7 +68,13 @@ PlaceIndex build_index(const std::vector<Frame>& frames, const std::vector<std::
                 heading_diff(frames[i].yaw, frames[j].yaw) <= c.positive_heading_deg * kDeg)
               ix.positives[i].push_back(j);
         }
-      std::sort(ix.positives[i].begin(), ix.positives[i].end());
+      auto& pos = ix.positives[i];
+      std::sort(pos.begin(), pos.end());
+      // revisits over the next frames of the same run: a goal photo is taken at another time
+      std::vector<std::uint32_t> revisits;
+      for (auto j : pos)
+        if (!adjacent(frames[i], frames[j])) revisits.push_back(j);
+      if (!revisits.empty()) pos = std::move(revisits);
     }
   }
   for (auto i : train)
@@ -246,8 +256,7 @@ EncoderValidation place_validation(const torch::Tensor& states, const std::vecto
       for (std::size_t b = 0; b < idx.size(); ++b) {
         const Frame& o = frames[idx[b]];
         if (a == b || heading_diff(goal.yaw, o.yaw) > kValHeading) continue;
-        if (o.trajectory == goal.trajectory && std::abs(static_cast<long>(o.index) - static_cast<long>(goal.index)) <= 2)
-          continue;
+        if (adjacent(goal, o)) continue;
         const double d = dist(goal, o);
         const float en = e[static_cast<std::int64_t>(a)][static_cast<std::int64_t>(b)];
         all.push_back({en, d});

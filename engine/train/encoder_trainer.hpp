@@ -8,7 +8,8 @@
 //    of the pooled grids, logits S/τ; the target of row i is the pose kernel
 //    exp(−d²/2σ_d² − Δψ²/2σ_ψ²) over the views of its frame group (views that share an odometry
 //    frame), 0 across groups. Each anchor comes with a positive (≤ positive_radius_m and
-//    ≤ positive_heading_deg, other than itself) and a look-alike hard negative (same group,
+//    ≤ positive_heading_deg; a revisit — not within 2 frames of the same run — where there is one)
+//    and a look-alike hard negative (same group,
 //    ≥ negative_radius_m, heading within negative_heading_deg of the anchor's).
 //  - distill: mean over cells of 1 − cos(P·student, teacher) against a teacher's pooled states
 //    (P: a linear projection trained with it and dropped at export; identity when widths agree).

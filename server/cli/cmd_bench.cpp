@@ -131,7 +131,6 @@ config::Json run_json(const std::string& cmd) {
 
 int bench_encoder(const ParsedArgs& a) {
   const int runs = a.has("runs") ? static_cast<int>(a.get_int("runs", 1, 100000)) : 20;
-  const int size = a.has("size") ? static_cast<int>(a.get_int("size", 16, 4096)) : 224;
   namespace fs = std::filesystem;
   const TempDir tmp("relnwm-bench-encoder");
   std::string weights;
@@ -143,6 +142,7 @@ int bench_encoder(const ParsedArgs& a) {
     engine::write_vit_weights(weights, cfg, engine::init_vit_weights(cfg, 0), engine::WeightsLayout::hf);
   }
   const auto enc = engine::VitEncoder::load(weights);
+  const int size = a.has("size") ? static_cast<int>(a.get_int("size", 8, 4096)) : encoder_defaults_of(weights).image_size;
   const double flops = enc.flops(size, size);
   std::printf("relnwm bench encoder: build %s, Eigen SIMD %s, %d cores\n", RELNWM_ARCH,
               Eigen::SimdInstructionSetsInUse(), default_threads());
@@ -439,7 +439,7 @@ int cmd_bench(std::span<const std::string> argv) {
       .option("weights", "W", "encoder: weights (default: random ViT-S/16 weights, seed 0)")
       .option("model", "M", "planner: world model (default: random weights of the default config, seed 0)")
       .option("runs", "N", "timed runs per case, the median is reported (default: encoder 20, planner 10, sim 100)")
-      .option("size", "S", "encoder: input size S x S (default 224); sim: camera S x S (default: the config's)")
+      .option("size", "S", "encoder: input size S x S (default: the file's relnwm.image_size, else 224); sim: camera S x S (default: the config's)")
       .option("seed", "S", "sim: world seed", "1")
       .option("config", "FILE", "sim: simulator configuration as JSON")
       .option("samples", "N", "sim: multisample anti-aliasing samples (default: the config's)")

@@ -37,6 +37,24 @@ std::string encoder_id_of(const std::string& weights) {
   return it != f.metadata().end() ? it->second : "dinov3_vits16";
 }
 
+EncoderDefaults encoder_defaults_of(const std::string& weights) {
+  const auto f = engine::SafetensorsFile::open(weights);
+  EncoderDefaults d;
+  auto number = [&](const char* key, int& field) {
+    const auto it = f.metadata().find(key);
+    if (it == f.metadata().end()) return;
+    try {
+      field = std::stoi(it->second);
+    } catch (const std::exception&) {
+      throw Error(weights + ": metadata " + key + " is not a number: '" + it->second + "'");
+    }
+    if (field < 1 || field > 4096) throw Error(weights + ": metadata " + key + " is out of range: " + it->second);
+  };
+  number("relnwm.image_size", d.image_size);
+  number("relnwm.state_pool", d.state_pool);
+  return d;
+}
+
 namespace {
 
 int dataset_encode(std::span<const std::string> argv) {
@@ -50,8 +68,8 @@ int dataset_encode(std::span<const std::string> argv) {
       .option("split", "NAME", "only the trajectories of data_splits/<name>/NAME (default: all)")
       .option("spacing", "M", "metric_waypoint_spacing in metres, for a dataset without relnwm_dataset.json")
       .option("splits", "DIR", "the data_splits directory (default: DIR/data_splits; GNM keeps it elsewhere)")
-      .option("pool", "P", "average-pool the patch grid by P x P (the world model's state_pool)", "2")
-      .option("size", "S", "resize frames to S x S", "224")
+      .option("pool", "P", "average-pool the patch grid by P x P (the world model's state_pool; default: the encoder file's relnwm.state_pool, else 2)")
+      .option("size", "S", "resize frames to S x S (default: the encoder file's relnwm.image_size, else 224)")
       .option("batch", "B", "frames per forward pass", "8")
       .option("threads", "N", "threads", std::to_string(default_threads()))
       .flag("no-progress", "plain log lines even on a terminal");
@@ -67,8 +85,9 @@ int dataset_encode(std::span<const std::string> argv) {
   const auto ds = robot::GnmDataset::open(data, open);
   const auto names = a.has("split") ? ds.split(a.get("split")) : ds.trajectories();
   if (names.empty()) throw Error(data + ": no trajectories to encode");
-  const int pool = static_cast<int>(a.get_int("pool", 1, 64));
-  const int size = static_cast<int>(a.get_int("size", 16, 4096));
+  const EncoderDefaults defaults = encoder_defaults_of(weights);
+  const int pool = a.has("pool") ? static_cast<int>(a.get_int("pool", 1, 64)) : defaults.state_pool;
+  const int size = a.has("size") ? static_cast<int>(a.get_int("size", 8, 4096)) : defaults.image_size;
   const int batch = static_cast<int>(a.get_int("batch", 1, 256));
   const int threads = static_cast<int>(a.get_int("threads", 1, 256));
 

@@ -67,8 +67,8 @@ int eval_arrival(std::span<const std::string> argv) {
   if (auto path = a.maybe("config")) cfg = config::from_json<server::NavigateEvalConfig>(config::load_file(*path), "");
   const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(model_path));
   const engine::VitEncoder encoder = eval_encoder(a, mc, model_path);  // refuses a model made for another encoder
-  const int size = cfg.navigator.image_size, grid = size / encoder.config().patch_size;
-  engine::check_compatible(mc, encoder.config(), size);
+  const int size = engine::image_size_for(mc, encoder.config(), cfg.navigator.image_size);
+  const int grid = size / encoder.config().patch_size;
   const int threads = static_cast<int>(a.get_int("threads", 1, 256));
   const std::string features = a.get("features");
   if (features != "state" && features != "patches" && features != "cls")

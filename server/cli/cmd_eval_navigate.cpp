@@ -29,13 +29,24 @@ std::string eval_model_path(const ParsedArgs& a) {
   return a.has("model") ? a.get("model") : shipped;
 }
 
-engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path) {
-  const std::string encoder_id = a.has("weights") ? encoder_id_of(a.get("weights")) : "dinov3_vits16_random_seed0";
+engine::VitEncoder encoder_for_model(const std::string& weights, const engine::WorldModelConfig& mc,
+                                     const std::string& model_path, const std::string& how_to_set) {
+  constexpr const char* kRandom = "dinov3_vits16_random_seed0";
+  std::string path = weights;
+  if (path.empty() && mc.encoder_id != kRandom) {
+    const std::string shipped = config_dir().empty() ? std::string() : config_dir() + "/demo/encoder.safetensors";
+    if (!shipped.empty() && std::filesystem::exists(shipped) && encoder_id_of(shipped) == mc.encoder_id) path = shipped;
+  }
+  const std::string encoder_id = path.empty() ? kRandom : encoder_id_of(path);
   if (encoder_id != mc.encoder_id)
     throw Error(model_path + ": the model was made for encoder '" + mc.encoder_id + "' but the encoder is '" + encoder_id +
-                "'" + (a.has("weights") ? "" : " (the default; pass --weights)"));
-  return a.has("weights") ? engine::VitEncoder::load(a.get("weights"))
-                          : engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0));
+                "'" + (weights.empty() ? " (neither the shipped demo encoder nor the random ViT-S/16: " + how_to_set + ")" : ""));
+  return path.empty() ? engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0))
+                      : engine::VitEncoder::load(path);
+}
+
+engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path) {
+  return encoder_for_model(a.has("weights") ? a.get("weights") : "", mc, model_path, "pass --weights");
 }
 
 int eval_navigate(std::span<const std::string> argv) {
@@ -50,7 +61,7 @@ int eval_navigate(std::span<const std::string> argv) {
       .option("episodes", "N", "episodes", "20")
       .option("json", "FILE", "results as JSON")
       .option("model", "M", "world model (default: the shipped demo model, config/demo/model.safetensors)")
-      .option("weights", "E", "encoder weights (default: the deterministic random ViT-S/16 of seed 0, as the demo)")
+      .option("weights", "E", "encoder weights (default: the model's: the shipped demo encoder, or the random ViT-S/16 of seed 0)")
       .option("config", "FILE", "evaluation config as JSON (fields below)")
       .option("clock", "C",
               "simulated time while the planner thinks: measured (the plan's compute time x --latency-factor), fixed "

@@ -35,7 +35,6 @@ namespace {
 using Clock = std::chrono::steady_clock;
 double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
 
-constexpr int kImageSize = 224;
 constexpr robot::Rgb8 kTrueColour{30, 150, 60}, kPlannedColour{215, 60, 40};
 
 // Positions [[x, y], ...] divided by `scale` (1: metres; the spacing: units).
@@ -77,9 +76,9 @@ class StateSource {
 
   void use_encoder(const std::string& weights) {
     encoder_.emplace(engine::VitEncoder::load(weights));
-    engine::check_compatible(mc_, encoder_->config(), kImageSize);
+    image_size_ = engine::image_size_for(mc_, encoder_->config());
     ws_.emplace(*encoder_, engine::VitWorkspaceOptions{
-                               .max_batch = batch_, .max_height = kImageSize, .max_width = kImageSize, .threads = threads_});
+                               .max_batch = batch_, .max_height = image_size_, .max_width = image_size_, .threads = threads_});
     id_ = encoder_id_of(weights);
   }
   void use_cache(const std::string& dir) {
@@ -105,17 +104,17 @@ class StateSource {
       for (int f : frames) cache_->read_states(it->second, f, 1, out[f] = std::vector<float>(state));
     } else {
       const auto& vc = encoder_->config();
-      const int grid = kImageSize / vc.patch_size;
-      const std::size_t px = static_cast<std::size_t>(3) * kImageSize * kImageSize;
+      const int grid = image_size_ / vc.patch_size;
+      const std::size_t px = static_cast<std::size_t>(3) * image_size_ * image_size_;
       std::vector<float> pixels(static_cast<std::size_t>(batch_) * px);
       for (std::size_t first = 0; first < frames.size(); first += batch_) {
         const int nb = static_cast<int>(std::min<std::size_t>(batch_, frames.size() - first));
         for (int b = 0; b < nb; ++b) {
           const auto img = robot::load_image(traj.frame_path(frames[first + b]));
-          engine::preprocess_rgb(img.data, img.height, img.width, std::span(pixels).subspan(b * px, px), kImageSize,
-                                 kImageSize);
+          engine::preprocess_rgb(img.data, img.height, img.width, std::span(pixels).subspan(b * px, px), image_size_,
+                                 image_size_);
         }
-        encoder_->forward(std::span(pixels).subspan(0, nb * px), nb, kImageSize, kImageSize, *ws_);
+        encoder_->forward(std::span(pixels).subspan(0, nb * px), nb, image_size_, image_size_, *ws_);
         for (int b = 0; b < nb; ++b)
           engine::pool_patch_grid(ws_->patches(b), grid, grid, vc.embed_dim, mc_.state_pool,
                                   out[frames[first + b]] = std::vector<float>(state));
@@ -131,6 +130,7 @@ class StateSource {
  private:
   const engine::WorldModelConfig& mc_;
   int threads_, batch_;
+  int image_size_ = 0;
   std::optional<engine::VitEncoder> encoder_;
   std::optional<engine::VitWorkspace> ws_;
   std::optional<engine::FeatureCache> cache_;

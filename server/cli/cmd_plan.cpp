@@ -42,7 +42,7 @@ config::Json actions_json(std::span<const float> a) {
 }  // namespace
 
 int cmd_plan(std::span<const std::string> argv_in) {
-  ArgParser p("plan --model M --weights E --context IMG... --goal IMG [--json] [--config planner.json] [--seed N] "
+  ArgParser p("plan --context IMG... --goal IMG [--model M] [--weights E] [--json] [--config planner.json] [--seed N] "
               "[--threads N]",
               "One CEM plan towards a goal image (spec §7): encodes the T context images (oldest first) and the\n"
               "goal with the encoder, rolls out candidate action sequences with the world model and prints the\n"
@@ -51,8 +51,8 @@ int cmd_plan(std::span<const std::string> argv_in) {
               "their trajectories and energies, the action bounds and the timings. Poses are [x, y, theta]:\n"
               "metres and radians in the robot frame at plan time (x forward, y left); actions are normalised\n"
               "(x, y in metres / metric_waypoint_spacing, theta in radians).");
-  p.option("model", "M", "world model (.safetensors, relnwm-world-model/1)")
-      .option("weights", "E", "encoder weights (.safetensors, HF or original .pth names)")
+  p.option("model", "M", "world model (.safetensors, relnwm-world-model/1; default: the shipped demo model)")
+      .option("weights", "E", "encoder weights (.safetensors, HF or original .pth names; default: the model's, as eval navigate)")
       .option("context", "IMG...", "the T context images, oldest first (T = the model's history)")
       .option("goal", "IMG", "the goal image")
       .option("config", "FILE", "planner configuration as JSON (fields below); default: spec §7")
@@ -79,7 +79,7 @@ int cmd_plan(std::span<const std::string> argv_in) {
   }
   if (!saw_context) throw UsageError("missing required option --context");
   if (context.empty()) throw UsageError("--context needs the T context images (IMG...)");
-  const std::string model_path = a.get("model"), weights_path = a.get("weights"), goal_path = a.get("goal");
+  const std::string goal_path = a.get("goal");
   const int threads = static_cast<int>(a.get_int("threads", 1, 256));
   const bool json = a.has("json");
 
@@ -88,16 +88,19 @@ int cmd_plan(std::span<const std::string> argv_in) {
   if (a.has("seed")) pc.seed = static_cast<std::uint64_t>(a.get_int("seed", 0, std::numeric_limits<long long>::max()));
 
   // load and check
+  const std::string model_path = eval_model_path(a);
   auto t0 = Clock::now();
-  const auto enc = engine::VitEncoder::load(weights_path);
-  const double load_encoder_ms = ms_since(t0);
-  t0 = Clock::now();
   const auto model = engine::WorldModel::load(model_path);
   const double load_model_ms = ms_since(t0);
+  t0 = Clock::now();
+  // given weights are used as they are (any encoder whose states fit the model); else the model's own
+  const auto enc = a.has("weights") ? engine::VitEncoder::load(a.get("weights"))
+                                    : encoder_for_model("", model.config(), model_path, "pass --weights");
+  const std::string weights_path = a.has("weights") ? a.get("weights") : "(the model's: " + model.config().encoder_id + ")";
+  const double load_encoder_ms = ms_since(t0);
   const auto& mc = model.config();
   const auto& ec = enc.config();
-  constexpr int kSize = 224;
-  engine::check_compatible(mc, ec, kSize);
+  const int kSize = engine::image_size_for(mc, ec);
   const int t = mc.history, m = mc.state_tokens(), ds = mc.state_dim, grid = kSize / ec.patch_size;
   if (static_cast<int>(context.size()) != t)
     throw UsageError("--context: " + std::to_string(context.size()) + " image" + (context.size() == 1 ? "" : "s") +

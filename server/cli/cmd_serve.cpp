@@ -73,12 +73,7 @@ std::string control_token(const ParsedArgs& a, const server::ServeConfig& cfg, c
 #endif
 
 engine::VitEncoder server_encoder(const std::string& weights, const engine::WorldModelConfig& mc, const std::string& model_path) {
-  const std::string encoder_id = weights.empty() ? "dinov3_vits16_random_seed0" : encoder_id_of(weights);
-  if (encoder_id != mc.encoder_id)
-    throw Error(model_path + ": the model was made for encoder '" + mc.encoder_id + "' but the encoder is '" + encoder_id + "'" +
-                (weights.empty() ? " (the default random ViT; set encoder_weights)" : ""));
-  return weights.empty() ? engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0))
-                         : engine::VitEncoder::load(weights);
+  return encoder_for_model(weights, mc, model_path, "set encoder_weights");
 }
 
 int cmd_serve(std::span<const std::string> argv) {

@@ -33,6 +33,11 @@ int eval_arrival(std::span<const std::string> args);
 /// --weights (default: the random ViT-S/16 of seed 0), refused when the model was made for another encoder.
 std::string eval_model_path(const ParsedArgs& a);
 engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path);
+/// The encoder a model runs with: `weights` when given (its encoder_id must be the model's), else the
+/// one the model names among those the project has: the shipped demo encoder
+/// (config/demo/encoder.safetensors) or the deterministic random ViT-S/16 of seed 0.
+engine::VitEncoder encoder_for_model(const std::string& weights, const engine::WorldModelConfig& mc,
+                                     const std::string& model_path, const std::string& how_to_set);
 // relnwm-train only (libtorch):
 int cmd_train(std::span<const std::string> args);
 int cmd_encoder_train(std::span<const std::string> args);  // relnwm-train encoder-train
@@ -44,6 +49,13 @@ int default_threads();
 /// The encoder identifier a weights file carries (`relnwm.encoder_id`, as `encoder init` writes it),
 /// else "dinov3_vits16" (the official files carry no relnwm metadata). Caches and models record it.
 std::string encoder_id_of(const std::string& weights);
+/// What an encoder file says it runs at (relnwm.image_size, relnwm.state_pool metadata of a trained
+/// encoder); DINOv3 ViT-S/16's 224 and 2 when it says nothing.
+struct EncoderDefaults {
+  int image_size = 224;
+  int state_pool = 2;
+};
+EncoderDefaults encoder_defaults_of(const std::string& weights);
 /// The encoder of a server config (`weights` empty: the deterministic random ViT-S/16 of seed 0, the
 /// demo's), refused with an Error naming both when the model `mc` (from `model_path`) was made for another.
 engine::VitEncoder server_encoder(const std::string& weights, const engine::WorldModelConfig& mc, const std::string& model_path);
