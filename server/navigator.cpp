@@ -36,6 +36,8 @@ void NavigatorConfig::validate() const {
     throw Error("execute_steps: must be in [1, planner.horizon = " + std::to_string(planner.horizon) + "]");
   if (!(arrival_energy >= 0 && arrival_energy <= 2)) throw Error("arrival_energy: must be in [0, 2]");
   if (arrival_frames < 1 || arrival_frames > 100) throw Error("arrival_frames: must be in 1..100");
+  if (!(arrival_look_deg >= 0 && arrival_look_deg <= 180)) throw Error("arrival_look_deg: must be in [0, 180]");
+  if (!(arrival_confirm_energy >= 0 && arrival_confirm_energy <= 2)) throw Error("arrival_confirm_energy: must be in [0, 2]");
   if (!(rescan_after_s >= 0)) throw Error("rescan_after_s: must be >= 0");
   if (!(scan_yaw_rate_rps > 0 && scan_yaw_rate_rps <= planner.max_yaw_rate_rps))
     throw Error("scan_yaw_rate_rps: must be in (0, planner.max_yaw_rate_rps]");
@@ -196,6 +198,17 @@ void Navigator::set_goal(const robot::RgbImage& image) {
   if (phase_ != NavPhase::plan) begin_scan();  // what the scan saw was compared with the old goal
 }
 
+void Navigator::begin_verify(double now) {
+  set_phase(NavPhase::verify);
+  ++generation_;      // a plan in progress would move the robot off the spot being checked
+  following_ = false;
+  verify_center_ = pose_ ? pose_->theta : 0;
+  verify_leg_ = 0;
+  verify_min_ = goal_energy_.value_or(2.0f);  // the candidate's own view counts
+  verify_started_ = now;
+  scan_started_ = -1;  // the first command goes out at once
+}
+
 void Navigator::begin_scan() {
   set_phase(NavPhase::scan);
   ++generation_;
@@ -340,13 +353,17 @@ MotionCommand Navigator::tick(double now) {
   const bool encoded = (has_goal_ || mode_ == NavMode::navigating) && encode_due(now);
   if (encoded) encode_latest();
   MotionCommand out;
-  if (mode_ == NavMode::navigating && goal_energy_ && *goal_energy_ <= config_.arrival_energy &&
-      frames_below_ >= config_.arrival_frames) {
-    char buf[128];
-    std::snprintf(buf, sizeof buf, "goal reached: energy %.4f <= arrival_energy %.4f", *goal_energy_, config_.arrival_energy);
-    if (config_.arrival_frames > 1)
-      std::snprintf(buf + std::strlen(buf), sizeof buf - std::strlen(buf), " in %d frames", frames_below_);
-    enter(NavMode::arrived, buf);
+  if (mode_ == NavMode::navigating && phase_ == NavPhase::plan && goal_energy_ && *goal_energy_ <= config_.arrival_energy &&
+      frames_below_ >= config_.arrival_frames && now >= verify_blocked_until_) {
+    if (config_.arrival_look_deg > 0) {
+      begin_verify(now);
+    } else {
+      char buf[128];
+      std::snprintf(buf, sizeof buf, "goal reached: energy %.4f <= arrival_energy %.4f", *goal_energy_, config_.arrival_energy);
+      if (config_.arrival_frames > 1)
+        std::snprintf(buf + std::strlen(buf), sizeof buf - std::strlen(buf), " in %d frames", frames_below_);
+      enter(NavMode::arrived, buf);
+    }
   }
   if (mode_ == NavMode::navigating && phase_ == NavPhase::plan && encoded && goal_energy_ && config_.scan_on_start &&
       config_.rescan_after_s > 0) {
@@ -508,6 +525,7 @@ MotionCommand Navigator::look_around(double now, bool encoded) {
   if (!encoded && scan_started_ >= 0) return {};  // one command per new frame
   if (scan_started_ < 0) scan_started_ = now;
   following_ = false;
+  if (phase_ == NavPhase::verify) return verify_turn(now, encoded);
   if (phase_ == NavPhase::scan) {
     if (encoded && goal_energy_) {
       const double yaw = history_->poses[history_->newest()].theta;
@@ -546,6 +564,50 @@ MotionCommand Navigator::look_around(double now, bool encoded) {
   for (int k = 1; k <= 2; ++k) {  // turning in place: counter-clockwise while scanning, then the short way
     const double step = k * rate * period;
     const double d = phase_ == NavPhase::scan ? step : std::copysign(std::min(step, std::abs(left)), left);
+    out.waypoints.push_back({base + k * period, {p.x, p.y, p.theta + d}});
+  }
+  last_command_time_ = now;
+  motion_ = true;
+  return out;
+}
+
+MotionCommand Navigator::verify_turn(double now, bool encoded) {
+  constexpr double kDeg = 0.017453292519943295;
+  const double period = config_.planner.step_seconds, rate = config_.scan_yaw_rate_rps, look = config_.arrival_look_deg * kDeg;
+  if (encoded && goal_energy_) verify_min_ = std::min(verify_min_, *goal_energy_);
+  const engine::Pose2 p = *pose_;
+  const double target = verify_center_ + (verify_leg_ == 0 ? -look : look);
+  double left = std::remainder(target - p.theta, 6.283185307179586);
+  if (std::abs(left) <= 0.5 * rate * period && verify_leg_ == 0) {
+    verify_leg_ = 1;
+    left = std::remainder(verify_center_ + look - p.theta, 6.283185307179586);
+  }
+  // done: the sweep reached +look, or took 1.5 times as long as it should (the robot held back)
+  const bool done = (verify_leg_ == 1 && std::abs(left) <= 0.5 * rate * period) || now - verify_started_ > 1.5 * 3 * look / rate + 1.0;
+  if (done) {
+    const double confirm = config_.arrival_confirm_energy > 0 ? config_.arrival_confirm_energy : config_.arrival_energy;
+    char buf[160];
+    if (verify_min_ <= confirm) {
+      std::snprintf(buf, sizeof buf, "goal reached: verified by a +-%.0f deg look-around, lowest energy %.4f <= %.4f",
+                    config_.arrival_look_deg, verify_min_, confirm);
+      enter(NavMode::arrived, buf);
+      return {};
+    }
+    std::snprintf(buf, sizeof buf, "the look-around's lowest energy %.4f > %.4f", verify_min_, confirm);
+    event("arrival_rejected", buf);
+    set_phase(NavPhase::plan);
+    fresh_goal_ = true;  // plan from here, cold
+    planned_since_start_ = false;
+    frames_below_ = 0;
+    verify_blocked_until_ = now + 4 * period;  // the same spot is not checked again at once
+    best_energy_ = goal_energy_.value_or(2.0f);
+    best_energy_time_ = now;
+    return {};
+  }
+  const double base = history_->count > 0 ? history_->stamps[history_->newest()] : now;
+  MotionCommand out{MotionCommand::Kind::follow, {}, {}};
+  for (int k = 1; k <= 2; ++k) {
+    const double d = std::copysign(std::min(k * rate * period, std::abs(left)), left);
     out.waypoints.push_back({base + k * period, {p.x, p.y, p.theta + d}});
   }
   last_command_time_ = now;

@@ -34,9 +34,9 @@ namespace relnwm::server {
 
 /// What navigating is doing: looking around before the first plan (scan), turning to the heading
 /// that looked most like the goal (turn), or planning with the world model (plan).
-enum class NavPhase { scan, turn, plan };
-constexpr std::array<std::pair<NavPhase, std::string_view>, 3> enum_table(NavPhase) {
-  return {{{NavPhase::scan, "scan"}, {NavPhase::turn, "turn"}, {NavPhase::plan, "plan"}}};
+enum class NavPhase { scan, turn, plan, verify };
+constexpr std::array<std::pair<NavPhase, std::string_view>, 4> enum_table(NavPhase) {
+  return {{{NavPhase::scan, "scan"}, {NavPhase::turn, "turn"}, {NavPhase::plan, "plan"}, {NavPhase::verify, "verify"}}};
 }
 
 enum class NavMode { idle, navigating, paused, arrived, stopped, fault };
@@ -53,7 +53,9 @@ struct NavigatorConfig {
   engine::PlannerConfig planner;
   int execute_steps = 2;            // steps of a plan executed before the next plan
   double arrival_energy = 0.05;     // 1 − cos(current, goal) at or below which the goal is reached
-  int arrival_frames = 1;           // ... in this many consecutive history frames
+  int arrival_frames = 1;           // ... in this many consecutive history frames: a candidate arrival
+  double arrival_look_deg = 0;      // a candidate is verified by turning +-this in place (0: declared at once)
+  double arrival_confirm_energy = 0;  // ... the look-around's lowest energy at or below this (0: arrival_energy)
   bool scan_on_start = true;        // look around before the first plan (docs/design/navigator.md)
   double scan_yaw_rate_rps = 0.8;   // turn rate of the scan and of the turn after it
   double rescan_after_s = 10.0;     // planning this long without a new lowest energy: look around again (0: never)
@@ -71,6 +73,11 @@ struct NavigatorConfig {
     v("arrival_energy", arrival_energy, "1 - cos(current observation, goal) at or below which the goal counts as reached");
     v("arrival_frames", arrival_frames,
       "consecutive history frames (one per planner step) that must be at or below arrival_energy (a look-alike view rarely persists)");
+    v("arrival_look_deg", arrival_look_deg,
+      "verified arrival: on a candidate, stop and turn in place from -this to +this degrees around the heading; arrived when "
+      "the lowest goal energy seen is at or below arrival_confirm_energy, else planning goes on (0: arrived on the candidate)");
+    v("arrival_confirm_energy", arrival_confirm_energy,
+      "verified arrival: the look-around's lowest energy must be at or below this (0: arrival_energy)");
     v("scan_on_start", scan_on_start,
       "on start, turn in place a full circle and face the heading whose view was most like the goal before the first plan "
       "(the planner's horizon cannot find a goal behind the robot)");
@@ -261,6 +268,12 @@ class Navigator {
   };
   std::vector<ScanSample> scan_;
   double scan_turned_ = 0, scan_started_ = 0, turn_target_ = 0;
+  // the arrival look-around: from the heading at the candidate to -look, then to +look
+  double verify_center_ = 0, verify_started_ = 0, verify_blocked_until_ = -1;
+  int verify_leg_ = 0;
+  float verify_min_ = 2;
+  void begin_verify(double now);
+  MotionCommand verify_turn(double now, bool encoded);
   float best_energy_ = 0;         // the lowest goal energy since planning began
   double best_energy_time_ = 0;   // ... when it was reached
 };

@@ -151,7 +151,7 @@ function renderState() {
   mode.dataset.mode = s.mode;
   mode.textContent = s.mode;
   const phase = $('phase');
-  const phaseText = { scan: 'looking around', turn: 'turning to the goal' }[s.phase];
+  const phaseText = { scan: 'looking around', turn: 'turning to the goal', verify: 'checking arrival' }[s.phase];
   phase.hidden = s.mode !== 'navigating' || !phaseText;
   phase.textContent = phaseText ?? '';
   // plans take longer than the steps a plan executes: the robot keeps walking the extended path

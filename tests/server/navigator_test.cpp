@@ -253,6 +253,66 @@ TEST(Navigator, AFramesPoseIsTheOdometryAtItsStamp) {
 // rate, no plan watchdog), then turns to the heading whose view was most like the goal and plans
 // from there. The world: the view depends on the heading only, one image per 45° sector; the goal
 // photo is sector 5's image, slightly changed. A robot that does not turn still gets to plan.
+TEST(Navigator, VerifiesACandidateArrivalByLookingAround) {
+  constexpr double kPi = 3.14159265358979323846;
+  auto sector = [&](double yaw) { return static_cast<int>(std::floor(std::remainder(yaw, 2 * kPi) / (kPi / 8) + 16.5)) % 16; };
+  auto cfg = small_nav();
+  cfg.arrival_look_deg = 30;
+  // the robot follows every in-place turn; returns the yaws it was sent to, until `until` holds or 80 steps
+  auto sweep = [&](auto& f, Pose2& pose, auto until) {
+    std::vector<double> turns;
+    for (int k = 0; k < 80 && !until(); ++k) {
+      const auto c = f.step(sector(pose.theta), pose);
+      if (c.kind != MotionCommand::Kind::follow || f.nav.status().phase != NavPhase::verify) continue;
+      EXPECT_EQ(c.waypoints[0].pose.x, pose.x);  // in place
+      turns.push_back(std::remainder(c.waypoints[0].pose.theta - pose.theta, 2 * kPi));
+      pose = c.waypoints[0].pose;
+    }
+    return turns;
+  };
+  {  // the candidate's view is the goal's: the look-around confirms it, turning -30 then +30 degrees
+    Fixture f(engine::init_world_model_weights(small_model(), 2, false), cfg);
+    Pose2 pose{0.5, 0.5, 5 * kPi / 8 + 0.01};
+    f.nav.set_goal(pattern_image(sector(pose.theta)));
+    f.nav.start(f.now);
+    for (int k = 0; k < 4; ++k) f.step(sector(pose.theta), pose);
+    ASSERT_EQ(f.nav.status().phase, NavPhase::verify) << f.nav.status().reason;
+    EXPECT_EQ(f.nav.status().mode, NavMode::navigating);
+    const auto turns = sweep(f, pose, [&] { return f.nav.status().mode != NavMode::navigating; });
+    EXPECT_EQ(f.nav.status().mode, NavMode::arrived);
+    EXPECT_NE(f.nav.status().reason.find("verified by a +-30 deg look-around"), std::string::npos) << f.nav.status().reason;
+    ASSERT_GE(turns.size(), 4u);
+    EXPECT_LT(turns.front(), 0) << "first to -30 degrees";
+    EXPECT_GT(turns.back(), 0) << "then to +30";
+    EXPECT_NEAR(std::remainder(pose.theta - (5 * kPi / 8 + 0.01), 2 * kPi), 30 * kPi / 180, 0.8 * 0.25);
+  }
+  {  // every view is a candidate, none is confirmed: the navigator goes back to planning and says why
+    auto c2 = cfg;
+    c2.arrival_energy = 2;
+    c2.arrival_confirm_energy = 1e-9;
+    auto goal = pattern_image(3);
+    for (auto& v : goal.data) v = std::min(1.0f, v + 0.05f);
+    Fixture f(engine::init_world_model_weights(small_model(), 2, false), c2);
+    Pose2 pose{0, 0, 0.2};
+    f.nav.set_goal(goal);
+    f.nav.start(f.now);
+    f.nav.take_events();
+    for (int k = 0; k < 4; ++k) f.step(sector(pose.theta), pose);
+    ASSERT_EQ(f.nav.status().phase, NavPhase::verify);
+    sweep(f, pose, [&] { return f.nav.status().phase != NavPhase::verify; });
+    EXPECT_EQ(f.nav.status().mode, NavMode::navigating);
+    EXPECT_EQ(f.nav.status().phase, NavPhase::plan);
+    bool rejected = false;
+    for (const auto& e : f.nav.take_events()) rejected |= e.event == "arrival_rejected" && e.reason.find("> 0.0000") != std::string::npos;
+    EXPECT_TRUE(rejected);
+    f.step(sector(pose.theta), pose);  // not checked again on the spot
+    EXPECT_EQ(f.nav.status().phase, NavPhase::plan);
+  }
+  NavigatorConfig bad = small_nav();
+  bad.arrival_look_deg = 200;
+  RELNWM_EXPECT_THROW_MESSAGE(bad.validate(), Error, "arrival_look_deg");
+}
+
 TEST(Navigator, ScansTurnsToTheGoalsHeadingThenPlans) {
   constexpr double kPi = 3.14159265358979323846;
   auto cfg = small_nav();
