@@ -171,6 +171,7 @@ int cmd_plan(std::span<const std::string> argv_in) {
                     {"sampling_ms", tm.sampling_ms},      {"energy_ms", tm.energy_ms},
                     {"refit_ms", tm.refit_ms},            {"plan_ms", tm.total_ms}};
     j["threads"] = threads;
+    j["image_size"] = kSize;
     std::printf("%s\n", j.dump(2).c_str());
     return 0;
   }

@@ -235,10 +235,11 @@ TEST(Cli, PlanChecksItsInputs) {
   r = run("plan --model " + wide + " --weights " + enc + context_args(4) + " --goal " + kRoom + " --threads 1");
   EXPECT_EQ(r.code, 1) << r.err;
   EXPECT_NE(r.err.find("state_dim"), std::string::npos) << r.err;
+  // a coarser grid is an input size, not an error: the encoder runs at grid x patch (7 x 16 = 112)
   const auto coarse = small_model(dir, "coarse", R"(, "grid": 7, "state_pool": 1)");
-  r = run("plan --model " + coarse + " --weights " + enc + context_args(4) + " --goal " + kRoom + " --threads 1");
-  EXPECT_EQ(r.code, 1) << r.err;
-  EXPECT_NE(r.err.find("grid"), std::string::npos) << r.err;
+  r = run("plan --model " + coarse + " --weights " + enc + context_args(4) + " --goal " + kRoom + " --threads 1 --json");
+  EXPECT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("\"image_size\": 112"), std::string::npos) << r.out.substr(0, 400);
 }
 
 TEST(Cli, BenchPlannerPrintsTheSummaryLine) {
