@@ -6,10 +6,12 @@ add_library(relnwm_robot
   image_io.cpp
   image_probe.cpp
   plot.cpp
+  view_match.cpp
   waypoint_follower.cpp
   dds/dds_config.cpp)
 target_link_libraries(relnwm_robot PUBLIC relnwm_core Threads::Threads
-                      PRIVATE opencv_core opencv_imgproc opencv_imgcodecs opencv_videoio)
+                      PRIVATE opencv_core opencv_imgproc opencv_imgcodecs opencv_videoio opencv_features2d
+                              opencv_calib3d)
 
 # relnwm_dds: the Cyclone DDS robot link (IDL types compiled by idlc at build time, the G1 loco
 # client, odometry and camera topics, ROS 2-compatible outputs). Only with RELNWM_WITH_DDS.

@@ -11,6 +11,7 @@
 #include "engine/core/error.hpp"
 #include "engine/core/log.hpp"
 #include "engine/preprocess.hpp"
+#include "robot/view_match.hpp"
 #include "server/cpus.hpp"
 
 namespace relnwm::server {
@@ -38,6 +39,9 @@ void NavigatorConfig::validate() const {
   if (arrival_frames < 1 || arrival_frames > 100) throw Error("arrival_frames: must be in 1..100");
   if (!(arrival_look_deg >= 0 && arrival_look_deg <= 180)) throw Error("arrival_look_deg: must be in [0, 180]");
   if (!(arrival_confirm_energy >= 0 && arrival_confirm_energy <= 2)) throw Error("arrival_confirm_energy: must be in [0, 2]");
+  if (arrival_min_inliers < 0) throw Error("arrival_min_inliers: must be >= 0");
+  if (!(arrival_max_zoom >= 1)) throw Error("arrival_max_zoom: must be >= 1");
+  if (!(camera_hfov_deg > 0 && camera_hfov_deg < 180)) throw Error("camera_hfov_deg: must be in (0, 180)");
   if (!(rescan_after_s >= 0)) throw Error("rescan_after_s: must be >= 0");
   if (!(scan_yaw_rate_rps > 0 && scan_yaw_rate_rps <= planner.max_yaw_rate_rps))
     throw Error("scan_yaw_rate_rps: must be in (0, planner.max_yaw_rate_rps]");
@@ -189,6 +193,10 @@ void Navigator::set_goal(const robot::RgbImage& image) {
   std::vector<float> g(goal_.size());
   if (!encode(image, g)) throw Error("goal image: the encoder produced non-finite features");
   goal_ = std::move(g);
+  if (config_.arrival_min_inliers > 0) {  // kept only for the geometric check
+    goal_image_ = image;
+    goal_features_ = robot::match_views(image, image).features_a;
+  }
   has_goal_ = true;
   frames_below_ = 0;
   fresh_goal_ = true;  // a warm start toward the old goal means nothing for the new one
@@ -205,6 +213,8 @@ void Navigator::begin_verify(double now) {
   verify_center_ = pose_ ? pose_->theta : 0;
   verify_leg_ = 0;
   verify_min_ = goal_energy_.value_or(2.0f);  // the candidate's own view counts
+  verify_best_.reset();
+  if (config_.arrival_min_inliers > 0 && frame_) verify_best_ = frame_;
   verify_started_ = now;
   scan_started_ = -1;  // the first command goes out at once
 }
@@ -574,7 +584,10 @@ MotionCommand Navigator::look_around(double now, bool encoded) {
 MotionCommand Navigator::verify_turn(double now, bool encoded) {
   constexpr double kDeg = 0.017453292519943295;
   const double period = config_.planner.step_seconds, rate = config_.scan_yaw_rate_rps, look = config_.arrival_look_deg * kDeg;
-  if (encoded && goal_energy_) verify_min_ = std::min(verify_min_, *goal_energy_);
+  if (encoded && goal_energy_ && *goal_energy_ < verify_min_) {
+    verify_min_ = *goal_energy_;
+    if (config_.arrival_min_inliers > 0 && frame_) verify_best_ = frame_;
+  }
   const engine::Pose2 p = *pose_;
   const double target = verify_center_ + (verify_leg_ == 0 ? -look : look);
   double left = std::remainder(target - p.theta, 6.283185307179586);
@@ -586,14 +599,29 @@ MotionCommand Navigator::verify_turn(double now, bool encoded) {
   const bool done = (verify_leg_ == 1 && std::abs(left) <= 0.5 * rate * period) || now - verify_started_ > 1.5 * 3 * look / rate + 1.0;
   if (done) {
     const double confirm = config_.arrival_confirm_energy > 0 ? config_.arrival_confirm_energy : config_.arrival_energy;
-    char buf[160];
-    if (verify_min_ <= confirm) {
+    char buf[200];
+    // the geometric check, where the goal photo has the features for one
+    const bool geometric = config_.arrival_min_inliers > 0 && goal_features_ >= config_.arrival_min_inliers;
+    robot::ViewMatch m;
+    if (verify_min_ <= confirm && geometric && verify_best_)
+      m = robot::match_views(*verify_best_, goal_image_, {.hfov_deg = config_.camera_hfov_deg});
+    const bool matched = m.inliers >= config_.arrival_min_inliers && m.scale * config_.arrival_max_zoom >= 1 &&
+                         m.scale <= config_.arrival_max_zoom;
+    if (verify_min_ <= confirm && (!geometric || matched)) {
       std::snprintf(buf, sizeof buf, "goal reached: verified by a +-%.0f deg look-around, lowest energy %.4f <= %.4f",
                     config_.arrival_look_deg, verify_min_, confirm);
+      if (geometric)
+        std::snprintf(buf + std::strlen(buf), sizeof buf - std::strlen(buf), ", %d homography inliers at zoom %.2f",
+                      m.inliers, m.scale);
       enter(NavMode::arrived, buf);
       return {};
     }
-    std::snprintf(buf, sizeof buf, "the look-around's lowest energy %.4f > %.4f", verify_min_, confirm);
+    if (verify_min_ <= confirm)
+      std::snprintf(buf, sizeof buf, "the look-around's best view matched the goal photo with %d homography inliers at zoom %.2f "
+                    "(needs >= %d within 1/%.2f..%.2f)", m.inliers, m.scale, config_.arrival_min_inliers,
+                    config_.arrival_max_zoom, config_.arrival_max_zoom);
+    else
+      std::snprintf(buf, sizeof buf, "the look-around's lowest energy %.4f > %.4f", verify_min_, confirm);
     event("arrival_rejected", buf);
     set_phase(NavPhase::plan);
     fresh_goal_ = true;  // plan from here, cold

@@ -56,6 +56,9 @@ struct NavigatorConfig {
   int arrival_frames = 1;           // ... in this many consecutive history frames: a candidate arrival
   double arrival_look_deg = 0;      // a candidate is verified by turning +-this in place (0: declared at once)
   double arrival_confirm_energy = 0;  // ... the look-around's lowest energy at or below this (0: arrival_energy)
+  int arrival_min_inliers = 0;      // ... and its view matched to the goal photo with this many homography inliers (0: off)
+  double arrival_max_zoom = 1.3;    // ... at a zoom within [1/this, this] (the same distance to the scene)
+  double camera_hfov_deg = 90;      // the camera's horizontal field of view (the geometric check's heading)
   bool scan_on_start = true;        // look around before the first plan (docs/design/navigator.md)
   double scan_yaw_rate_rps = 0.8;   // turn rate of the scan and of the turn after it
   double rescan_after_s = 10.0;     // planning this long without a new lowest energy: look around again (0: never)
@@ -78,6 +81,13 @@ struct NavigatorConfig {
       "the lowest goal energy seen is at or below arrival_confirm_energy, else planning goes on (0: arrived on the candidate)");
     v("arrival_confirm_energy", arrival_confirm_energy,
       "verified arrival: the look-around's lowest energy must be at or below this (0: arrival_energy)");
+    v("arrival_min_inliers", arrival_min_inliers,
+      "verified arrival: the look-around's best view must also match the goal photo geometrically (ORB features, RANSAC "
+      "homography) with at least this many inliers (0: no geometric check)");
+    v("arrival_max_zoom", arrival_max_zoom,
+      "verified arrival, geometric check: the homography's zoom at the goal view's centre must be within [1/this, this] "
+      "(a view from metres behind or ahead sees the scene smaller or larger)");
+    v("camera_hfov_deg", camera_hfov_deg, "the camera's horizontal field of view (degrees; the geometric check's heading)");
     v("scan_on_start", scan_on_start,
       "on start, turn in place a full circle and face the heading whose view was most like the goal before the first plan "
       "(the planner's horizon cannot find a goal behind the robot)");
@@ -272,6 +282,9 @@ class Navigator {
   double verify_center_ = 0, verify_started_ = 0, verify_blocked_until_ = -1;
   int verify_leg_ = 0;
   float verify_min_ = 2;
+  std::optional<robot::RgbImage> verify_best_;  // the look-around's lowest-energy view (for the geometric check)
+  robot::RgbImage goal_image_;                  // the goal photo as given
+  int goal_features_ = 0;                       // its ORB features: too few and the geometric check is skipped
   void begin_verify(double now);
   MotionCommand verify_turn(double now, bool encoded);
   float best_energy_ = 0;         // the lowest goal energy since planning began

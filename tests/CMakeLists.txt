@@ -53,7 +53,7 @@ relnwm_gtest(robot_tests
 if(RELNWM_WITH_SIM)
   relnwm_gtest(sim_tests PREFIX sim.
     SOURCES robot/sim/explorer_test.cpp robot/sim/map_image_test.cpp robot/sim/occupancy_test.cpp
-            robot/sim/simulator_test.cpp robot/sim/world_test.cpp
+            robot/sim/simulator_test.cpp robot/sim/view_match_test.cpp robot/sim/world_test.cpp
     LIBS relnwm_sim relnwm_robot relnwm_core)
 endif()
 

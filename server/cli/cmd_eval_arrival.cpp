@@ -22,6 +22,7 @@
 #include "server/cli/commands.hpp"
 #include "server/cli/dispatch.hpp"
 #include "server/cli/progress.hpp"
+#include "robot/view_match.hpp"
 #if RELNWM_WITH_SIM
 #include "robot/sim/simulator.hpp"
 #include "server/eval/navigate_eval.hpp"
@@ -68,7 +69,10 @@ int eval_arrival(std::span<const std::string> argv) {
       .option("features", "F", "state (the model's pooled state, what the navigator compares) | patches (every patch) | cls", "state")
       .option("max-heading-deg", "D", "observation headings within this of the goal's (degrees)", "45")
       .option("look-deg", "L", "the look-around's half-width (degrees; default: the config's navigator.arrival_look_deg)")
+      .option("candidate-energy", "E", "the candidate threshold of the verified decision (default: the config's navigator.arrival_energy)")
       .option("look-step-deg", "S", "headings of the look-around, this far apart (degrees; about a frame of the turn)", "10")
+      .flag("geometric", "also match the look-around's best view with the goal photo (ORB + RANSAC homography) and report "
+                         "the decision gated by its inliers")
       .option("precision", "P", "the recommended thresholds are the largest with at least this precision", "0.9")
       .option("threads", "N", "threads", std::to_string(default_threads()));
   const ParsedArgs a = p.parse(argv);
@@ -127,13 +131,14 @@ int eval_arrival(std::span<const std::string> argv) {
                                                     : static_cast<std::size_t>(dim);
   const int compared = features == "state" ? tokens : features == "patches" ? grid * grid : 1;
   std::vector<float> pixels(kBatch * frame);
-  // the compared features of a list of poses, kBatch at a time
-  auto encode_poses = [&](sim::Simulator& s, const std::vector<sim::Pose2>& poses) {
-    std::vector<float> out(poses.size() * width);
-    for (std::size_t b = 0; b < poses.size(); b += kBatch) {
-      const int nb = static_cast<int>(std::min<std::size_t>(kBatch, poses.size() - b));
+  const bool geometric = a.has("geometric");
+  // the compared features of a list of rendered views, kBatch at a time
+  auto encode_views = [&](const std::vector<robot::RgbImage>& images) {
+    std::vector<float> out(images.size() * width);
+    for (std::size_t b = 0; b < images.size(); b += kBatch) {
+      const int nb = static_cast<int>(std::min<std::size_t>(kBatch, images.size() - b));
       for (int i = 0; i < nb; ++i) {
-        const auto img = sim::to_rgb_image(s.render_at(poses[b + i]));
+        const auto& img = images[b + i];
         engine::preprocess_rgb(img.data, img.height, img.width, std::span(pixels).subspan(i * frame, frame), size, size);
       }
       encoder->forward(std::span(pixels).first(nb * frame), nb, size, size, ws);
@@ -153,6 +158,10 @@ int eval_arrival(std::span<const std::string> argv) {
     float energy;       // the view itself
     float look_energy;  // the lowest over the look-around (the view's own heading included)
     double look_heading;  // the look-around heading of the lowest, relative to the goal's
+    int inliers = -1;     // --geometric: homography inliers of that view against the goal photo
+    double geo_yaw = 0;   // ... the turn it says would face the goal's view
+    double zoom = 0;      // ... the homography's zoom at the goal view's centre
+    int goal_features = 0;
   };
   std::vector<Sample> samples;
   Progress progress("eval arrival", goals, "goals", -1);
@@ -174,7 +183,9 @@ int eval_arrival(std::span<const std::string> argv) {
     std::vector<sim::Pose2> turned = {goal};
     for (std::size_t i = 1; i < poses.size(); ++i)
       for (int k = -look_half; k <= look_half; ++k) turned.push_back({poses[i].x, poses[i].y, poses[i].yaw + k * look_step});
-    const auto f = encode_poses(s, turned);
+    std::vector<robot::RgbImage> images;
+    for (const auto& pose : turned) images.push_back(sim::to_rgb_image(s.render_at(pose)));
+    const auto f = encode_views(images);
     const auto goal_f = std::span(f).first(width);
     for (std::size_t i = 1; i < poses.size(); ++i) {
       Sample smp{g, std::hypot(poses[i].x - goal.x, poses[i].y - goal.y), std::abs(engine::wrap_angle(poses[i].yaw - goal.yaw)),
@@ -185,6 +196,16 @@ int eval_arrival(std::span<const std::string> argv) {
                                                   static_cast<int>(width) / compared);
         if (k == look_half) smp.energy = e;
         if (e < smp.look_energy) smp.look_energy = e, smp.look_heading = engine::wrap_angle(turned[at].yaw - goal.yaw);
+      }
+      if (geometric) {
+        std::size_t best = 1 + (i - 1) * n_look + look_half;
+        for (int k = 0; k < n_look; ++k)
+          if (engine::wrap_angle(turned[1 + (i - 1) * n_look + k].yaw - goal.yaw) == smp.look_heading) best = 1 + (i - 1) * n_look + k;
+        const auto m = robot::match_views(images[best], images[0], {.hfov_deg = cfg.sim.camera.hfov_deg});
+        smp.inliers = m.inliers;
+        smp.geo_yaw = m.yaw_rad;
+        smp.zoom = m.scale;
+        smp.goal_features = m.features_b;
       }
       samples.push_back(smp);
     }
@@ -233,7 +254,14 @@ int eval_arrival(std::span<const std::string> argv) {
   // the decisions: precision and recall at thresholds; the candidate is the navigator's arrival_energy
   int near = 0;
   for (const auto& s : samples) near += s.distance <= 0.5;
-  const double candidate = cfg.navigator.arrival_energy;
+  const double candidate = a.has("candidate-energy") ? std::stod(a.get("candidate-energy")) : cfg.navigator.arrival_energy;
+  {
+    int declared = 0, hit = 0;
+    for (const auto& s : samples) declared += s.energy <= candidate, hit += s.energy <= candidate && s.distance <= 0.5;
+    std::snprintf(buf, sizeof buf, "candidate energy %.4f: %d views are candidates, recall %.3f (the verified decision's ceiling)\n",
+                  candidate, declared, near ? static_cast<double>(hit) / near : 0.0);
+    md += buf;
+  }
   struct Point {
     double threshold, precision, recall;
     int declared;
@@ -293,6 +321,38 @@ int eval_arrival(std::span<const std::string> argv) {
                          {"largest_threshold_at_precision", std::isfinite(largest.threshold) ? config::Json(largest.threshold) : config::Json()},
                          {"recall_at_that_threshold", largest.recall}};
   }
+  config::Json gated = config::Json::array();
+  if (geometric) {
+    // the verified decision with a geometric gate: the best precision at recall >= 0.6 for each inlier floor
+    const double max_zoom = cfg.navigator.arrival_max_zoom;
+    md += "\n**verified decision with the geometric check** (homography inliers >= N at a zoom within 1/" +
+          std::to_string(max_zoom).substr(0, 4) + ".." + std::to_string(max_zoom).substr(0, 4) +
+          "; skipped for a goal photo with fewer than N features): best precision at recall >= 0.60\n\n"
+          "| N | precision | recall | T |\n|---|---|---|---|\n";
+    std::vector<float> cands;
+    for (const auto& s : samples) cands.push_back(s.look_energy);
+    std::sort(cands.begin(), cands.end());
+    cands.erase(std::unique(cands.begin(), cands.end()), cands.end());
+    for (int floor : {0, 10, 15, 20, 30, 40, 60}) {
+      Point best{NAN, 0, 0, 0};
+      for (float t : cands) {
+        int declared = 0, good = 0, hit = 0;
+        for (const auto& s : samples) {
+          const bool geo_ok = s.goal_features < floor || (s.inliers >= floor && s.zoom * max_zoom >= 1 && s.zoom <= max_zoom);
+          if (!(s.energy <= candidate || look == 0) || s.look_energy > t || !geo_ok) continue;
+          ++declared;
+          good += s.distance <= cfg.success_radius_m;
+          hit += s.distance <= 0.5;
+        }
+        const Point pt{t, declared ? static_cast<double>(good) / declared : 1.0, near ? static_cast<double>(hit) / near : 0.0, declared};
+        if (pt.recall >= 0.6 && pt.precision > best.precision) best = pt;
+      }
+      std::snprintf(buf, sizeof buf, "| %d | %.3f | %.3f | %.4f |\n", floor, best.precision, best.recall, best.threshold);
+      md += buf;
+      gated.push_back({{"min_inliers", floor}, {"precision", best.precision}, {"recall", best.recall},
+                       {"threshold", std::isfinite(best.threshold) ? config::Json(best.threshold) : config::Json()}});
+    }
+  }
   std::printf("%s", md.c_str());
   config::Json out = {{"seed", seed},
                       {"max_heading_deg", max_heading * 180 / M_PI},
@@ -309,6 +369,7 @@ int eval_arrival(std::span<const std::string> argv) {
                       {"recommended", recommended},
                       {"by_distance", by_distance},
                       {"tables", tables},
+                      {"geometric_gate", gated},
                       {"samples", config::Json::array()}};
   for (const auto& s : samples)
     out["samples"].push_back({{"goal", s.goal},
@@ -316,7 +377,11 @@ int eval_arrival(std::span<const std::string> argv) {
                               {"heading_rad", s.heading},
                               {"energy", s.energy},
                               {"look_energy", s.look_energy},
-                              {"look_heading_rad", s.look_heading}});
+                              {"look_heading_rad", s.look_heading},
+                              {"inliers", s.inliers},
+                              {"geometric_yaw_rad", s.geo_yaw},
+                              {"zoom", s.zoom},
+                              {"goal_features", s.goal_features}});
   const std::filesystem::path json_file(a.get("json"));
   if (json_file.has_parent_path()) std::filesystem::create_directories(json_file.parent_path());
   std::ofstream(json_file) << out.dump(1) << "\n";

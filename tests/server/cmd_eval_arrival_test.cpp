@@ -23,7 +23,7 @@ TEST(CliEvalArrival, MeasuresEnergyAgainstDistanceAndRecommendsAThreshold) {
   ASSERT_EQ(run("model init --seed 3 --out " + model + " --config " + dir.file("model.json")).code, 0);
   const std::string out = dir.file("cal/arrival.json");
   const auto r = run("eval arrival --goals 3 --views 4 --json " + out + " --model " + model + " --weights " + weights +
-                     " --threads 1 --precision 0.9 --look-deg 20 --look-step-deg 10");
+                     " --threads 1 --precision 0.9 --look-deg 20 --look-step-deg 10 --geometric");
   ASSERT_EQ(r.code, 0) << r.err;
   const auto j = nlohmann::json::parse(slurp(out));
   ASSERT_EQ(j["samples"].size(), 12u);
@@ -36,6 +36,8 @@ TEST(CliEvalArrival, MeasuresEnergyAgainstDistanceAndRecommendsAThreshold) {
     EXPECT_LE(std::abs(s["look_heading_rad"].get<double>()), M_PI / 4 + 20 * M_PI / 180 + 1e-6);
   }
   EXPECT_EQ(j["look_deg"].get<double>(), 20);
+  for (const auto& s : j["samples"]) EXPECT_GE(s["inliers"].get<int>(), 0);  // --geometric: every view was matched
+  EXPECT_EQ(j["geometric_gate"].size(), 7u);
   // precision and recall are by definition of the samples: recompute one row of each decision
   const double candidate = j["arrival_energy"].get<double>();
   for (const char* decision : {"single", "verified"}) {

@@ -308,6 +308,42 @@ TEST(Navigator, VerifiesACandidateArrivalByLookingAround) {
     f.step(sector(pose.theta), pose);  // not checked again on the spot
     EXPECT_EQ(f.nav.status().phase, NavPhase::plan);
   }
+  {  // the geometric check: the goal photo against the look-around's best view (ORB + homography)
+    const auto room = robot::load_image(std::string(RELNWM_TEST_DATA_DIR) + "/room.png");
+    auto c3 = cfg;
+    c3.arrival_energy = 2;  // every view is a candidate and confirmed by its energy: only geometry decides
+    c3.arrival_min_inliers = 20;
+    for (const bool same : {true, false}) {
+      Fixture f(engine::init_world_model_weights(small_model(), 2, false), c3);
+      f.nav.set_goal(room);
+      f.nav.start(f.now);
+      robot::RgbImage other = room;  // the room seen from elsewhere: mirrored and shifted
+      for (int y = 0; y < room.height; ++y)
+        for (int x = 0; x < room.width; ++x)
+          for (int c = 0; c < 3; ++c)
+            other.data[(y * room.width + x) * 3 + c] = room.data[(y * room.width + (room.width - 1 - (x + 37) % room.width)) * 3 + c];
+      const auto& view = same ? room : other;
+      Pose2 pose{0, 0, 0};
+      for (int k = 0; k < 40 && f.nav.status().mode == NavMode::navigating; ++k) {
+        f.nav.on_frame(view, f.now);
+        f.nav.on_odometry(pose, f.now);
+        const auto c = f.nav.tick(f.now);
+        f.now += 0.25;
+        if (c.kind == MotionCommand::Kind::follow && f.nav.status().phase == NavPhase::verify) pose = c.waypoints[0].pose;
+        if (!same && k > 4 && f.nav.status().phase == NavPhase::plan) break;
+      }
+      if (same) {
+        EXPECT_EQ(f.nav.status().mode, NavMode::arrived) << f.nav.status().reason;
+        EXPECT_NE(f.nav.status().reason.find("homography inliers at zoom 1.00"), std::string::npos) << f.nav.status().reason;
+      } else {
+        EXPECT_EQ(f.nav.status().mode, NavMode::navigating);
+        bool rejected = false;
+        for (const auto& e : f.nav.take_events())
+          rejected |= e.event == "arrival_rejected" && e.reason.find("homography inliers") != std::string::npos;
+        EXPECT_TRUE(rejected);
+      }
+    }
+  }
   NavigatorConfig bad = small_nav();
   bad.arrival_look_deg = 200;
   RELNWM_EXPECT_THROW_MESSAGE(bad.validate(), Error, "arrival_look_deg");
