@@ -41,6 +41,7 @@ void NavigatorConfig::validate() const {
   if (!(arrival_confirm_energy >= 0 && arrival_confirm_energy <= 2)) throw Error("arrival_confirm_energy: must be in [0, 2]");
   if (arrival_min_inliers < 0) throw Error("arrival_min_inliers: must be >= 0");
   if (!(arrival_max_zoom >= 1)) throw Error("arrival_max_zoom: must be >= 1");
+  if (arrival_min_goal_features < 0) throw Error("arrival_min_goal_features: must be >= 0");
   if (!(camera_hfov_deg > 0 && camera_hfov_deg < 180)) throw Error("camera_hfov_deg: must be in (0, 180)");
   if (!(rescan_after_s >= 0)) throw Error("rescan_after_s: must be >= 0");
   if (!(scan_yaw_rate_rps > 0 && scan_yaw_rate_rps <= planner.max_yaw_rate_rps))
@@ -601,7 +602,8 @@ MotionCommand Navigator::verify_turn(double now, bool encoded) {
     const double confirm = config_.arrival_confirm_energy > 0 ? config_.arrival_confirm_energy : config_.arrival_energy;
     char buf[200];
     // the geometric check, where the goal photo has the features for one
-    const bool geometric = config_.arrival_min_inliers > 0 && goal_features_ >= config_.arrival_min_inliers;
+    const bool geometric = config_.arrival_min_inliers > 0 &&
+                           goal_features_ >= std::max(config_.arrival_min_inliers, config_.arrival_min_goal_features);
     robot::ViewMatch m;
     if (verify_min_ <= confirm && geometric && verify_best_)
       m = robot::match_views(*verify_best_, goal_image_, {.hfov_deg = config_.camera_hfov_deg});

@@ -58,6 +58,7 @@ struct NavigatorConfig {
   double arrival_confirm_energy = 0;  // ... the look-around's lowest energy at or below this (0: arrival_energy)
   int arrival_min_inliers = 0;      // ... and its view matched to the goal photo with this many homography inliers (0: off)
   double arrival_max_zoom = 1.3;    // ... at a zoom within [1/this, this] (the same distance to the scene)
+  int arrival_min_goal_features = 100;  // ... checked only when the goal photo has this many ORB features
   double camera_hfov_deg = 90;      // the camera's horizontal field of view (the geometric check's heading)
   bool scan_on_start = true;        // look around before the first plan (docs/design/navigator.md)
   double scan_yaw_rate_rps = 0.8;   // turn rate of the scan and of the turn after it
@@ -87,6 +88,9 @@ struct NavigatorConfig {
     v("arrival_max_zoom", arrival_max_zoom,
       "verified arrival, geometric check: the homography's zoom at the goal view's centre must be within [1/this, this] "
       "(a view from metres behind or ahead sees the scene smaller or larger)");
+    v("arrival_min_goal_features", arrival_min_goal_features,
+      "verified arrival, geometric check: made only when the goal photo has at least this many ORB features (a bare wall "
+      "or a dark corner has too few to match reliably; then the energy decides alone)");
     v("camera_hfov_deg", camera_hfov_deg, "the camera's horizontal field of view (degrees; the geometric check's heading)");
     v("scan_on_start", scan_on_start,
       "on start, turn in place a full circle and face the heading whose view was most like the goal before the first plan "

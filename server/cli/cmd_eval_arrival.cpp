@@ -327,18 +327,20 @@ int eval_arrival(std::span<const std::string> argv) {
     const double max_zoom = cfg.navigator.arrival_max_zoom;
     md += "\n**verified decision with the geometric check** (homography inliers >= N at a zoom within 1/" +
           std::to_string(max_zoom).substr(0, 4) + ".." + std::to_string(max_zoom).substr(0, 4) +
-          "; skipped for a goal photo with fewer than N features): best precision at recall >= 0.60\n\n"
-          "| N | precision | recall | T |\n|---|---|---|---|\n";
+          "; skipped for a goal photo with fewer than F ORB features): best precision at recall >= 0.60\n\n"
+          "| N | F | precision | recall | T |\n|---|---|---|---|---|\n";
     std::vector<float> cands;
     for (const auto& s : samples) cands.push_back(s.look_energy);
     std::sort(cands.begin(), cands.end());
     cands.erase(std::unique(cands.begin(), cands.end()), cands.end());
-    for (int floor : {0, 10, 15, 20, 30, 40, 60}) {
+    for (const auto& [floor, min_features] : std::vector<std::pair<int, int>>{
+             {10, 10}, {10, 100}, {10, 200}, {20, 20}, {20, 100}, {20, 200}, {30, 100}, {30, 200}, {40, 200}}) {
       Point best{NAN, 0, 0, 0};
       for (float t : cands) {
         int declared = 0, good = 0, hit = 0;
         for (const auto& s : samples) {
-          const bool geo_ok = s.goal_features < floor || (s.inliers >= floor && s.zoom * max_zoom >= 1 && s.zoom <= max_zoom);
+          const bool geo_ok = s.goal_features < std::max(floor, min_features) ||
+                              (s.inliers >= floor && s.zoom * max_zoom >= 1 && s.zoom <= max_zoom);
           if (!(s.energy <= candidate || look == 0) || s.look_energy > t || !geo_ok) continue;
           ++declared;
           good += s.distance <= cfg.success_radius_m;
@@ -347,9 +349,10 @@ int eval_arrival(std::span<const std::string> argv) {
         const Point pt{t, declared ? static_cast<double>(good) / declared : 1.0, near ? static_cast<double>(hit) / near : 0.0, declared};
         if (pt.recall >= 0.6 && pt.precision > best.precision) best = pt;
       }
-      std::snprintf(buf, sizeof buf, "| %d | %.3f | %.3f | %.4f |\n", floor, best.precision, best.recall, best.threshold);
+      std::snprintf(buf, sizeof buf, "| %d | %d | %.3f | %.3f | %.4f |\n", floor, min_features, best.precision, best.recall,
+                    best.threshold);
       md += buf;
-      gated.push_back({{"min_inliers", floor}, {"precision", best.precision}, {"recall", best.recall},
+      gated.push_back({{"min_inliers", floor}, {"min_goal_features", min_features}, {"precision", best.precision}, {"recall", best.recall},
                        {"threshold", std::isfinite(best.threshold) ? config::Json(best.threshold) : config::Json()}});
     }
   }

@@ -37,7 +37,7 @@ TEST(CliEvalArrival, MeasuresEnergyAgainstDistanceAndRecommendsAThreshold) {
   }
   EXPECT_EQ(j["look_deg"].get<double>(), 20);
   for (const auto& s : j["samples"]) EXPECT_GE(s["inliers"].get<int>(), 0);  // --geometric: every view was matched
-  EXPECT_EQ(j["geometric_gate"].size(), 7u);
+  EXPECT_EQ(j["geometric_gate"].size(), 9u);
   // precision and recall are by definition of the samples: recompute one row of each decision
   const double candidate = j["arrival_energy"].get<double>();
   for (const char* decision : {"single", "verified"}) {
@@ -53,7 +53,9 @@ TEST(CliEvalArrival, MeasuresEnergyAgainstDistanceAndRecommendsAThreshold) {
       good += s["distance_m"].get<double>() <= 1.0;
     }
     EXPECT_EQ(row["declared"], declared) << decision;
-    if (declared) EXPECT_NEAR(row["precision"].get<double>(), static_cast<double>(good) / declared, 1e-12) << decision;
+    if (declared) {
+      EXPECT_NEAR(row["precision"].get<double>(), static_cast<double>(good) / declared, 1e-12) << decision;
+    }
   }
   const double auc = j["near_below_far"]["single"].is_null() ? 0.5 : j["near_below_far"]["single"].get<double>();
   EXPECT_GE(auc, 0.0);
