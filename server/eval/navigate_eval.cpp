@@ -122,6 +122,7 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
       plan_ms += nav.status().last_plan_ms;
       latency_s += nav.last_plan()->latency_s;
     }
+    for (const auto& e : nav.take_events()) r.arrival_rejections += e.event == "arrival_rejected";
     if (c.kind == MotionCommand::Kind::follow) follower.set_path(c.waypoints);
     if (c.kind == MotionCommand::Kind::stop) follower.clear();
     const NavigatorStatus st = nav.status();
@@ -187,6 +188,8 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
     plan_ms += e.mean_plan_ms * e.plans;
     latency += e.mean_latency_s * e.plans;
     s.still_ratio += e.still_ratio;
+    s.false_arrivals += e.arrived && !e.success;
+    s.arrival_rejections += e.arrival_rejections;
   }
   s.mean_latency_s = plans ? latency / plans : 0.0;
   s.still_ratio /= s.episodes;
@@ -229,6 +232,7 @@ config::Json episode_json(const EpisodeResult& e) {
           {"mean_latency_s", e.mean_latency_s},
           {"plan_extensions", e.plan_extensions},
           {"still_ratio", e.still_ratio},
+          {"arrival_rejections", e.arrival_rejections},
           {"end_reason", e.end_reason},
           {"path", std::move(path)}};
 }
@@ -257,6 +261,7 @@ EpisodeResult episode_from_json(const config::Json& j) {
   e.mean_latency_s = j.at("mean_latency_s").get<double>();
   e.plan_extensions = j.at("plan_extensions").get<int>();
   e.still_ratio = j.at("still_ratio").get<double>();
+  e.arrival_rejections = j.value("arrival_rejections", 0);  // journals written before verified arrival have none
   e.end_reason = j.at("end_reason").get<std::string>();
   for (const auto& p : j.at("path")) e.path.push_back({p.at(0).get<double>(), p.at(1).get<double>(), p.at(2).get<double>()});
   return e;
@@ -271,6 +276,8 @@ config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSumma
                     {"mean_latency_s", summary.mean_latency_s},
                     {"still_ratio", summary.still_ratio},
                     {"mean_final_distance_m", summary.mean_final_distance_m},
+                    {"false_arrivals", summary.false_arrivals},
+                    {"arrival_rejections", summary.arrival_rejections},
                     {"reached_rate", summary.reached_rate},
                     {"reached_spl", summary.reached_spl},
                     {"episodes", summary.episodes},
@@ -285,10 +292,10 @@ std::string navigate_markdown(const NavigateSummary& s, const std::vector<Episod
   char buf[512];
   std::snprintf(buf, sizeof buf,
                 "| episodes | success rate | SPL | collisions | mean plan ms | mean final distance (m) "
-                "| came within the radius | SPL had it stopped there |\n"
-                "|---|---|---|---|---|---|---|---|\n| %d | %.1f %% | %.3f | %d | %.0f | %.2f | %.1f %% | %.3f |\n\n",
+                "| came within the radius | SPL had it stopped there | false arrivals | arrivals rejected |\n"
+                "|---|---|---|---|---|---|---|---|---|---|\n| %d | %.1f %% | %.3f | %d | %.0f | %.2f | %.1f %% | %.3f | %d | %d |\n\n",
                 s.episodes, 100 * s.success_rate, s.spl, s.collisions, s.mean_plan_ms, s.mean_final_distance_m,
-                100 * s.reached_rate, s.reached_spl);
+                100 * s.reached_rate, s.reached_spl, s.false_arrivals, s.arrival_rejections);
   md += buf;
   md += "| # | world | shortest path (m) | path (m) | final distance (m) | closest (m) | arrived | success | SPL | steps "
         "| collisions | end |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";

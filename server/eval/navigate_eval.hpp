@@ -95,6 +95,7 @@ struct EpisodeResult {
   double mean_latency_s = 0;   // simulated seconds from a plan's start until its waypoints were sent
   int plan_extensions = 0;     // the path extended for a slow plan
   double still_ratio = 0;      // share of the time navigating that the robot stood still
+  int arrival_rejections = 0;  // candidate arrivals the verification turned down
   std::string end_reason;  // the navigator's reason, or "step limit"
   std::vector<robot::sim::Pose2> path;  // poses every 0.25 s
 };
@@ -108,6 +109,8 @@ struct NavigateSummary {
   double mean_latency_s = 0;
   double still_ratio = 0;  // mean over episodes
   double mean_final_distance_m = 0;
+  int false_arrivals = 0;      // arrival declared outside the success radius
+  int arrival_rejections = 0;  // candidates the verification turned down, all episodes
   // What a perfect arrival test would make of the same paths: the share that came within the
   // success radius, and the SPL had they stopped there. An episode ended by a false arrival counts
   // as it went. Separates the navigation's failures from the arrival test's.

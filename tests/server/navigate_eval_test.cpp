@@ -127,8 +127,12 @@ TEST(NavigateEval, MeasuresTheClosestApproach) {
   EXPECT_DOUBLE_EQ(b.closest_distance_m, 1.5);
   EXPECT_FALSE(b.reached);
   EXPECT_EQ(b.reached_path_m, 0.0);
+  a.arrival_rejections = 2;
   const auto s = summarize({a, b});
   EXPECT_DOUBLE_EQ(s.success_rate, 0.0);
+  EXPECT_EQ(s.false_arrivals, 1);  // a declared arrival where it was not
+  EXPECT_EQ(s.arrival_rejections, 2);
+  EXPECT_EQ(episode_from_json(episode_json(a)).arrival_rejections, 2);
   EXPECT_DOUBLE_EQ(s.reached_rate, 0.5);
   EXPECT_DOUBLE_EQ(s.reached_spl, 0.5);  // a: 2 m shortest, 2 m walked; b: 0
   const auto back = episode_from_json(episode_json(a));
