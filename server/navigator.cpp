@@ -364,8 +364,11 @@ MotionCommand Navigator::tick(double now) {
   const bool encoded = (has_goal_ || mode_ == NavMode::navigating) && encode_due(now);
   if (encoded) encode_latest();
   MotionCommand out;
-  if (mode_ == NavMode::navigating && phase_ == NavPhase::plan && goal_energy_ && *goal_energy_ <= config_.arrival_energy &&
-      frames_below_ >= config_.arrival_frames && now >= verify_blocked_until_) {
+  // a candidate: while planning (with verification: the scan and the turn end where they would, then
+  // planning finds it again), or in any phase without verification
+  if (mode_ == NavMode::navigating && (phase_ == NavPhase::plan || (config_.arrival_look_deg == 0 && phase_ != NavPhase::verify)) &&
+      goal_energy_ && *goal_energy_ <= config_.arrival_energy && frames_below_ >= config_.arrival_frames &&
+      now >= verify_blocked_until_) {
     if (config_.arrival_look_deg > 0) {
       begin_verify(now);
     } else {
