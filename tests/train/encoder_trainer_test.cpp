@@ -309,6 +309,20 @@ TEST(EncoderTrainer, DistillationPullsTheStudentTowardsTheTeacher) {
             "synthetic");
 }
 
+// the demo encoder's shipped architecture and recipe load with no unknown key, validate and fit
+TEST(EncoderTrainer, TheShippedDemoConfigsLoadAndFit) {
+  const std::string dir = std::string(RELNWM_SOURCE_DIR) + "/config/demo/";
+  engine::VitConfig v;
+  ASSERT_NO_THROW(v = config::from_json<engine::VitConfig>(config::load_file(dir + "encoder.json"), ""));
+  EXPECT_NO_THROW(v.validate());
+  EncoderTrainConfig t;
+  ASSERT_NO_THROW(t = config::from_json<EncoderTrainConfig>(config::load_file(dir + "encoder-train.json"), ""));
+  EXPECT_NO_THROW(t.validate());
+  EXPECT_EQ(t.image_size % v.patch_size, 0);
+  EXPECT_EQ((t.image_size / v.patch_size) % t.pool, 0);
+  EXPECT_EQ((t.image_size / v.patch_size) / t.pool, 7) << "the world model's 7 x 7 states";
+}
+
 TEST(EncoderTrainCli, ReadsAGnmDatasetAndWritesEncoderCsvAndPng) {
   TempDir d;
   const std::string data = d.file("ds");
