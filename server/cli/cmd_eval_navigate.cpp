@@ -67,6 +67,7 @@ int eval_navigate(std::span<const std::string> argv) {
               "simulated time while the planner thinks: measured (the plan's compute time x --latency-factor), fixed "
               "(the config's fixed_latency_s), frozen (stands still: a diagnostic); default: the config's (measured)")
       .option("latency-factor", "F", "with --clock measured: latency = F x the plan's compute time (default: the config's, 1)")
+      .flag("goal-in-view", "diagnostic: goals in a straight, free line of sight, the start facing them (the config's goal_in_view)")
       .option("threads", "N", "threads of the encoder and the rollouts (they take turns here)", std::to_string(default_threads()))
       .flag("no-progress", "plain log lines even on a terminal");
 #if RELNWM_WITH_SIM
@@ -94,6 +95,7 @@ int eval_navigate(std::span<const std::string> argv) {
     cfg.clock = *clock;
   }
   if (a.has("latency-factor")) cfg.latency_factor = a.get_double("latency-factor");
+  if (a.has("goal-in-view")) cfg.goal_in_view = true;
   cfg.validate();
   const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(model_path));
   const engine::WorldModel model(mc, mw);

@@ -71,11 +71,12 @@ TEST(CliEvalNavigate, WritesSummaryRecordsAndPictures) {
   // the clock: the default measures the plans; --clock frozen stands still while they are computed
   EXPECT_EQ(j["config"]["clock"], "measured");
   EXPECT_GT(j["mean_latency_s"].get<double>(), 0.0);
-  r = run("eval navigate --seed 5 --episodes 1 --clock frozen --json " + dir.file("frozen.json") + " --model " + model +
-          " --weights " + weights + " --config " + dir.file("eval.json") + " --threads 1 --no-progress");
+  r = run("eval navigate --seed 5 --episodes 1 --clock frozen --goal-in-view --json " + dir.file("frozen.json") + " --model " +
+          model + " --weights " + weights + " --config " + dir.file("eval.json") + " --threads 1 --no-progress");
   ASSERT_EQ(r.code, 0) << r.err;
   const auto jf = nlohmann::json::parse(slurp(dir.file("frozen.json")));
   EXPECT_EQ(jf["config"]["clock"], "frozen");
+  EXPECT_EQ(jf["config"]["goal_in_view"], true);
   EXPECT_EQ(jf["mean_latency_s"].get<double>(), 0.0);
   r = run("eval navigate --episodes 1 --clock later --json " + dir.file("z.json") + " --model " + model);
   EXPECT_EQ(r.code, 2);
