@@ -4,8 +4,8 @@
 # can be neither shipped nor downloaded here) -> features -> world-model training -> evaluation.
 # Every stage is resumable: run it again after an interruption and finished work is kept.
 #
-#   config/demo/make-demo-model.sh WORK_DIR [STAGE...]     stages: data encoder encode train eval ablation sizes
-#                                                           (default: data encoder encode train eval)
+#   config/demo/make-demo-model.sh WORK_DIR [STAGE...]     stages: data encoder encode train arrival eval ablation sizes
+#                                                           (default: data encoder encode train arrival eval)
 #
 # RELNWM_RANDOM_ENCODER=1 uses the deterministic random-init ViT-S/16 of seed 0 instead (the demo
 # before it had a trained encoder).
@@ -13,10 +13,10 @@
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
-work="${1:?usage: make-demo-model.sh WORK_DIR [data|encoder|encode|train|eval|ablation|sizes ...]}"
+work="${1:?usage: make-demo-model.sh WORK_DIR [data|encoder|encode|train|arrival|eval|ablation|sizes ...]}"
 shift || true
 stages=("$@")
-[ ${#stages[@]} -eq 0 ] && stages=(data encoder encode train eval)
+[ ${#stages[@]} -eq 0 ] && stages=(data encoder encode train arrival eval)
 bin="${RELNWM_BIN:-$root/build-native}"
 relnwm="$bin/relnwm"
 [ -x "$relnwm" ] || { echo "make-demo-model: $relnwm not built (cmake --preset native && cmake --build --preset native)" >&2; exit 1; }
@@ -47,13 +47,21 @@ for stage in "${stages[@]}"; do
             [ -f "$work/model.ckpt" ] && resume=(--resume "$work/model.ckpt")
             "$relnwm" train --data "$work/sim-cache" --out "$work/model.safetensors" --config "$here/model.json" \
               --train-config "$here/train.json" --no-progress "${resume[@]}" ;;
+    arrival) # the arrival decision on the calibration seed 2000 (disjoint from eval navigate's 1000, the
+            # tuning seed 3000 and training): single view, look-around, geometric check
+            mkdir -p "$work/eval"
+            "$relnwm" eval arrival --seed 2000 --goals 120 --views 20 --model "$work/model.safetensors" --weights "$weights" \
+              --config "$here/eval-navigate.json" --geometric --json "$work/eval/arrival.json" ;;
     eval)   # the reported figure: simulated time runs on by a 1 s latency per plan (eval-navigate.json), the
-            # robot walking meanwhile; beside it the same episodes with the clock frozen (a diagnostic)
-            for clock in fixed frozen; do
+            # robot walking meanwhile; beside it the same episodes with the clock frozen (a diagnostic) and
+            # the goal-in-view diagnostic (goals in line of sight, the start facing them)
+            for run in fixed frozen in-view; do
               out="$work/eval/navigate.json"
-              [ "$clock" = frozen ] && out="$work/eval/navigate-frozen.json"
+              extra=(--clock fixed)
+              [ "$run" = frozen ] && out="$work/eval/navigate-frozen.json" && extra=(--clock frozen)
+              [ "$run" = in-view ] && out="$work/eval/navigate-in-view.json" && extra=(--clock fixed --goal-in-view)
               "$relnwm" eval navigate --seed 1000 --episodes 50 --model "$work/model.safetensors" --weights "$weights" \
-                --config "$here/eval-navigate.json" --clock "$clock" --json "$out" --no-progress
+                --config "$here/eval-navigate.json" "${extra[@]}" --json "$out" --no-progress
             done ;;
     ablation)  # the paper's Table 3 on simulator data: the same recipe for the full model and both baselines
             for variant in full concat cnn; do
@@ -87,6 +95,6 @@ for stage in "${stages[@]}"; do
             for h in "$work/ablation/full.history.csv" "$work"/sizes/*.history.csv; do
               [ -f "$h" ] && echo "sizes: $(basename "$h" .history.csv) $(tail -1 "$h")  (step,train_loss,val_loss,val_cos8,lr)"
             done ;;
-    *) echo "make-demo-model: unknown stage '$stage' (data, encoder, encode, train, eval, ablation, sizes)" >&2; exit 2 ;;
+    *) echo "make-demo-model: unknown stage '$stage' (data, encoder, encode, train, arrival, eval, ablation, sizes)" >&2; exit 2 ;;
   esac
 done
