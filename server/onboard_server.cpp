@@ -658,7 +658,7 @@ struct OnboardServer::Impl {
               name = b.value("name", name);
               force = b.value("force", false);
             }
-            if (name.size() > 64) name.resize(64);
+            name = http::utf8_prefix(name, 64);  // JSON strings are valid UTF-8: cut between characters
             const auto res = lock.acquire(name, lease_of(q), force, now());
             if (!res.granted)
               throw HttpError(409, "control held",
@@ -698,8 +698,8 @@ struct OnboardServer::Impl {
           Json base = config::to_json(pc);
           Json over;
           try {
-            over = Json::parse(p.data);
-          } catch (const Json::exception& e) {
+            over = http::parse_untrusted_json(p.data);
+          } catch (const std::exception& e) {
             throw HttpError(400, "malformed JSON", std::string("config part: ") + e.what());
           }
           if (!over.is_object()) throw HttpError(400, "bad request", "the config part must be a JSON object");
@@ -736,8 +736,8 @@ struct OnboardServer::Impl {
   void on_ws(http::ClientId client, std::string_view text) {
     Json m;
     try {
-      m = Json::parse(text);
-    } catch (const Json::exception&) {
+      m = http::parse_untrusted_json(text);
+    } catch (const std::exception&) {
       http.send_reply(client, Json{{"type", "reply"}, {"ok", false}, {"error", "malformed JSON"}}.dump());
       return;
     }

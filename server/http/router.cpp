@@ -44,12 +44,31 @@ Response Response::error(int status, std::string_view error, std::string_view de
   return r;
 }
 
+Json parse_untrusted_json(std::string_view text) {
+  // the callback sees every value start with its depth: refuse the first one nested too deep
+  const Json::parser_callback_t limit = [](int depth, Json::parse_event_t event, Json&) {
+    if ((event == Json::parse_event_t::object_start || event == Json::parse_event_t::array_start) && depth >= kMaxJsonDepth)
+      throw JsonTooDeep("JSON nested deeper than " + std::to_string(kMaxJsonDepth) + " levels");
+    return true;
+  };
+  return Json::parse(text, limit);
+}
+
 Json json_body(const Request& req) {
   try {
-    return Json::parse(req.body);
-  } catch (const Json::parse_error& e) {
+    return parse_untrusted_json(req.body);
+  } catch (const Json::exception& e) {
+    throw HttpError(400, "malformed JSON", e.what());
+  } catch (const JsonTooDeep& e) {
     throw HttpError(400, "malformed JSON", e.what());
   }
+}
+
+std::string utf8_prefix(std::string_view s, std::size_t max_bytes) {
+  if (s.size() <= max_bytes) return std::string(s);
+  std::size_t n = max_bytes;
+  while (n > 0 && (static_cast<unsigned char>(s[n]) & 0xC0) == 0x80) --n;  // s[n] continues a character: cut before it
+  return std::string(s.substr(0, n));
 }
 
 namespace {

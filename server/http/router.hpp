@@ -68,8 +68,22 @@ class HttpError : public std::runtime_error {
   std::string detail_;
 };
 
-/// Parses the request body as JSON; a syntax error is HttpError 400 "malformed JSON".
+/// JSON from a client: at most kMaxJsonDepth levels of arrays and objects (a deeper document is
+/// refused while parsing, before anything recursive — a copy, a merge, a dump — can exhaust the
+/// stack), strict UTF-8 (nlohmann's parser refuses ill-formed strings). Throws Json::parse_error
+/// (syntax, UTF-8) or throws JsonTooDeep.
+constexpr int kMaxJsonDepth = 32;
+struct JsonTooDeep : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+Json parse_untrusted_json(std::string_view text);
+
+/// Parses the request body with parse_untrusted_json; any failure is HttpError 400 "malformed JSON".
 Json json_body(const Request& req);
+
+/// The longest prefix of valid UTF-8 `s` of at most `max_bytes` bytes that ends on a code-point
+/// boundary (a cut inside a character would make the string unprintable as JSON).
+std::string utf8_prefix(std::string_view s, std::size_t max_bytes);
 
 using Handler = std::function<Response(const Request&)>;
 

@@ -296,7 +296,13 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     if (!authed_) {
       // Until authenticated only {"token": "..."} is accepted; anything else closes the client.
       Json j;
-      if (text) j = Json::parse(msg, nullptr, false);
+      if (text) {
+        try {
+          j = parse_untrusted_json(msg);
+        } catch (const std::exception&) {
+          j = Json();  // not an object: refused below
+        }
+      }
       if (!text || !j.is_object() || j.size() != 1 || !j.contains("token") || !j["token"].is_string()) {
         if (!impl_.cfg.open_read_routes)
           return close(websocket::close_code::policy_error, "authenticate first: {\"token\": \"...\"}");

@@ -379,6 +379,8 @@ TEST(Serve, OneControllerAtATimeAndALapsedLeaseStopsTheRobot) {
   EXPECT_EQ(s.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}}).status, 409);
   EXPECT_EQ(s.call("POST", "/api/v1/control", R"({"name": "bob", "colour": 1})").status, 400);
   EXPECT_EQ(s.call("POST", "/api/v1/control", "{nope").status, 400);
+  // hostile bodies: nesting far beyond the limit, a name whose 64-byte cut falls inside a character
+  EXPECT_EQ(s.call("POST", "/api/v1/control", "{\"name\": " + std::string(100000, '[') + "}").status, 400);
   ASSERT_EQ(s.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}, {"X-Relnwm-Lease", lease}}).status,
             201);
   ASSERT_EQ(s.call("POST", "/api/v1/navigation/start", "", {{"X-Relnwm-Lease", lease}}).status, 200);
@@ -386,8 +388,12 @@ TEST(Serve, OneControllerAtATimeAndALapsedLeaseStopsTheRobot) {
   ASSERT_TRUE(poll([&] { return s.state()["mode"] == "stopped"; }, 20s)) << s.state().dump();
   EXPECT_NE(s.state()["reason"].get<std::string>().find("lease"), std::string::npos) << s.state()["reason"];
   EXPECT_FALSE(s.state()["control"]["held"]);
-  // bob takes over by force while carol holds it
-  const auto c = s.call("POST", "/api/v1/control", R"({"name": "carol"})").json()["lease"].get<std::string>();
+  // bob takes over by force while carol holds it; carol's name is cut at 64 bytes between characters
+  const auto carol = s.call("POST", "/api/v1/control", "{\"name\": \"" + std::string(63, 'c') + "\xc3\xa9\"}");
+  ASSERT_EQ(carol.status, 200) << carol.body;
+  EXPECT_EQ(carol.json()["holder"], std::string(63, 'c'));
+  EXPECT_EQ(s.state()["control"]["holder"], std::string(63, 'c'));  // the state dump stays printable
+  const auto c = carol.json()["lease"].get<std::string>();
   const auto f = s.call("POST", "/api/v1/control", R"({"name": "bob", "force": true})");
   ASSERT_EQ(f.status, 200);
   EXPECT_EQ(s.call("POST", "/api/v1/navigation/stop", "", {{"X-Relnwm-Lease", c}}).status, 409);

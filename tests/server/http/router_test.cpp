@@ -86,5 +86,37 @@ TEST(JsonBody, MalformedIsHttpError400) {
   EXPECT_EQ(json_body(req)["a"], 1);
 }
 
+// Deep nesting is refused while parsing (a recursive copy or merge of it would exhaust the stack);
+// ill-formed UTF-8 is a syntax error.
+TEST(JsonBody, NestingDeeperThanTheLimitAndIllFormedUtf8AreRefused) {
+  auto nested = [](int depth) { return std::string(depth, '[') + std::string(depth, ']'); };
+  EXPECT_NO_THROW(parse_untrusted_json(nested(kMaxJsonDepth)));
+  EXPECT_THROW(parse_untrusted_json(nested(kMaxJsonDepth + 1)), JsonTooDeep);
+  EXPECT_THROW(parse_untrusted_json(nested(200000)), JsonTooDeep);  // would overflow a recursive copy
+  EXPECT_THROW(parse_untrusted_json("{\"a\": " + nested(100) + "}"), JsonTooDeep);
+  Request req;
+  req.body = "{\"id\": " + nested(100000) + "}";
+  try {
+    json_body(req);
+    FAIL();
+  } catch (const HttpError& e) {
+    EXPECT_EQ(e.status(), 400);
+    EXPECT_NE(e.detail().find("nested deeper than 32"), std::string::npos) << e.detail();
+  }
+  EXPECT_THROW(parse_untrusted_json("\"\xc3\x28\""), Json::parse_error);
+}
+
+TEST(Utf8Prefix, CutsBetweenCharacters) {
+  const std::string e_acute = "\xc3\xa9", euro = "\xe2\x82\xac";
+  EXPECT_EQ(utf8_prefix(std::string(63, 'a') + e_acute, 64), std::string(63, 'a'));  // not half of the é
+  EXPECT_EQ(utf8_prefix(std::string(62, 'a') + e_acute, 64), std::string(62, 'a') + e_acute);
+  EXPECT_EQ(utf8_prefix("ab" + euro, 4), "ab");
+  EXPECT_EQ(utf8_prefix("ab" + euro, 5), "ab" + euro);
+  EXPECT_EQ(utf8_prefix("abc", 64), "abc");
+  // whatever the cut, the result dumps as JSON
+  const std::string mixed = "x" + euro + e_acute + euro + "y";
+  for (std::size_t n = 0; n <= mixed.size(); ++n) EXPECT_NO_THROW(Json(utf8_prefix(mixed, n)).dump()) << n;
+}
+
 }  // namespace
 }  // namespace relnwm::server::http
