@@ -309,7 +309,7 @@ struct OnboardServer::Impl {
       j["waypoints"] = std::move(wps);
       j["timings"]["encode_ms"] = p->encode_ms;
       j["published"] = now();
-      auto msg = std::make_shared<const std::string>(j.dump());
+      auto msg = std::make_shared<const std::string>(http::dump_json(j));
       {
         std::lock_guard g(mu);
         plan_message = msg;
@@ -317,7 +317,7 @@ struct OnboardServer::Impl {
       http.broadcast(http::Channel::plan, *msg);
     }
     record(s);
-    http.broadcast(http::Channel::state, state_json(false).dump());  // the change; the histories follow at history_hz
+    http.broadcast(http::Channel::state, http::dump_json(state_json(false)));  // the change; the histories follow at history_hz
   }
   std::atomic<std::uint64_t> sample_seed{0};
   std::shared_ptr<const PlanRecord> last_plan;  // navigator thread only
@@ -351,7 +351,7 @@ struct OnboardServer::Impl {
         record(nav.status());
         const bool histories = t >= next_history;
         if (histories) next_history = std::max(next_history + history_period, t);
-        http.broadcast(http::Channel::state, state_json(histories).dump());
+        http.broadcast(http::Channel::state, http::dump_json(state_json(histories)));
         if (lock.take_expired(now())) post([this] { lease_lapsed(); });
       }
       run_cv.wait_until(run_lock, std::min(next_camera, next_state));
@@ -738,16 +738,16 @@ struct OnboardServer::Impl {
     try {
       m = http::parse_untrusted_json(text);
     } catch (const std::exception&) {
-      http.send_reply(client, Json{{"type", "reply"}, {"ok", false}, {"error", "malformed JSON"}}.dump());
+      http.send_reply(client, http::dump_json(Json{{"type", "reply"}, {"ok", false}, {"error", "malformed JSON"}}));
       return;
     }
     if (m.is_object() && m.size() == 1 && m.contains("token")) {  // already authenticated (cookie): say so again
-      http.send_reply(client, Json{{"type", "auth"}, {"ok", true}, {"client", client}}.dump());
+      http.send_reply(client, http::dump_json(Json{{"type", "auth"}, {"ok", true}, {"client", client}}));
       return;
     }
     const Json id = m.is_object() && m.contains("id") ? m["id"] : Json(nullptr);
     auto fail = [&](const std::string& error, const std::string& detail) {
-      http.send_reply(client, Json{{"type", "reply"}, {"id", id}, {"ok", false}, {"error", error}, {"detail", detail}}.dump());
+      http.send_reply(client, http::dump_json(Json{{"type", "reply"}, {"id", id}, {"ok", false}, {"error", error}, {"detail", detail}}));
     };
     if (!m.is_object() || m.value("type", "") != "command" || !m.contains("op") || !m["op"].is_string())
       return fail("bad request", "expected {\"type\": \"command\", \"id\": N, \"op\": \"...\"}");
@@ -755,11 +755,11 @@ struct OnboardServer::Impl {
     const std::string lease = m.contains("lease") && m["lease"].is_string() ? m["lease"].get<std::string>() : "";
     if (op == "estop") {  // at once, on this strand: no lock, no waiting for the navigator
       estop();
-      http.send_reply(client, Json{{"type", "reply"}, {"id", id}, {"ok", true}}.dump());
+      http.send_reply(client, http::dump_json(Json{{"type", "reply"}, {"id", id}, {"ok", true}}));
       return;
     }
     if (op == "ping") {
-      http.send_reply(client, Json{{"type", "reply"}, {"id", id}, {"ok", true}, {"time", now()}}.dump());
+      http.send_reply(client, http::dump_json(Json{{"type", "reply"}, {"id", id}, {"ok", true}, {"time", now()}}));
       return;
     }
     post([this, client, id, op, lease] {
@@ -774,7 +774,7 @@ struct OnboardServer::Impl {
         reply["error"] = e.error();
         reply["detail"] = e.detail();
       }
-      http.send_reply(client, reply.dump());
+      http.send_reply(client, http::dump_json(reply));
     });
   }
 

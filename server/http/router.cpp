@@ -23,7 +23,7 @@ const std::string* Request::header(std::string_view lower_name) const {
 Response Response::json(const Json& j, int status) {
   Response r;
   r.status = status;
-  r.body = j.dump();
+  r.body = dump_json(j);
   return r;
 }
 
@@ -40,7 +40,7 @@ Response Response::error(int status, std::string_view error, std::string_view de
   Json j = {{"error", std::string(error)}, {"detail", std::string(detail)}};
   Response r;
   r.status = status;
-  r.body = j.dump(-1, ' ', false, Json::error_handler_t::replace);
+  r.body = dump_json(j);
   return r;
 }
 

@@ -78,6 +78,10 @@ struct JsonTooDeep : std::runtime_error {
 };
 Json parse_untrusted_json(std::string_view text);
 
+/// JSON text that never throws: a string that is not valid UTF-8 (from a device, a file name) is
+/// written with U+FFFD in place of its ill-formed bytes instead of failing the whole message.
+inline std::string dump_json(const Json& j) { return j.dump(-1, ' ', false, Json::error_handler_t::replace); }
+
 /// Parses the request body with parse_untrusted_json; any failure is HttpError 400 "malformed JSON".
 Json json_body(const Request& req);
 

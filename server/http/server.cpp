@@ -261,7 +261,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
       send_auth_ok();
     } else if (impl_.cfg.open_read_routes) {  // a read-only viewer: broadcasts now, commands after a token
       queue_reply(std::make_shared<const std::string>(
-          Json{{"type", "auth"}, {"ok", false}, {"read_only", true}, {"client", id_}}.dump()));
+          dump_json(Json{{"type", "auth"}, {"ok", false}, {"read_only", true}, {"client", id_}})));
     } else {
       auth_timer_.expires_after(seconds(impl_.cfg.ws_auth_timeout_s));
       auth_timer_.async_wait([self = this->shared_from_this()](beast::error_code e) {
@@ -273,7 +273,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
 
   void send_auth_ok() {
     queue_reply(std::make_shared<const std::string>(
-        Json{{"type", "auth"}, {"ok", true}, {"client", id_}}.dump()));
+        dump_json(Json{{"type", "auth"}, {"ok", true}, {"client", id_}})));
   }
 
   void do_read() { ws_.async_read(buffer_, beast::bind_front_handler(&WsSession::on_read, this->shared_from_this())); }
@@ -307,7 +307,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
         if (!impl_.cfg.open_read_routes)
           return close(websocket::close_code::policy_error, "authenticate first: {\"token\": \"...\"}");
         queue_reply(std::make_shared<const std::string>(
-            Json{{"type", "error"}, {"error", "read-only"}, {"detail", "send {\"token\": \"...\"} to send commands"}}.dump()));
+            dump_json(Json{{"type", "error"}, {"error", "read-only"}, {"detail", "send {\"token\": \"...\"} to send commands"}})));
         return do_read();
       }
       if (constant_time_equal(j["token"].get<std::string>(), impl_.token)) {
@@ -327,17 +327,16 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     }
     if (!text) {
       queue_reply(std::make_shared<const std::string>(
-          Json{{"type", "error"}, {"error", "binary messages are not accepted"}}.dump()));
+          dump_json(Json{{"type", "error"}, {"error", "binary messages are not accepted"}})));
     } else if (impl_.ws_handler) {
       try {
         impl_.ws_handler(id_, msg);
       } catch (const std::exception& e) {
         queue_reply(std::make_shared<const std::string>(
-            Json{{"type", "error"}, {"error", "command failed"}, {"detail", e.what()}}.dump(
-                -1, ' ', false, Json::error_handler_t::replace)));
+            dump_json(Json{{"type", "error"}, {"error", "command failed"}, {"detail", e.what()}})));
       }
     } else {
-      queue_reply(std::make_shared<const std::string>(Json{{"type", "error"}, {"error", "no command handler"}}.dump()));
+      queue_reply(std::make_shared<const std::string>(dump_json(Json{{"type", "error"}, {"error", "no command handler"}})));
     }
     do_read();
   }

@@ -106,6 +106,16 @@ TEST(JsonBody, NestingDeeperThanTheLimitAndIllFormedUtf8AreRefused) {
   EXPECT_THROW(parse_untrusted_json("\"\xc3\x28\""), Json::parse_error);
 }
 
+// every message the server writes goes through dump_json: ill-formed bytes (a device name, a file
+// name) become U+FFFD instead of an exception on the streams thread
+TEST(DumpJson, IllFormedUtf8IsReplacedNotThrown) {
+  const Json j = {{"source", std::string("cam\xff\xfe" "0")}};
+  EXPECT_THROW(j.dump(), Json::type_error);
+  std::string text;
+  ASSERT_NO_THROW(text = dump_json(j));
+  EXPECT_EQ(Json::parse(text)["source"].get<std::string>(), std::string("cam\xef\xbf\xbd\xef\xbf\xbd" "0"));
+}
+
 TEST(Utf8Prefix, CutsBetweenCharacters) {
   const std::string e_acute = "\xc3\xa9", euro = "\xe2\x82\xac";
   EXPECT_EQ(utf8_prefix(std::string(63, 'a') + e_acute, 64), std::string(63, 'a'));  // not half of the é
