@@ -131,7 +131,7 @@ int cmd_encode(std::span<const std::string> argv) {
 int cmd_encoder(std::span<const std::string> argv) {
   ArgParser p("encoder init --seed N --out FILE [--layout hf|pth] [--config FILE.json]",
               "Writes deterministic random DINOv3 weights (a portable generator: the same file on every\n"
-              "platform). Not a trained model; for tests and the demo when the official weights are absent.");
+              "platform). Not a trained model; for tests. `relnwm encoder train --help` trains one on posed frames.");
   p.positionals("init", "the action", 1, 1)
       .option("seed", "N", "random seed", "0")
       .option("out", "FILE", "output .safetensors")
@@ -143,7 +143,7 @@ int cmd_encoder(std::span<const std::string> argv) {
     std::fputs(p.help_text().c_str(), stdout);
     return 0;
   }
-  if (a.positionals()[0] != "init") throw UsageError("unknown action '" + a.positionals()[0] + "' (expected init)");
+  if (a.positionals()[0] != "init") throw UsageError("unknown action '" + a.positionals()[0] + "' (expected init or train)");
   const auto seed = static_cast<std::uint64_t>(a.get_int("seed", 0, std::numeric_limits<long long>::max()));
   const std::string out = a.get("out");
   const std::string layout_s = a.get("layout");
