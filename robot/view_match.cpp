@@ -67,6 +67,15 @@ ViewMatch match_views(const RgbImage& a, const RgbImage& b, const ViewMatchOptio
     const double j00 = (h.at<double>(0, 0) - x * h.at<double>(2, 0)) / w, j01 = (h.at<double>(0, 1) - x * h.at<double>(2, 1)) / w;
     const double j10 = (h.at<double>(1, 0) - y * h.at<double>(2, 0)) / w, j11 = (h.at<double>(1, 1) - y * h.at<double>(2, 1)) / w;
     m.scale = std::sqrt(std::abs(j00 * j11 - j01 * j10));
+    // H = K (R + t n^T / d) K^-1: the translation over the plane's distance of each decomposition
+    const double fy = f, cxa = 0.5 * a.width, cya = 0.5 * a.height;
+    const cv::Matx33d k(f, 0, cxa, 0, fy, cya, 0, 0, 1);
+    std::vector<cv::Mat> rotations, translations, normals;
+    // h maps b (goal) to a (robot): the decomposition is of the motion from the goal's camera to the robot's
+    if (cv::decomposeHomographyMat(h, k, rotations, translations, normals) > 0) {
+      m.baseline = 1e300;
+      for (const auto& t : translations) m.baseline = std::min(m.baseline, cv::norm(t));
+    }
   }
   return m;
 }

@@ -25,6 +25,10 @@ struct ViewMatch {
   int inliers = 0;   // of the RANSAC homography (0 when fewer than 8 matches)
   double yaw_rad = 0;  // the goal view's centre seen from view a: turn by this (left positive) to face it
   double scale = 0;    // the homography's zoom at the goal view's centre (1: the same distance to the scene; 0: no homography)
+  // the camera's translation relative to the matched plane's distance, |t| / d, of the homography's
+  // decompositions (the smallest): ~0 for a turn on the spot, 0.25 for 1 m sideways of a wall 4 m
+  // away; -1 without a homography
+  double baseline = -1;
 };
 
 /// Matches view `a` (the robot's) against view `b` (the goal's); both RGB in [0, 1], any size.

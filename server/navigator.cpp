@@ -42,6 +42,7 @@ void NavigatorConfig::validate() const {
   if (arrival_min_inliers < 0) throw Error("arrival_min_inliers: must be >= 0");
   if (!(arrival_max_zoom >= 1)) throw Error("arrival_max_zoom: must be >= 1");
   if (arrival_min_goal_features < 0) throw Error("arrival_min_goal_features: must be >= 0");
+  if (!(arrival_max_baseline >= 0)) throw Error("arrival_max_baseline: must be >= 0");
   if (!(camera_hfov_deg > 0 && camera_hfov_deg < 180)) throw Error("camera_hfov_deg: must be in (0, 180)");
   if (!(rescan_after_s >= 0)) throw Error("rescan_after_s: must be >= 0");
   if (!(scan_yaw_rate_rps > 0 && scan_yaw_rate_rps <= planner.max_yaw_rate_rps))
@@ -611,20 +612,21 @@ MotionCommand Navigator::verify_turn(double now, bool encoded) {
     if (verify_min_ <= confirm && geometric && verify_best_)
       m = robot::match_views(*verify_best_, goal_image_, {.hfov_deg = config_.camera_hfov_deg});
     const bool matched = m.inliers >= config_.arrival_min_inliers && m.scale * config_.arrival_max_zoom >= 1 &&
-                         m.scale <= config_.arrival_max_zoom;
+                         m.scale <= config_.arrival_max_zoom &&
+                         (config_.arrival_max_baseline == 0 || (m.baseline >= 0 && m.baseline <= config_.arrival_max_baseline));
     if (verify_min_ <= confirm && (!geometric || matched)) {
       std::snprintf(buf, sizeof buf, "goal reached: verified by a +-%.0f deg look-around, lowest energy %.4f <= %.4f",
                     config_.arrival_look_deg, verify_min_, confirm);
       if (geometric)
-        std::snprintf(buf + std::strlen(buf), sizeof buf - std::strlen(buf), ", %d homography inliers at zoom %.2f",
-                      m.inliers, m.scale);
+        std::snprintf(buf + std::strlen(buf), sizeof buf - std::strlen(buf), ", %d homography inliers at zoom %.2f, baseline %.2f",
+                      m.inliers, m.scale, m.baseline);
       enter(NavMode::arrived, buf);
       return {};
     }
     if (verify_min_ <= confirm)
-      std::snprintf(buf, sizeof buf, "the look-around's best view matched the goal photo with %d homography inliers at zoom %.2f "
-                    "(needs >= %d within 1/%.2f..%.2f)", m.inliers, m.scale, config_.arrival_min_inliers,
-                    config_.arrival_max_zoom, config_.arrival_max_zoom);
+      std::snprintf(buf, sizeof buf, "the look-around's best view matched the goal photo with %d homography inliers at zoom %.2f, "
+                    "baseline %.2f (needs >= %d within 1/%.2f..%.2f, <= %.2f)", m.inliers, m.scale, m.baseline,
+                    config_.arrival_min_inliers, config_.arrival_max_zoom, config_.arrival_max_zoom, config_.arrival_max_baseline);
     else
       std::snprintf(buf, sizeof buf, "the look-around's lowest energy %.4f > %.4f", verify_min_, confirm);
     event("arrival_rejected", buf);

@@ -58,6 +58,7 @@ struct NavigatorConfig {
   double arrival_confirm_energy = 0;  // ... the look-around's lowest energy at or below this (0: arrival_energy)
   int arrival_min_inliers = 0;      // ... and its view matched to the goal photo with this many homography inliers (0: off)
   double arrival_max_zoom = 1.3;    // ... at a zoom within [1/this, this] (the same distance to the scene)
+  double arrival_max_baseline = 0.3;    // ... and a translation of at most this times the scene's distance
   int arrival_min_goal_features = 100;  // ... checked only when the goal photo has this many ORB features
   double camera_hfov_deg = 90;      // the camera's horizontal field of view (the geometric check's heading)
   bool scan_on_start = true;        // look around before the first plan (docs/design/navigator.md)
@@ -88,6 +89,10 @@ struct NavigatorConfig {
     v("arrival_max_zoom", arrival_max_zoom,
       "verified arrival, geometric check: the homography's zoom at the goal view's centre must be within [1/this, this] "
       "(a view from metres behind or ahead sees the scene smaller or larger)");
+    v("arrival_max_baseline", arrival_max_baseline,
+      "verified arrival, geometric check: the homography's translation over the matched plane's distance (|t|/d of its "
+      "decompositions, the smallest) must be at most this: a turn on the spot is ~0, 1 m sideways of a wall 4 m away 0.25 "
+      "(0: not checked)");
     v("arrival_min_goal_features", arrival_min_goal_features,
       "verified arrival, geometric check: made only when the goal photo has at least this many ORB features (a bare wall "
       "or a dark corner has too few to match reliably; then the energy decides alone)");

@@ -161,6 +161,7 @@ int eval_arrival(std::span<const std::string> argv) {
     int inliers = -1;     // --geometric: homography inliers of that view against the goal photo
     double geo_yaw = 0;   // ... the turn it says would face the goal's view
     double zoom = 0;      // ... the homography's zoom at the goal view's centre
+    double baseline = -1;  // ... the translation over the plane's distance
     int goal_features = 0;
   };
   std::vector<Sample> samples;
@@ -205,6 +206,7 @@ int eval_arrival(std::span<const std::string> argv) {
         smp.inliers = m.inliers;
         smp.geo_yaw = m.yaw_rad;
         smp.zoom = m.scale;
+        smp.baseline = m.baseline;
         smp.goal_features = m.features_b;
       }
       samples.push_back(smp);
@@ -327,6 +329,7 @@ int eval_arrival(std::span<const std::string> argv) {
     const double max_zoom = cfg.navigator.arrival_max_zoom;
     md += "\n**verified decision with the geometric check** (homography inliers >= N at a zoom within 1/" +
           std::to_string(max_zoom).substr(0, 4) + ".." + std::to_string(max_zoom).substr(0, 4) +
+          ", baseline <= " + std::to_string(cfg.navigator.arrival_max_baseline).substr(0, 4) +
           "; skipped for a goal photo with fewer than F ORB features): best precision at recall >= 0.60\n\n"
           "| N | F | precision | recall | T |\n|---|---|---|---|---|\n";
     std::vector<float> cands;
@@ -339,8 +342,10 @@ int eval_arrival(std::span<const std::string> argv) {
       for (float t : cands) {
         int declared = 0, good = 0, hit = 0;
         for (const auto& s : samples) {
+          const double max_baseline = cfg.navigator.arrival_max_baseline;
           const bool geo_ok = s.goal_features < std::max(floor, min_features) ||
-                              (s.inliers >= floor && s.zoom * max_zoom >= 1 && s.zoom <= max_zoom);
+                              (s.inliers >= floor && s.zoom * max_zoom >= 1 && s.zoom <= max_zoom &&
+                               (max_baseline == 0 || (s.baseline >= 0 && s.baseline <= max_baseline)));
           if (!(s.energy <= candidate || look == 0) || s.look_energy > t || !geo_ok) continue;
           ++declared;
           good += s.distance <= cfg.success_radius_m;
@@ -384,6 +389,7 @@ int eval_arrival(std::span<const std::string> argv) {
                               {"inliers", s.inliers},
                               {"geometric_yaw_rad", s.geo_yaw},
                               {"zoom", s.zoom},
+                              {"baseline", s.baseline},
                               {"goal_features", s.goal_features}});
   const std::filesystem::path json_file(a.get("json"));
   if (json_file.has_parent_path()) std::filesystem::create_directories(json_file.parent_path());

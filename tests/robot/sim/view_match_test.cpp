@@ -15,8 +15,9 @@ namespace {
 
 using sim::Pose2;
 
-// measured (seeds 11-14): near views 24-40 inliers at zoom 0.86-0.97; 3 m back 0-31 inliers at
-// zoom 0.45-0.73; some views face a bare wall and have no features at all
+// measured (seeds 11-14): near views 24-40 inliers at zoom 0.86-0.97, baseline |t|/d 0.05-0.22; 3 m
+// back 0-31 inliers at zoom 0.45-0.73, baseline 0.98-3.2; some views face a bare wall and have no
+// features at all
 TEST(ViewMatch, NearViewsMatchAtUnitZoomFarOnesDoNot) {
   sim::SimConfig cfg;
   int checked = 0;
@@ -37,6 +38,8 @@ TEST(ViewMatch, NearViewsMatchAtUnitZoomFarOnesDoNot) {
       if (mn.matches < 20) continue;  // a bare wall: nothing to check
       ++checked;
       EXPECT_TRUE(passes(mn)) << "seed " << seed << " goal " << k << ": 0.2 m away, " << mn.inliers << " inliers at zoom " << mn.scale;
+      EXPECT_LT(mn.baseline, 0.3) << "seed " << seed << " goal " << k;  // 0.2 m behind, the scene metres away
+      if (mf.inliers >= 8) EXPECT_GT(mf.baseline, 0.5) << "seed " << seed << " goal " << k;  // 3 m behind
       // the near view is turned 0.1 rad left of the goal's: the goal's centre is to its right
       EXPECT_NEAR(mn.yaw_rad, -0.1, 0.05) << "seed " << seed << " goal " << k;
     }
