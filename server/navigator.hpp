@@ -57,9 +57,9 @@ struct NavigatorConfig {
   double arrival_look_deg = 0;      // a candidate is verified by turning +-this in place (0: declared at once)
   double arrival_confirm_energy = 0;  // ... the look-around's lowest energy at or below this (0: arrival_energy)
   int arrival_min_inliers = 0;      // ... and its view matched to the goal photo with this many homography inliers (0: off)
-  double arrival_max_zoom = 1.3;    // ... at a zoom within [1/this, this] (the same distance to the scene)
-  double arrival_max_baseline = 0.3;    // ... and a translation of at most this times the scene's distance
-  int arrival_min_goal_features = 100;  // ... checked only when the goal photo has this many ORB features
+  double arrival_max_zoom = 1.2;    // ... at a zoom within [1/this, this] (the same distance to the scene)
+  double arrival_max_baseline = 0.5;    // ... and a translation of at most this times the scene's distance
+  int arrival_min_goal_features = 50;   // ... checked only when the goal photo has this many ORB features
   double camera_hfov_deg = 90;      // the camera's horizontal field of view (the geometric check's heading)
   bool scan_on_start = true;        // look around before the first plan (docs/design/navigator.md)
   double scan_yaw_rate_rps = 0.8;   // turn rate of the scan and of the turn after it
