@@ -39,7 +39,9 @@ TEST(ViewMatch, NearViewsMatchAtUnitZoomFarOnesDoNot) {
       ++checked;
       EXPECT_TRUE(passes(mn)) << "seed " << seed << " goal " << k << ": 0.2 m away, " << mn.inliers << " inliers at zoom " << mn.scale;
       EXPECT_LT(mn.baseline, 0.3) << "seed " << seed << " goal " << k;  // 0.2 m behind, the scene metres away
-      if (mf.inliers >= 8) EXPECT_GT(mf.baseline, 0.5) << "seed " << seed << " goal " << k;  // 3 m behind
+      if (mf.inliers >= 8) {  // 3 m behind
+        EXPECT_GT(mf.baseline, 0.5) << "seed " << seed << " goal " << k;
+      }
       // the near view is turned 0.1 rad left of the goal's: the goal's centre is to its right
       EXPECT_NEAR(mn.yaw_rad, -0.1, 0.05) << "seed " << seed << " goal " << k;
     }
