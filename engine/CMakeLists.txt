@@ -3,6 +3,7 @@
 add_library(relnwm_core
   core/config.cpp
   core/error.cpp
+  core/fault_barrier.cpp
   core/log.cpp
   se2.cpp)
 target_link_libraries(relnwm_core PUBLIC relnwm_options nlohmann_json::nlohmann_json)

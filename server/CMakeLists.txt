@@ -2,6 +2,7 @@
 # server/http/server.cpp so that it compiles once). Depends on relnwm_core only.
 add_library(relnwm_http
   http/auth.cpp
+  http/token_file.cpp
   http/config.cpp
   http/metrics.cpp
   http/multipart.cpp

@@ -271,7 +271,7 @@ void Navigator::resume(double now) {
 void Navigator::stop(const std::string& reason) { enter(NavMode::stopped, reason); }
 
 void Navigator::fault(const std::string& reason) {
-  if (mode_ == NavMode::navigating || mode_ == NavMode::paused) enter(NavMode::fault, "robot link: " + reason);
+  if (mode_ == NavMode::navigating || mode_ == NavMode::paused) enter(NavMode::fault, reason);
 }
 
 void Navigator::estop() {

@@ -196,8 +196,8 @@ class Navigator {
   void stop(const std::string& reason = "operator stop");
   /// Always allowed: stops now and latches until release_estop().
   void estop();
-  /// The robot link failed (a dead peer, stale sensors): navigating or paused → fault with the
-  /// reason; the next tick returns a stop. Other modes are kept.
+  /// Something failed (the robot link: a dead peer, stale sensors; an internal error): navigating or
+  /// paused → fault with `reason` as it is; the next tick returns a stop. Other modes are kept.
   void fault(const std::string& reason);
   void release_estop();
 

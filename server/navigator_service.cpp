@@ -1,6 +1,9 @@
 #include "server/navigator_service.hpp"
 
+#include "engine/core/fault_barrier.hpp"
+
 #include <exception>
+#include <string>
 #include <vector>
 
 namespace relnwm::server {
@@ -23,10 +26,16 @@ NavigatorService::~NavigatorService() { stop(); }
 
 void NavigatorService::start() {
   if (running_.exchange(true)) return;
+  halted_.store(false);
   thread_ = std::thread([this] { loop(); });
 }
 
 void NavigatorService::stop() {
+  {
+    std::lock_guard motion(motion_mu_);
+    halted_.store(true);  // the robot first: no follow() from here on, not even by the tick in progress
+    robot_.halt();
+  }
   if (!running_.exchange(false)) return;
   if (thread_.joinable()) thread_.join();
   robot_.halt();  // after the join: the loop cannot follow() once more
@@ -61,6 +70,21 @@ void NavigatorService::estop() {
       std::promise<void>());
 }
 
+void NavigatorService::fault(const std::string& reason) {
+  {
+    std::lock_guard motion(motion_mu_);  // like estop(): no follow() between the flag and the halt
+    fault_pending_.store(true);
+    robot_.halt();
+  }
+  std::lock_guard lock(mu_);
+  queue_.emplace_back(
+      [this, reason](Navigator& n, double) {
+        fault_pending_.store(false);
+        n.fault(reason);
+      },
+      std::promise<void>());
+}
+
 NavigatorStatus NavigatorService::status() const {
   std::lock_guard lock(snap_mu_);
   return status_;
@@ -79,67 +103,81 @@ void NavigatorService::set_listener(Listener listener) {
 void NavigatorService::loop() {
   const auto period = std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(1.0 / tick_hz_));
   auto next = Clock::now();
-  double last_frame = -1, last_pose = -1;
+  Seen seen;
   while (running_.load()) {
-    if (const auto f = robot_.latest_frame(); f && f->stamp != last_frame) {
-      nav_.on_frame(f->image, f->stamp);
-      last_frame = f->stamp;
-    }
-    if (const auto p = robot_.latest_pose(); p && p->second != last_pose) {
-      nav_.on_odometry(p->first, p->second);
-      last_pose = p->second;
-    }
-    std::deque<std::pair<Command, std::promise<void>>> commands;
-    Listener listener;
-    {
-      std::lock_guard lock(mu_);
-      commands.swap(queue_);
-      listener = listener_;
-    }
-    std::vector<std::exception_ptr> results(commands.size());
-    for (std::size_t i = 0; i < commands.size(); ++i) {
-      try {
-        commands[i].first(nav_, seconds_since(epoch_));
-      } catch (...) {
-        results[i] = std::current_exception();
+    // the barrier: a throw anywhere in a tick (the navigator, the link, the listener) halts the robot,
+    // ends navigation as a fault, and the loop goes on serving commands
+    guarded("navigator", [&] { step(seen); }, [&](const std::string& what) {
+      {
+        std::lock_guard motion(motion_mu_);
+        robot_.halt();
       }
-    }
-    if (!commands.empty()) {  // a caller returning from call() sees the state its command made
+      nav_.fault("internal error on the navigator thread: " + what);
       std::lock_guard lock(snap_mu_);
       status_ = nav_.status();
-    }
-    for (std::size_t i = 0; i < commands.size(); ++i)
-      results[i] ? commands[i].second.set_exception(results[i]) : commands[i].second.set_value();
-    // A link fault (a dead peer, stale sensors) ends navigation; the link has stopped the robot itself.
-    if (const std::string f = robot_.fault(); !f.empty()) nav_.fault(f);
-    const MotionCommand c = nav_.tick(seconds_since(epoch_));
-    if (c.kind == MotionCommand::Kind::follow) {
-      if (const std::string f = robot_.fault(); !f.empty()) {
-        nav_.fault(f);  // it failed during the plan: the plan is not followed
-      } else {
-        std::lock_guard motion(motion_mu_);
-        if (!estop_pending_.load()) robot_.follow(c.waypoints);
-      }
-    }
-    if (c.kind == MotionCommand::Kind::stop) robot_.halt();
-    if (nav_.status().mode != NavMode::navigating && c.kind != MotionCommand::Kind::stop) robot_.halt();
-    const NavigatorStatus s = nav_.status();
-    const auto plan = nav_.last_plan();
-    {
-      std::lock_guard lock(snap_mu_);
-      status_ = s;
-      plan_ = plan;
-    }
-    const std::vector<NavEvent> events = nav_.take_events();
-    const bool changed = plan != notified_plan_ || s.mode != notified_.mode || s.reason != notified_.reason ||
-                         s.estop != notified_.estop || !events.empty();
-    if (changed && listener) listener(s, plan, events);
-    notified_ = s;
-    notified_plan_ = plan;
+    });
     next += period;
     if (next < Clock::now()) next = Clock::now();
     std::this_thread::sleep_until(next);
   }
+}
+
+void NavigatorService::step(Seen& seen) {
+  if (const auto f = robot_.latest_frame(); f && f->stamp != seen.frame) {
+    seen.frame = f->stamp;  // first: a frame that throws is not fed again and again
+    nav_.on_frame(f->image, f->stamp);
+  }
+  if (const auto p = robot_.latest_pose(); p && p->second != seen.pose) {
+    seen.pose = p->second;
+    nav_.on_odometry(p->first, p->second);
+  }
+  std::deque<std::pair<Command, std::promise<void>>> commands;
+  Listener listener;
+  {
+    std::lock_guard lock(mu_);
+    commands.swap(queue_);
+    listener = listener_;
+  }
+  std::vector<std::exception_ptr> results(commands.size());
+  for (std::size_t i = 0; i < commands.size(); ++i) {
+    try {
+      commands[i].first(nav_, seconds_since(epoch_));
+    } catch (...) {
+      results[i] = std::current_exception();
+    }
+  }
+  if (!commands.empty()) {  // a caller returning from call() sees the state its command made
+    std::lock_guard lock(snap_mu_);
+    status_ = nav_.status();
+  }
+  for (std::size_t i = 0; i < commands.size(); ++i)
+    results[i] ? commands[i].second.set_exception(results[i]) : commands[i].second.set_value();
+  // A link fault (a dead peer, stale sensors) ends navigation; the link has stopped the robot itself.
+  if (const std::string f = robot_.fault(); !f.empty()) nav_.fault("robot link: " + f);
+  const MotionCommand c = nav_.tick(seconds_since(epoch_));
+  if (c.kind == MotionCommand::Kind::follow) {
+    if (const std::string f = robot_.fault(); !f.empty()) {
+      nav_.fault("robot link: " + f);  // it failed during the plan: the plan is not followed
+    } else {
+      std::lock_guard motion(motion_mu_);
+      if (!estop_pending_.load() && !fault_pending_.load() && !halted_.load()) robot_.follow(c.waypoints);
+    }
+  }
+  if (c.kind == MotionCommand::Kind::stop) robot_.halt();
+  if (nav_.status().mode != NavMode::navigating && c.kind != MotionCommand::Kind::stop) robot_.halt();
+  const NavigatorStatus s = nav_.status();
+  const auto plan = nav_.last_plan();
+  {
+    std::lock_guard lock(snap_mu_);
+    status_ = s;
+    plan_ = plan;
+  }
+  const std::vector<NavEvent> events = nav_.take_events();
+  const bool changed = plan != notified_plan_ || s.mode != notified_.mode || s.reason != notified_.reason ||
+                       s.estop != notified_.estop || !events.empty();
+  notified_ = s;  // before the listener: a listener that throws is not called again for the same change
+  notified_plan_ = plan;
+  if (changed && listener) listener(s, plan, events);
 }
 
 }  // namespace relnwm::server

@@ -39,7 +39,7 @@ class NavigatorService {
   NavigatorService& operator=(const NavigatorService&) = delete;
 
   void start();
-  /// Stops the thread; the robot is halted first.
+  /// Halts the robot at once (no tick follows a plan after it), then stops the thread.
   void stop();
 
   /// Runs `command` on the navigator thread before its next tick and waits for it; an exception
@@ -49,12 +49,20 @@ class NavigatorService {
   /// from this thread through RobotLink::estop, the navigator latches at its next tick).
   void estop();
 
+  /// Ends navigation as a fault with `reason` (another thread's fault, server/fault barriers): the
+  /// robot is halted at once from this thread, the navigator enters fault at its next tick.
+  void fault(const std::string& reason);
+
   NavigatorStatus status() const;
   std::shared_ptr<const PlanRecord> last_plan() const;
   void set_listener(Listener listener);
 
  private:
+  struct Seen {
+    double frame = -1, pose = -1;  // stamps of the last frame and pose fed to the navigator
+  };
   void loop();
+  void step(Seen& seen);  // one tick; loop() runs it under the exception barrier
   Navigator nav_;
   robot::RobotLink& robot_;
   std::chrono::steady_clock::time_point epoch_;
@@ -62,6 +70,8 @@ class NavigatorService {
   std::thread thread_;
   std::atomic<bool> running_{false};
   std::atomic<bool> estop_pending_{false};
+  std::atomic<bool> fault_pending_{false};
+  std::atomic<bool> halted_{false};  // stop() has begun
   std::mutex motion_mu_;  // estop() and the loop's check-then-follow: an e-stop is never overtaken
   std::mutex mu_;  // guards the queue and the listener
   std::deque<std::pair<Command, std::promise<void>>> queue_;

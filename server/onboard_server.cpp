@@ -10,6 +10,7 @@
 #include <thread>
 
 #include "engine/core/config.hpp"
+#include "engine/core/fault_barrier.hpp"
 #include "engine/core/log.hpp"
 #include "server/control_lock.hpp"
 #include "server/cpus.hpp"
@@ -134,11 +135,13 @@ struct OnboardServer::Impl {
   http::Gauge& frame_age;
   http::Gauge& still_share;
   http::Gauge& planner_behind;
+  http::Gauge& thread_faults_metric;
 
   // streams: the newest camera JPEG and plan message (newest wins), the path and energy history
   mutable std::mutex mu;
   std::shared_ptr<const std::string> camera_jpeg;
   double camera_stamp = -1;
+  double camera_tried = -1;  // the streams thread's last frame (camera_stamp: the last one it could encode)
   std::shared_ptr<const std::string> plan_message;
   std::string active_goal;
   std::deque<std::pair<double, double>> energy_history;
@@ -183,10 +186,13 @@ struct OnboardServer::Impl {
         still_share(http.metrics().gauge("relnwm_navigating_still_ratio",
                                          "share of the time navigating (since the last start) the robot stood still")),
         planner_behind(http.metrics().gauge("relnwm_planner_behind",
-                                            "1 while plans take longer than a plan's executed steps (the path is extended)")) {
+                                            "1 while plans take longer than a plan's executed steps (the path is extended)")),
+        thread_faults_metric(http.metrics().gauge("relnwm_thread_faults",
+                                                  "exceptions caught by a thread's barrier since the start (each stopped the robot)")) {
     if (cfg.mode == "sim-dds") sim_views = std::make_unique<SimViewRenderer>(cfg.sim.sim, cfg.sim.seed);
     add_routes();
     http.on_ws_message([this](http::ClientId c, std::string_view m) { on_ws(c, m); });
+    http.on_fault([this](const std::string& what) { nav.fault("internal error on an HTTP thread: " + what); });
     nav.set_listener([this](const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& p,
                             const std::vector<NavEvent>& events) { on_nav(s, p, events); });
   }
@@ -329,31 +335,37 @@ struct OnboardServer::Impl {
     auto next_camera = Clock::now(), next_state = Clock::now(), next_history = Clock::now();
     std::unique_lock run_lock(run_mu);
     while (running) {
-      const auto t = Clock::now();
-      if (t >= next_camera) {
-        next_camera += std::chrono::duration_cast<Clock::duration>(camera_period);
-        if (next_camera < t) next_camera = t;
-        if (const auto f = robot.latest_frame(); f && f->stamp != camera_stamp) {
-          auto jpeg = robot::encode_jpeg_rgb8(f->image.width, f->image.height, f->rgb8, cfg.streams.jpeg_quality);
-          auto msg = std::make_shared<const std::string>(jpeg.begin(), jpeg.end());
-          {
-            std::lock_guard g(mu);
-            camera_jpeg = msg;
-            camera_stamp = f->stamp;
+      // the barrier: a throw (a frame the JPEG encoder refuses, a state that cannot be written)
+      // stops the robot and is logged; the streams go on
+      guarded("streams", [&] {
+        const auto t = Clock::now();
+        if (t >= next_camera) {
+          next_camera += std::chrono::duration_cast<Clock::duration>(camera_period);
+          if (next_camera < t) next_camera = t;
+          if (const auto f = robot.latest_frame(); f && f->stamp != camera_tried) {
+            camera_tried = f->stamp;  // a frame that throws below is not tried again
+            auto jpeg = robot::encode_jpeg_rgb8(f->image.width, f->image.height, f->rgb8, cfg.streams.jpeg_quality);
+            auto msg = std::make_shared<const std::string>(jpeg.begin(), jpeg.end());
+            {
+              std::lock_guard g(mu);
+              camera_jpeg = msg;
+              camera_stamp = f->stamp;
+            }
+            camera_frames.inc();
+            http.broadcast(http::Channel::camera, *msg);
           }
-          camera_frames.inc();
-          http.broadcast(http::Channel::camera, *msg);
         }
-      }
-      if (t >= next_state) {
-        next_state += std::chrono::duration_cast<Clock::duration>(state_period);
-        if (next_state < t) next_state = t;
-        record(nav.status());
-        const bool histories = t >= next_history;
-        if (histories) next_history = std::max(next_history + history_period, t);
-        http.broadcast(http::Channel::state, http::dump_json(state_json(histories)));
-        if (lock.take_expired(now())) post([this] { lease_lapsed(); });
-      }
+        if (t >= next_state) {
+          next_state += std::chrono::duration_cast<Clock::duration>(state_period);
+          if (next_state < t) next_state = t;
+          record(nav.status());
+          thread_faults_metric.set(static_cast<double>(thread_faults()));
+          const bool histories = t >= next_history;
+          if (histories) next_history = std::max(next_history + history_period, t);
+          http.broadcast(http::Channel::state, http::dump_json(state_json(histories)));
+          if (lock.take_expired(now())) post([this] { lease_lapsed(); });
+        }
+      }, [&](const std::string& what) { nav.fault("internal error on the streams thread: " + what); });
       run_cv.wait_until(run_lock, std::min(next_camera, next_state));
     }
   }
@@ -385,11 +397,7 @@ struct OnboardServer::Impl {
         f = std::move(work.front());
         work.pop_front();
       }
-      try {
-        f();
-      } catch (const std::exception& e) {
-        log::error("worker_error").kv("what", e.what());
-      }
+      guarded("worker", f, [&](const std::string& what) { nav.fault("internal error on the worker thread: " + what); });
     }
   }
 
@@ -773,6 +781,10 @@ struct OnboardServer::Impl {
         reply["ok"] = false;
         reply["error"] = e.error();
         reply["detail"] = e.detail();
+      } catch (const Error& e) {  // the navigator has stopped (shutdown)
+        reply["ok"] = false;
+        reply["error"] = "unavailable";
+        reply["detail"] = e.what();
       }
       http.send_reply(client, http::dump_json(reply));
     });
@@ -788,6 +800,9 @@ struct OnboardServer::Impl {
   }
 
   void stop() {
+    // the robot first (SIGTERM, SIGINT): halted before the HTTP server stops, so that a handler busy
+    // in /api/v1/plan or a slow client cannot delay it
+    nav.stop();
     http.stop();
     if (!running.exchange(false)) return;
     {
@@ -800,7 +815,6 @@ struct OnboardServer::Impl {
     work_cv.notify_all();
     if (streams_thread.joinable()) streams_thread.join();
     if (worker_thread.joinable()) worker_thread.join();
-    nav.stop();  // halts the robot
     robot.stop();
   }
 };

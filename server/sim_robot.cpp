@@ -2,6 +2,7 @@
 
 #include <cmath>
 
+#include "engine/core/fault_barrier.hpp"
 #include "engine/rng.hpp"
 
 namespace relnwm::server {
@@ -114,41 +115,44 @@ void SimRobot::loop() {
   double next_frame = seconds_since(epoch_);
   auto next_step = Clock::now();
   while (running_.load()) {
-    const double now = seconds_since(epoch_);
-    const sim::Pose2 p = sim_->pose();
-    std::deque<std::pair<std::function<void(sim::Simulator&)>, std::promise<void>>> tasks;
-    {
-      std::lock_guard lock(mu_);
-      if (new_path_) {
-        if (waypoints_.empty()) follower.clear();  // ramps down to standstill within the limits
-        else follower.set_path(waypoints_);
-        new_path_ = false;
+    // the barrier: a step that throws (the renderer, the physics) halts the base; the loop goes on
+    guarded("sim", [&] {
+      const double now = seconds_since(epoch_);
+      const sim::Pose2 p = sim_->pose();
+      std::deque<std::pair<std::function<void(sim::Simulator&)>, std::promise<void>>> tasks;
+      {
+        std::lock_guard lock(mu_);
+        if (new_path_) {
+          if (waypoints_.empty()) follower.clear();  // ramps down to standstill within the limits
+          else follower.set_path(waypoints_);
+          new_path_ = false;
+        }
+        pose_ = {{p.x, p.y, p.yaw}, now};
+        tasks.swap(tasks_);
       }
-      pose_ = {{p.x, p.y, p.yaw}, now};
-      tasks.swap(tasks_);
-    }
-    for (auto& [task, done] : tasks) {
-      try {
-        task(*sim_);
-        done.set_value();
-      } catch (...) {
-        done.set_exception(std::current_exception());
+      for (auto& [task, done] : tasks) {
+        try {
+          task(*sim_);
+          done.set_value();
+        } catch (...) {
+          done.set_exception(std::current_exception());
+        }
       }
-    }
-    if (now >= next_frame) {  // render on this thread: it owns the OpenGL context
-      auto f = std::make_shared<StampedFrame>();
-      const sim::Frame frame = sim_->render();
-      f->image = sim::to_rgb_image(frame);
-      f->rgb8 = frame.rgb;
-      f->stamp = now;
-      next_frame += frame_period;
-      if (next_frame < now) next_frame = now + frame_period;  // fell behind: skip, do not burst
-      std::lock_guard lock(mu_);
-      frame_ = std::move(f);
-    }
-    const robot::Velocity v = follower.step({p.x, p.y, p.yaw}, now, dt);
-    sim_->step(dt, {v.vx, v.vy, v.omega});
-    collisions_.store(sim_->collisions());
+      if (now >= next_frame) {  // render on this thread: it owns the OpenGL context
+        auto f = std::make_shared<StampedFrame>();
+        const sim::Frame frame = sim_->render();
+        f->image = sim::to_rgb_image(frame);
+        f->rgb8 = frame.rgb;
+        f->stamp = now;
+        next_frame += frame_period;
+        if (next_frame < now) next_frame = now + frame_period;  // fell behind: skip, do not burst
+        std::lock_guard lock(mu_);
+        frame_ = std::move(f);
+      }
+      const robot::Velocity v = follower.step({p.x, p.y, p.yaw}, now, dt);
+      sim_->step(dt, {v.vx, v.vy, v.omega});
+      collisions_.store(sim_->collisions());
+    }, [&](const std::string&) { follower.clear(); });
     next_step += std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(dt));
     if (next_step < Clock::now()) next_step = Clock::now();  // real time, never catching up in a burst
     std::this_thread::sleep_until(next_step);

@@ -4,6 +4,7 @@
 #include <sstream>
 
 #include "engine/core/config.hpp"
+#include "engine/core/fault_barrier.hpp"
 #include "engine/core/log.hpp"
 #include "robot/image_io.hpp"
 
@@ -385,59 +386,70 @@ void DdsLink::control_loop() {
   double next_ros = 0;
   auto next = Clock::now();
   while (running_.load()) {
-    const double now = seconds_since(epoch_);
-    const auto pose = latest_pose();
-    const auto frame = latest_frame();
-    std::string jump, stale;
-    {
-      std::lock_guard l(mu_);
-      jump.swap(jump_);
-      if (pose_) stale = odometry_stale(now);
-    }
-    const std::string loco = loco_fault();
-    {
+    // the barrier: whatever throws in a control step stops the robot and faults the link (the
+    // navigator ends navigation on it); the loop goes on
+    guarded("dds_link", [&] {
+      const double now = seconds_since(epoch_);
+      const auto pose = latest_pose();
+      const auto frame = latest_frame();
+      std::string jump, stale;
+      {
+        std::lock_guard l(mu_);
+        jump.swap(jump_);
+        if (pose_) stale = odometry_stale(now);
+      }
+      const std::string loco = loco_fault();
+      {
+        std::lock_guard lock(motion_mu_);
+        const bool following = follower_.has_path() || moving_ ||
+                               (config_.ros.enabled && !holding_ && !sequencer_.waypoints().empty());
+        std::string why;
+        if (following) {  // the link's own watchdogs: they do not wait for the navigator's next step
+          if (!pose)
+            why = "odometry: nothing received on " + config_.odometry.topic;
+          else if (now - pose->second > config_.odometry.timeout_s)
+            why = !stale.empty() ? stale : "odometry: none for " + fixed(now - pose->second) + " s on " + config_.odometry.topic;
+          else if (!jump.empty())
+            why = jump;
+          else if (!frame || now - frame->stamp > config_.camera.timeout_s)
+            why = "camera: no frame for " + fixed(frame ? now - frame->stamp : now) + " s";
+          else if (now - last_follow_ > config_.waypoint_timeout_s)
+            why = "no new waypoints for " + fixed(now - last_follow_) + " s";
+          else if (!loco.empty())
+            why = loco;  // the robot refuses or does not answer: stop asking it to move
+        }
+        if (!why.empty()) {
+          {
+            std::lock_guard l(mu_);
+            motion_fault_ = why;
+          }
+          log::Line(log::Level::warn, "dds_watchdog").kv("reason", why);
+          send_stop("watchdog");  // a local planner is told to hold where the robot is
+        } else if (follower_.has_path() && loco_) {
+          const Velocity v = clamp_velocity(follower_.step(pose->first, now, dt), config_.follower.limits);
+          try {
+            loco_->call_async(loco_api::set_velocity,
+                              LocoClient::velocity_parameter(v.vx, v.vy, v.omega, config_.command_duration_s));
+            moving_ = true;
+            std::lock_guard l(mu_);
+            ++velocity_commands_;
+          } catch (const Error& e) {  // no loco server matched: sensor_fault() reports it
+            log::Line(log::Level::warn, "dds_set_velocity_failed").kv("error", e.what());
+          }
+        }
+        if (config_.ros.enabled && now >= next_ros) {
+          next_ros = now + ros_period;
+          if (const Waypoint* w = pose ? sequencer_.current(pose->first) : nullptr) write_waypoint(w->pose.x, w->pose.y);
+        }
+      }
+    }, [&](const std::string& what) {
+      {
+        std::lock_guard l(mu_);
+        motion_fault_ = "internal error on the link's control thread: " + what;
+      }
       std::lock_guard lock(motion_mu_);
-      const bool following = follower_.has_path() || moving_ ||
-                             (config_.ros.enabled && !holding_ && !sequencer_.waypoints().empty());
-      std::string why;
-      if (following) {  // the link's own watchdogs: they do not wait for the navigator's next step
-        if (!pose)
-          why = "odometry: nothing received on " + config_.odometry.topic;
-        else if (now - pose->second > config_.odometry.timeout_s)
-          why = !stale.empty() ? stale : "odometry: none for " + fixed(now - pose->second) + " s on " + config_.odometry.topic;
-        else if (!jump.empty())
-          why = jump;
-        else if (!frame || now - frame->stamp > config_.camera.timeout_s)
-          why = "camera: no frame for " + fixed(frame ? now - frame->stamp : now) + " s";
-        else if (now - last_follow_ > config_.waypoint_timeout_s)
-          why = "no new waypoints for " + fixed(now - last_follow_) + " s";
-        else if (!loco.empty())
-          why = loco;  // the robot refuses or does not answer: stop asking it to move
-      }
-      if (!why.empty()) {
-        {
-          std::lock_guard l(mu_);
-          motion_fault_ = why;
-        }
-        log::Line(log::Level::warn, "dds_watchdog").kv("reason", why);
-        send_stop("watchdog");  // a local planner is told to hold where the robot is
-      } else if (follower_.has_path() && loco_) {
-        const Velocity v = clamp_velocity(follower_.step(pose->first, now, dt), config_.follower.limits);
-        try {
-          loco_->call_async(loco_api::set_velocity,
-                            LocoClient::velocity_parameter(v.vx, v.vy, v.omega, config_.command_duration_s));
-          moving_ = true;
-          std::lock_guard l(mu_);
-          ++velocity_commands_;
-        } catch (const Error& e) {  // no loco server matched: sensor_fault() reports it
-          log::Line(log::Level::warn, "dds_set_velocity_failed").kv("error", e.what());
-        }
-      }
-      if (config_.ros.enabled && now >= next_ros) {
-        next_ros = now + ros_period;
-        if (const Waypoint* w = pose ? sequencer_.current(pose->first) : nullptr) write_waypoint(w->pose.x, w->pose.y);
-      }
-    }
+      send_stop("fault");
+    });
     next += period;
     if (next < Clock::now()) next = Clock::now();
     std::this_thread::sleep_until(next);

@@ -1,10 +1,11 @@
 // relnwm serve: the onboard server (server/onboard_server.hpp, docs/api.md) until SIGINT or
 // SIGTERM. The config's relative paths are relative to the config file's folder.
+#include <unistd.h>
+
 #include <csignal>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
-#include <fstream>
 #include <limits>
 
 #include "engine/core/config.hpp"
@@ -17,6 +18,7 @@
 #include "server/cli/dispatch.hpp"
 #include "server/cli/stop_signals.hpp"
 #include "server/http/auth.hpp"
+#include "server/http/token_file.hpp"
 
 #if RELNWM_WITH_SIM
 #include "server/onboard_server.hpp"
@@ -41,31 +43,25 @@ fs::path default_token_file() {
 }
 
 // The control token, first match wins: --token, RELNWM_TOKEN, http.token, the token file (made,
-// mode 0600, when absent). `generated` says whether it is new (to print it once).
+// mode 0600, when absent; server/http/token_file.hpp). `generated` says whether it is new.
 std::string control_token(const ParsedArgs& a, const server::ServeConfig& cfg, const fs::path& base,
                           std::string& source, bool& generated) {
   generated = false;
-  if (a.has("token")) return source = "--token", a.get("token");
-  if (const char* e = std::getenv("RELNWM_TOKEN"); e && *e) return source = "RELNWM_TOKEN", e;
-  if (!cfg.http.token.empty()) return source = "the config", cfg.http.token;
-  const fs::path file = cfg.token_file.empty() ? default_token_file() : fs::path(resolve(cfg.token_file, base));
-  source = file.string();
-  if (fs::exists(file)) {
-    std::ifstream in(file);
-    std::string t;
-    std::getline(in, t);
-    if (t.size() < 16) throw Error(file.string() + ": the control token must be at least 16 characters (delete the file for a new one)");
-    return t;
+  std::string t;
+  if (a.has("token")) {
+    source = "--token", t = a.get("token");
+  } else if (const char* e = std::getenv("RELNWM_TOKEN"); e && *e) {
+    source = "RELNWM_TOKEN", t = e;
+  } else if (!cfg.http.token.empty()) {
+    source = "the config's http.token", t = cfg.http.token;
+  } else {
+    const fs::path file = cfg.token_file.empty() ? default_token_file() : fs::path(resolve(cfg.token_file, base));
+    source = file.string();
+    auto r = server::http::load_or_create_token(file);
+    generated = r.generated;
+    return r.token;
   }
-  fs::create_directories(file.parent_path());
-  const std::string t = server::http::random_token();
-  {
-    std::ofstream out(file);
-    if (!out) throw Error(file.string() + ": cannot write the control token");
-    out << t << "\n";
-  }
-  fs::permissions(file, fs::perms::owner_read | fs::perms::owner_write, fs::perm_options::replace);
-  generated = true;
+  server::http::check_token(t, source);
   return t;
 }
 
@@ -134,12 +130,17 @@ int cmd_serve(std::span<const std::string> argv) {
   std::printf("serve: model %s (D %d, depth %d), encoder %s, mode %s, world seed %llu\n", cfg.model.c_str(), mc.dim, mc.depth,
               cfg.encoder_weights.empty() ? "random ViT-S/16 seed 0 (not DINOv3)" : cfg.encoder_weights.c_str(),
               cfg.mode.c_str(), static_cast<unsigned long long>(cfg.sim.seed));
-  if (generated)
+  // a new token is shown only on a terminal, never to a log stream (journald, docker logs): read it from the file
+  const bool show = generated && ::isatty(STDOUT_FILENO) == 1;
+  if (generated && show)
     std::printf("serve: generated a control token, kept in %s (printed this once): %s\n", token_source.c_str(),
                 srv.token().c_str());
+  else if (generated)
+    std::printf("serve: generated a control token, kept in %s (mode 0600; not printed, stdout is not a terminal)\n",
+                token_source.c_str());
   else
     std::printf("serve: control token from %s\n", token_source.c_str());
-  std::printf("serve: open %s#token=%s\n", url.c_str(), generated ? srv.token().c_str() : "<token>");
+  std::printf("serve: open %s#token=%s\n", url.c_str(), show ? srv.token().c_str() : "<token>");
   std::printf("serve: listening on %s\n", url.c_str());
   std::fflush(stdout);
   log::info("serve_started").kv("port", srv.port()).kv("bind", bind);

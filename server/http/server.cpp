@@ -23,6 +23,7 @@
 #include <thread>
 
 #include "engine/core/error.hpp"
+#include "engine/core/fault_barrier.hpp"
 #include "engine/core/log.hpp"
 #include "server/http/auth.hpp"
 #include "server/http/openapi.hpp"
@@ -160,6 +161,7 @@ struct HttpServer::Impl {
   bool started = false, stopped = false;
   int bound_port = 0;
   std::vector<std::thread> threads;
+  std::function<void(const std::string&)> fault_handler;
   // Last: destroyed first, so that handlers it still holds can reach the members above.
   net::io_context ioc;
   std::shared_ptr<Listener> listener;
@@ -548,6 +550,13 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     auto& req = parser_->get();
     if (websocket::is_upgrade(req)) return upgrade();
     if (parser_->is_done()) return on_request();
+    // A body follows. What the header alone decides (no such route, a missing or wrong token) is
+    // answered before a byte of the body is read or a 100 Continue sent: an unauthenticated client
+    // never makes the server buffer a body. The unread body ends the connection after the answer.
+    if (refused_by_header(req)) {
+      body_skipped_ = true;
+      return on_request();
+    }
     if (beast::iequals(req[bhttp::field::expect], "100-continue")) {
       auto cont = std::make_shared<bhttp::response<bhttp::empty_body>>(bhttp::status::continue_, req.version());
       tcp_().expires_after(seconds(impl_.cfg.write_timeout_s));
@@ -558,6 +567,15 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
       return;
     }
     read_body();
+  }
+
+  bool refused_by_header(const bhttp::request<bhttp::string_body>& req) const {
+    const std::string target(req.target()), authorization(req[bhttp::field::authorization]);
+    const auto m = impl_.router.match(std::string(req.method_string()), target.substr(0, target.find('?')));
+    if (!m.route) return true;
+    if (!impl_.needs_token(m.route->access)) return false;
+    const auto presented = bearer_token(authorization);
+    return !(presented && constant_time_equal(*presented, impl_.token));
   }
 
   void read_body() {
@@ -616,7 +634,7 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
   }
 
   void on_request() {
-    const bool keep_alive = parser_->get().keep_alive();
+    const bool keep_alive = parser_->get().keep_alive() && !body_skipped_;
     Request req = make_request();
     const bool head = req.method == "HEAD";
     const auto m = impl_.router.match(req.method, req.path);
@@ -747,6 +765,7 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
   std::uint64_t id_;
   std::string remote_;
   bool reading_header_ = false, stopping_ = false, lingering_ = false;
+  bool body_skipped_ = false;  // the request was answered from its header; its body is never read
   std::shared_ptr<bhttp::response<bhttp::string_body>> res_;
   std::array<char, 4096> discard_;
   std::size_t drained_ = 0;
@@ -850,6 +869,8 @@ void HttpServer::on_ws_message(std::function<void(ClientId, std::string_view)> h
 const std::string& HttpServer::token() const { return impl_->token; }
 int HttpServer::port() const { return impl_->bound_port; }
 
+void HttpServer::on_fault(std::function<void(const std::string&)> handler) { impl_->fault_handler = std::move(handler); }
+
 void HttpServer::start() {
   Impl& impl = *impl_;
   if (impl.started) throw Error("http: server started twice");
@@ -858,7 +879,14 @@ void HttpServer::start() {
   impl.bound_port = impl.listener->acceptor.local_endpoint().port();
   impl.started = true;
   impl.listener->do_accept();
-  for (int i = 0; i < impl.cfg.threads; ++i) impl.threads.emplace_back([&impl] { impl.ioc.run(); });
+  for (int i = 0; i < impl.cfg.threads; ++i)
+    impl.threads.emplace_back([&impl] {
+      // the barrier: an exception that escapes a handler ends that connection, not the process
+      while (!guarded("http", [&] { impl.ioc.run(); }, [&](const std::string& what) {
+        if (impl.fault_handler) impl.fault_handler(what);
+      })) {
+      }
+    });
   log::info("http_listening")
       .kv("address", impl.cfg.bind_address)
       .kv("port", impl.bound_port)

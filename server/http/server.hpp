@@ -56,6 +56,10 @@ class HttpServer {
   /// short (post work elsewhere) and answer with send_reply(). Set before start().
   void on_ws_message(std::function<void(ClientId, std::string_view)> handler);
 
+  /// Called on an I/O thread after an exception escaped a handler into it (the thread is kept and
+  /// the server goes on; engine/core/fault_barrier.hpp): the owner stops the robot. Set before start().
+  void on_fault(std::function<void(const std::string& what)> handler);
+
   /// Binds and listens (throws relnwm::Error naming the address when it cannot), starts the threads.
   void start();
   /// Graceful stop: no new connections, WebSocket clients get close 1001, idle HTTP connections are

@@ -9,8 +9,10 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <stdexcept>
 
 #include "engine/core/error.hpp"
+#include "engine/core/fault_barrier.hpp"
 #include "tests/server/small_nets.hpp"
 
 namespace relnwm::server {
@@ -77,6 +79,52 @@ TEST(NavigatorService, PlansMoveTheRobotAndTheEstopHaltsIt) {
   EXPECT_EQ(svc.status().mode, NavMode::navigating);
   svc.stop();
   EXPECT_THROW(svc.call([](Navigator&, double) {}), Error);  // stopped: refused, never a hang
+  robot.stop();
+}
+
+// Nothing that throws on the navigator thread ends the process (issue 16): a listener that throws
+// while the robot navigates halts the robot, ends navigation as a fault that says why, is counted,
+// and the service goes on taking commands.
+TEST(NavigatorService, AThrowOnItsThreadHaltsTheRobotAndTheServiceGoesOn) {
+  const test::SmallNets nets;
+  NavigatorConfig nc;
+  nc.planner.samples = 12, nc.planner.iterations = 1, nc.planner.elites = 3;
+  nc.arrival_energy = 0;
+  nc.threads = 1;
+  const auto epoch = Clock::now();
+  robot::sim::SimConfig sc;
+  sc.camera.samples = 0;
+  SimRobot robot(sc, 3, {.camera_hz = 8.0}, epoch);
+  NavigatorService svc(nc, nets.encoder, nets.model, robot, epoch);
+  std::atomic<bool> armed{false};
+  svc.set_listener([&](const NavigatorStatus&, const std::shared_ptr<const PlanRecord>& plan, const std::vector<NavEvent>&) {
+    if (plan && armed.exchange(false)) throw std::runtime_error("listener exploded");
+  });
+  robot.start();
+  svc.start();
+  ASSERT_TRUE(eventually([&] { return robot.latest_frame() != nullptr; }, 5.0));
+  auto goal = robot.latest_frame()->image;
+  for (float& v : goal.data) v = 1.0f - v;
+  svc.call([&](Navigator& n, double) { n.set_goal(goal); });
+  svc.call([](Navigator& n, double now) { n.start(now); });
+  ASSERT_TRUE(eventually([&] { return svc.status().plans >= 1; }, 20.0));
+  const std::uint64_t faults = thread_faults();
+  armed = true;
+  ASSERT_TRUE(eventually([&] { return svc.status().mode == NavMode::fault; }, 20.0)) << config::enum_name(svc.status().mode);
+  EXPECT_NE(svc.status().reason.find("internal error on the navigator thread: listener exploded"), std::string::npos)
+      << svc.status().reason;
+  EXPECT_EQ(thread_faults(), faults + 1);
+  std::this_thread::sleep_for(std::chrono::milliseconds(1200));  // halted: the base decelerates, then stands
+  const auto p0 = robot.latest_pose()->first;
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  EXPECT_LT(std::hypot(robot.latest_pose()->first.x - p0.x, robot.latest_pose()->first.y - p0.y), 1e-3);
+  svc.call([](Navigator& n, double now) { n.start(now); });  // still serving
+  EXPECT_EQ(svc.status().mode, NavMode::navigating);
+  // another thread's fault stops it too
+  svc.fault("the streams thread failed");
+  ASSERT_TRUE(eventually([&] { return svc.status().mode == NavMode::fault; }, 5.0));
+  EXPECT_EQ(svc.status().reason, "the streams thread failed");
+  svc.stop();
   robot.stop();
 }
 

@@ -174,7 +174,7 @@ TEST(Navigator, ARobotLinkFaultStopsNavigationAndOnlyThen) {
   EXPECT_EQ(f.nav.status().mode, NavMode::idle);
   f.nav.start(f.now);
   for (int k = 0; k < 4; ++k) f.step(k);
-  f.nav.fault("odometry: none for 0.60 s on rt/odommodestate");
+  f.nav.fault("robot link: odometry: none for 0.60 s on rt/odommodestate");
   EXPECT_EQ(f.nav.status().mode, NavMode::fault);
   EXPECT_EQ(f.nav.status().reason, "robot link: odometry: none for 0.60 s on rt/odommodestate");
   EXPECT_EQ(f.step(4).kind, MotionCommand::Kind::stop);

@@ -207,27 +207,49 @@ TEST(Serve, StopsCleanlyOnASigtermThatReachesALibraryThread) {
   EXPECT_NE(s.out().find("serve: stopped"), std::string::npos) << s.out();
 }
 
-TEST(Serve, GeneratesATokenOnceAndKeepsIt) {
+// A generated token is kept (0600) and never written to a log stream: stdout here is a pipe, as under
+// journald or docker, so the token is read from its file.
+TEST(Serve, GeneratesATokenOnceKeepsItAndNeverLogsIt) {
   std::string token;
   test::TempDir home;
   const std::string xdg = "XDG_STATE_HOME=" + home.path().string(), no_env = "RELNWM_TOKEN=";
+  const std::string file = home.path().string() + "/relnwm/token";
   {
     Serve s(Json{{"token_file", ""}}, {}, {xdg, no_env});
-    const std::regex printed("generated a control token, kept in (\\S+) \\(printed this once\\): ([0-9a-f]{32})");
-    std::smatch m;
-    ASSERT_TRUE(std::regex_search(s.out(), m, printed)) << s.out();
-    EXPECT_EQ(m[1], home.path().string() + "/relnwm/token");
-    token = m[2];
-    EXPECT_EQ(fs::status(m[1].str()).permissions() & fs::perms::all, fs::perms::owner_read | fs::perms::owner_write);
-    EXPECT_NE(s.out().find("#token=" + token), std::string::npos);
+    EXPECT_NE(s.out().find("generated a control token, kept in " + file + " (mode 0600; not printed"), std::string::npos)
+        << s.out();
+    std::ifstream(file) >> token;
+    ASSERT_EQ(token.size(), 32u);
+    EXPECT_EQ(s.out().find(token), std::string::npos) << "the token reached a log stream:\n" << s.out();
+    EXPECT_EQ(s.err().find(token), std::string::npos) << "the token reached a log stream:\n" << s.err();
+    EXPECT_NE(s.out().find("#token=<token>"), std::string::npos) << s.out();
+    EXPECT_EQ(fs::status(file).permissions() & fs::perms::all, fs::perms::owner_read | fs::perms::owner_write);
     HttpConn c(s.port());
     EXPECT_EQ(c.request("GET", "/api/v1/state", "", {{"Authorization", "Bearer " + token}}).status, 200);
   }
   Serve again(Json{{"token_file", ""}}, {}, {xdg, no_env});
-  EXPECT_EQ(again.out().find(token), std::string::npos) << "printed once only:\n" << again.out();
-  EXPECT_NE(again.out().find("control token from " + home.path().string() + "/relnwm/token"), std::string::npos) << again.out();
+  EXPECT_EQ(again.out().find(token), std::string::npos) << again.out();
+  EXPECT_NE(again.out().find("control token from " + file), std::string::npos) << again.out();
   HttpConn c(again.port());
   EXPECT_EQ(c.request("GET", "/api/v1/state", "", {{"Authorization", "Bearer " + token}}).status, 200);
+}
+
+TEST(Serve, RefusesAShortOrExposedToken) {
+  test::TempDir d;
+  const auto short_flag = run("serve --port 0 --token short-token");
+  EXPECT_EQ(short_flag.code, 1);
+  EXPECT_NE(short_flag.err.find("--token: the control token must be at least 16 characters"), std::string::npos)
+      << short_flag.err;
+  std::ofstream(d.file("token")) << "0123456789abcdef0123\n";
+  fs::permissions(d.file("token"), fs::perms::owner_read | fs::perms::owner_write | fs::perms::others_read,
+                  fs::perm_options::replace);
+  std::ofstream(d.file("c.json")) << Json{{"model", models().model}, {"encoder_weights", models().encoder},
+                                          {"token_file", d.file("token")}}.dump();
+  ::unsetenv("RELNWM_TOKEN");
+  const auto exposed = run("serve --config " + d.file("c.json") + " --port 0");
+  EXPECT_EQ(exposed.code, 1);
+  EXPECT_NE(exposed.err.find("open to group or others (mode 0604); refusing it (chmod 600"), std::string::npos)
+      << exposed.err;
 }
 
 TEST(Serve, RefusesAModelOfAnotherEncoder) {

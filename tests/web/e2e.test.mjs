@@ -13,7 +13,7 @@ import { fileURLToPath } from 'node:url';
 
 const here = path.dirname(fileURLToPath(import.meta.url));
 const root = path.resolve(here, '../..');
-const TOKEN = 'TESTTOKEN';
+const TOKEN = 'TESTTOKEN-0123456789';
 const CHROMIUM = '/usr/bin/chromium';
 const artifacts = path.resolve(process.env.RELNWM_ARTIFACTS_DIR || 'test-artifacts/web');
 

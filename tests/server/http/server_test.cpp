@@ -3,6 +3,8 @@
 #include "tests/server/http/test_client.hpp"
 
 #include <gtest/gtest.h>
+
+#include "engine/core/fault_barrier.hpp"
 #include <sys/socket.h>
 
 #include <boost/asio.hpp>
@@ -149,6 +151,47 @@ TEST_F(Server, OversizedBodyIs413) {
   expect_healthy();
 }
 
+// Authentication before the body (issue 16): a request without the token, with a wrong one, or for
+// no route is answered from its header alone: no body byte is read and no 100 Continue goes out,
+// so unauthenticated clients cannot make the server buffer bodies. The connection ends after it.
+TEST_F(Server, ARequestWithoutTheTokenIsRefusedBeforeItsBody) {
+  cfg_.read_timeout_s = 60;  // were the body awaited, no answer would come for a minute
+  start();
+  const std::string big = std::to_string(cfg_.body_limit - 1);
+  struct Case {
+    const char* name;
+    std::string header;
+    int status;
+  } cases[] = {
+      {"no token", "POST /api/v1/echo HTTP/1.1\r\nHost: x\r\nContent-Length: " + big + "\r\n\r\n", 401},
+      {"no token, Expect: 100-continue",
+       "POST /api/v1/echo HTTP/1.1\r\nHost: x\r\nExpect: 100-continue\r\nContent-Length: " + big + "\r\n\r\n", 401},
+      {"wrong token", "POST /api/v1/echo HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer wrong-token-0123456789\r\nContent-Length: " + big +
+                          "\r\n\r\n", 401},
+      {"no such route", "POST /api/v1/nothing HTTP/1.1\r\nHost: x\r\nContent-Length: " + big + "\r\n\r\n", 404},
+      {"wrong method", "PUT /api/v1/echo HTTP/1.1\r\nHost: x\r\nContent-Length: " + big + "\r\n\r\n", 405},
+  };
+  for (const auto& c : cases) {
+    HttpConn conn(port_);
+    conn.write_raw(c.header + "{\"partial\": ");
+    const auto t0 = Clock::now();
+    const Reply r = conn.read();  // the first answer: a 100 Continue would come first and fail this
+    EXPECT_EQ(r.status, c.status) << c.name;
+    EXPECT_LT(seconds_since(t0), 5.0) << c.name;
+    EXPECT_EQ(r.headers.count("connection") ? r.headers.at("connection") : "", "close") << c.name;
+  }
+  // with the token, the body is awaited and read as before (100 Continue first when asked)
+  HttpConn conn(port_);
+  conn.write_raw("POST /api/v1/echo HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " + std::string(kToken) +
+                 "\r\nExpect: 100-continue\r\nContent-Type: application/json\r\nContent-Length: 7\r\n\r\n");
+  EXPECT_EQ(conn.read(true).status, 100);
+  conn.write_raw("{\"a\":1}");
+  const Reply ok = conn.read();
+  EXPECT_EQ(ok.status, 200);
+  EXPECT_EQ(ok.json()["got"]["a"], 1);
+  expect_healthy();
+}
+
 TEST_F(Server, BodyAtTheLimitIsRead) {
   cfg_.body_limit = 4096;
   start();
@@ -183,6 +226,38 @@ TEST_F(Server, GarbageIs400AndTheServerGoesOn) {
     EXPECT_EQ(c.read().status, 431);
   }
   expect_healthy();
+}
+
+// An exception that escapes a handler into the I/O thread (here one that is not a std::exception,
+// which the router's catch does not take) ends that connection, is handed to the owner's fault
+// handler (which stops the robot) and counted; the thread and the server go on (issue 16).
+TEST_F(Server, AThrowThatEscapesAHandlerEndsItsConnectionNotTheServer) {
+  cfg_.threads = 1;  // the one I/O thread must survive it
+  std::atomic<int> heard{0};
+  std::string what;
+  std::mutex m;
+  server_ = std::make_unique<HttpServer>(cfg_);
+  server_->router().add("GET", "/api/v1/boom", Access::read, "throws", [](const Request&) -> Response { throw 42; });
+  server_->on_fault([&](const std::string& w) {
+    std::lock_guard g(m);
+    what = w;
+    ++heard;
+  });
+  server_->start();
+  port_ = server_->port();
+  const std::uint64_t faults = thread_faults();
+  for (int i = 0; i < 3; ++i) {
+    HttpConn c(port_);
+    try {
+      c.request("GET", "/api/v1/boom", "", auth());
+    } catch (const std::exception&) {  // the connection is cut: no answer
+    }
+    expect_healthy();
+  }
+  EXPECT_EQ(heard.load(), 3);
+  EXPECT_EQ(thread_faults(), faults + 3);
+  std::lock_guard g(m);
+  EXPECT_EQ(what, "an exception that is not a std::exception");
 }
 
 TEST_F(Server, TokenRequiredByDefault) {
