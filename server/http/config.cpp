@@ -10,6 +10,11 @@ void HttpConfig::validate() const {
     throw Error("tls_cert_file and tls_key_file: give both (HTTPS) or neither (HTTP)");
   if (port < 0 || port > 65535) throw Error("port: must be in [0, 65535]");
   if (threads < 1 || threads > 64) throw Error("threads: must be in [1, 64]");
+  if (max_connections < 1 || max_connections > 100000) throw Error("max_connections: must be in [1, 100000]");
+  if (max_ws_clients < 1 || max_ws_clients > max_connections) throw Error("max_ws_clients: must be in [1, max_connections]");
+  for (const auto& h : allowed_hosts)
+    if (h.empty() || h.find_first_of(" /:") != std::string::npos)
+      throw Error("allowed_hosts: '" + h + "' is not a host name (no port, no scheme; \"*\" for any)");
   if (body_limit < 1) throw Error("body_limit: must be >= 1");
   if (header_limit < 512) throw Error("header_limit: must be >= 512");
   auto positive = [](double v, const char* name) {

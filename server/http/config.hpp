@@ -17,6 +17,9 @@ struct HttpConfig {
   bool open_read_routes = false;            // read-only routes (Access::read) without the token
   std::string static_dir;                   // the web UI's files; empty: none served
   std::vector<std::string> allowed_origins; // WebSocket Origins allowed besides the server's own
+  std::vector<std::string> allowed_hosts;   // Host names besides IP literals, localhost and this machine's; "*": any
+  int max_connections = 256;                // open connections (HTTP and WebSocket); more: 503 and closed
+  int max_ws_clients = 64;                  // WebSocket clients; more: 503 at the upgrade
   std::uint64_t body_limit = 10 * 1024 * 1024;  // request body bytes; more: 413
   std::uint32_t header_limit = 8192;            // request header bytes; more: 431
   double header_timeout_s = 10;   // to receive a request's header (also the keep-alive idle time)
@@ -41,6 +44,10 @@ struct HttpConfig {
     v("open_read_routes", open_read_routes, "serve read-only routes (state, metrics, openapi) without the token");
     v("static_dir", static_dir, "directory of the web UI's static files (empty: none)");
     v("allowed_origins", allowed_origins, "WebSocket Origin values allowed besides the server's own host");
+    v("allowed_hosts", allowed_hosts,
+      "Host header names served besides IP literals, localhost and this machine's names (DNS rebinding); \"*\": any");
+    v("max_connections", max_connections, "most open connections (HTTP and WebSocket); one more is answered 503 and closed");
+    v("max_ws_clients", max_ws_clients, "most WebSocket clients; one more is answered 503");
     v("body_limit", body_limit, "largest request body (bytes); larger: 413");
     v("header_limit", header_limit, "largest request header (bytes); larger: 431");
     v("header_timeout_s", header_timeout_s, "time to receive a request header, also the keep-alive idle time (s)");

@@ -21,6 +21,7 @@
 #include <optional>
 #include <sstream>
 #include <thread>
+#include <unistd.h>
 
 #include "engine/core/error.hpp"
 #include "engine/core/fault_barrier.hpp"
@@ -61,6 +62,35 @@ bool origin_allowed(std::string_view origin, std::string_view host, const std::v
   return origin == "http://" + std::string(host) || origin == "https://" + std::string(host);
 }
 
+// The host part of a Host header value, lower-case, without the port ("[::1]:80" -> "::1").
+std::string host_name(std::string_view host) {
+  std::string h;
+  if (!host.empty() && host.front() == '[') {
+    const auto end = host.find(']');
+    h = std::string(host.substr(1, end == std::string_view::npos ? std::string_view::npos : end - 1));
+  } else {
+    const auto colon = host.find(':');
+    h = std::string(colon != std::string_view::npos && host.find(':', colon + 1) == std::string_view::npos ? host.substr(0, colon) : host);
+  }
+  for (auto& c : h) c = static_cast<char>(c >= 'A' && c <= 'Z' ? c - 'A' + 'a' : c);
+  if (!h.empty() && h.back() == '.') h.pop_back();
+  return h;
+}
+
+// This machine's names as a browser may reach it: localhost, the host name and its .local (mDNS) form.
+std::vector<std::string> own_host_names(const std::vector<std::string>& extra) {
+  std::vector<std::string> names = {"localhost"};
+  char buf[256] = {};
+  if (::gethostname(buf, sizeof buf - 1) == 0 && buf[0]) {
+    const std::string n = host_name(buf);
+    names.push_back(n);
+    names.push_back(n + ".local");
+    if (const auto dot = n.find('.'); dot != std::string::npos) names.push_back(n.substr(0, dot));
+  }
+  for (const auto& e : extra) names.push_back(host_name(e));
+  return names;
+}
+
 struct SessionBase {
   virtual ~SessionBase() = default;
   virtual void shutdown() = 0;  // from any thread
@@ -93,6 +123,7 @@ struct Listener;
 struct HttpServer::Impl {
   explicit Impl(HttpConfig c)
       : cfg(std::move(c)),
+        host_names(own_host_names(cfg.allowed_hosts)),
         token(cfg.token.empty() ? random_token() : cfg.token),
         throttle(seconds(cfg.auth_delay_s), seconds(cfg.auth_delay_max_s)) {
     static constexpr const char* classes[] = {"1xx", "2xx", "3xx", "4xx", "5xx"};
@@ -111,6 +142,28 @@ struct HttpServer::Impl {
   }
 
   bool needs_token(Access a) const { return a == Access::control || (a == Access::read && !cfg.open_read_routes); }
+
+  // DNS rebinding: a page of another site whose name resolves to this machine reaches the server
+  // with its own name in Host. IP literals, localhost, this machine's names and allowed_hosts pass;
+  // a request without Host (HTTP/1.0, non-browsers) too.
+  bool host_allowed(std::string_view host) const {
+    if (host.empty()) return true;
+    const std::string h = host_name(host);
+    beast::error_code ec;
+    net::ip::make_address(h, ec);
+    if (!ec) return true;
+    for (const auto& n : host_names)
+      if (n == "*" || n == h) return true;
+    return false;
+  }
+  std::size_t session_count() const {
+    std::lock_guard lock(mutex);
+    return sessions.size();
+  }
+  std::size_t ws_count() const {
+    std::lock_guard lock(mutex);
+    return ws.size();
+  }
 
   void add_session(std::uint64_t id, std::weak_ptr<SessionBase> s) {
     std::lock_guard lock(mutex);
@@ -137,6 +190,7 @@ struct HttpServer::Impl {
   }
 
   HttpConfig cfg;
+  std::vector<std::string> host_names;  // own_host_names(cfg.allowed_hosts)
   std::string token;
   Router router;
   MetricsRegistry metrics;
@@ -548,6 +602,13 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     if (ec) return on_read_error(ec);
     started_ = std::chrono::steady_clock::now();
     auto& req = parser_->get();
+    if (!impl_.host_allowed(sv(req[bhttp::field::host]))) {
+      body_skipped_ = !parser_->is_done();
+      return send(Response::error(403, "host not allowed",
+                                  "Host '" + std::string(req[bhttp::field::host]) +
+                                      "' is not this server's name (add it to http.allowed_hosts)"),
+                  false, false);
+    }
     if (websocket::is_upgrade(req)) return upgrade();
     if (parser_->is_done()) return on_request();
     // A body follows. What the header alone decides (no such route, a missing or wrong token) is
@@ -666,6 +727,18 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
       });
       return;
     }
+    // An open route that acts (the e-stop under open_read_routes) is refused to a page of another
+    // site: a cross-site form POST is a "simple" request that needs no preflight
+    if (!req.authenticated && req.method != "GET" && !head) {
+      const std::string* origin = req.header("origin");
+      const std::string* site = req.header("sec-fetch-site");
+      if ((origin && !origin_allowed(*origin, req.header("host") ? *req.header("host") : "", impl_.cfg.allowed_origins)) ||
+          (site && *site == "cross-site"))
+        return send(Response::error(403, "forbidden origin",
+                                    "a request from another site (Origin " + (origin ? *origin : std::string("?")) +
+                                        ") needs the token"),
+                    keep_alive, head);
+    }
     req.params = m.params;
     Response res;
     try {
@@ -688,6 +761,8 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     res->set(bhttp::field::server, "relnwm");
     res->set(bhttp::field::content_type, r.content_type);
     res->set("X-Content-Type-Options", "nosniff");
+    res->set("X-Frame-Options", "DENY");  // no framing (clickjacking of the e-stop and the drive controls)
+    res->set("Content-Security-Policy", "frame-ancestors 'none'");
     for (auto& [k, v] : r.headers) res->set(k, v);
     res->keep_alive(keep_alive && !stopping_ && !impl_.stopping);
     res->body() = std::move(r.body);
@@ -712,6 +787,10 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     if (target.substr(0, target.find('?')) != "/ws")
       return send(Response::error(404, "not found", "no WebSocket at " + target), false, false);
     if (impl_.stopping) return send(Response::error(503, "shutting down"), false, false);
+    if (impl_.ws_count() >= static_cast<std::size_t>(impl_.cfg.max_ws_clients))
+      return send(Response::error(503, "too many WebSocket clients",
+                                  std::to_string(impl_.cfg.max_ws_clients) + " are connected (http.max_ws_clients)"),
+                  false, false);
     const auto origin = req[bhttp::field::origin];
     if (!origin.empty() && !origin_allowed(sv(origin), sv(req[bhttp::field::host]), impl_.cfg.allowed_origins))
       return send(Response::error(403, "forbidden origin", std::string(origin)), false, false);
@@ -799,7 +878,30 @@ struct Listener : std::enable_shared_from_this<Listener> {
   void on_accept(beast::error_code ec, tcp::socket socket) {
     if (!acceptor.is_open() || ec == net::error::operation_aborted) return;
     if (ec) {
-      log::warn("http_accept_failed").kv("error", ec.message());
+      // out of file descriptors (EMFILE) and the like: back off 10 ms, doubling to 1 s, instead of
+      // a hot loop of failing accepts; log the 1st, 2nd, 4th... failure
+      ++accept_failures;
+      if ((accept_failures & (accept_failures - 1)) == 0)
+        log::warn("http_accept_failed").kv("error", ec.message()).kv("failures", accept_failures);
+      backoff = std::min(std::chrono::milliseconds(1000), backoff.count() ? backoff * 2 : std::chrono::milliseconds(10));
+      retry.expires_after(backoff);
+      retry.async_wait([self = shared_from_this()](beast::error_code e) {
+        if (!e) self->do_accept();
+      });
+      return;
+    }
+    backoff = {};
+    if (impl.session_count() >= static_cast<std::size_t>(impl.cfg.max_connections)) {
+      // full: a short 503 if the socket takes it at once, then closed (nothing is kept for it)
+      static const std::string body = R"({"error": "too many connections", "detail": "http.max_connections are open"})";
+      static const std::string full = "HTTP/1.1 503 Service Unavailable\r\nContent-Type: application/json\r\nConnection: close\r\n"
+                                      "Content-Length: " + std::to_string(body.size()) + "\r\n\r\n" + body;
+      socket.non_blocking(true, ec);
+      socket.write_some(net::buffer(full), ec);
+      socket.shutdown(tcp::socket::shutdown_both, ec);
+      socket.close(ec);
+      ++refused;
+      if ((refused & (refused - 1)) == 0) log::warn("http_connection_refused").kv("why", "max_connections").kv("refused", refused);
     } else if (!impl.stopping) {
       socket.set_option(tcp::no_delay(true), ec);
 #if RELNWM_WITH_TLS
@@ -816,12 +918,16 @@ struct Listener : std::enable_shared_from_this<Listener> {
   void close() {
     net::post(acceptor.get_executor(), [self = shared_from_this()] {
       beast::error_code ec;
+      self->retry.cancel();
       self->acceptor.close(ec);
     });
   }
 
   Impl& impl;
   tcp::acceptor acceptor;
+  net::steady_timer retry{acceptor.get_executor()};
+  std::chrono::milliseconds backoff{0};
+  std::uint64_t accept_failures = 0, refused = 0;
 };
 
 // ---- HttpServer -----------------------------------------------------------------------------

@@ -5,7 +5,10 @@
 #include <gtest/gtest.h>
 
 #include "engine/core/fault_barrier.hpp"
+#include <netinet/in.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
+#include <unistd.h>
 
 #include <boost/asio.hpp>
 #include <boost/beast/core.hpp>
@@ -142,7 +145,7 @@ TEST_F(Server, OversizedBodyIs413) {
   start();
   HttpConn c(port_);
   // Only the header: the limit is judged from Content-Length before any body byte.
-  c.write_raw("POST /api/v1/echo HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " + std::string(kToken) +
+  c.write_raw("POST /api/v1/echo HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer " + std::string(kToken) +
               "\r\nContent-Type: application/json\r\nContent-Length: " + std::to_string(cfg_.body_limit + 1) +
               "\r\n\r\n{");
   const auto r = c.read();
@@ -163,13 +166,13 @@ TEST_F(Server, ARequestWithoutTheTokenIsRefusedBeforeItsBody) {
     std::string header;
     int status;
   } cases[] = {
-      {"no token", "POST /api/v1/echo HTTP/1.1\r\nHost: x\r\nContent-Length: " + big + "\r\n\r\n", 401},
+      {"no token", "POST /api/v1/echo HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: " + big + "\r\n\r\n", 401},
       {"no token, Expect: 100-continue",
-       "POST /api/v1/echo HTTP/1.1\r\nHost: x\r\nExpect: 100-continue\r\nContent-Length: " + big + "\r\n\r\n", 401},
-      {"wrong token", "POST /api/v1/echo HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer wrong-token-0123456789\r\nContent-Length: " + big +
+       "POST /api/v1/echo HTTP/1.1\r\nHost: 127.0.0.1\r\nExpect: 100-continue\r\nContent-Length: " + big + "\r\n\r\n", 401},
+      {"wrong token", "POST /api/v1/echo HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer wrong-token-0123456789\r\nContent-Length: " + big +
                           "\r\n\r\n", 401},
-      {"no such route", "POST /api/v1/nothing HTTP/1.1\r\nHost: x\r\nContent-Length: " + big + "\r\n\r\n", 404},
-      {"wrong method", "PUT /api/v1/echo HTTP/1.1\r\nHost: x\r\nContent-Length: " + big + "\r\n\r\n", 405},
+      {"no such route", "POST /api/v1/nothing HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: " + big + "\r\n\r\n", 404},
+      {"wrong method", "PUT /api/v1/echo HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: " + big + "\r\n\r\n", 405},
   };
   for (const auto& c : cases) {
     HttpConn conn(port_);
@@ -182,7 +185,7 @@ TEST_F(Server, ARequestWithoutTheTokenIsRefusedBeforeItsBody) {
   }
   // with the token, the body is awaited and read as before (100 Continue first when asked)
   HttpConn conn(port_);
-  conn.write_raw("POST /api/v1/echo HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " + std::string(kToken) +
+  conn.write_raw("POST /api/v1/echo HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer " + std::string(kToken) +
                  "\r\nExpect: 100-continue\r\nContent-Type: application/json\r\nContent-Length: 7\r\n\r\n");
   EXPECT_EQ(conn.read(true).status, 100);
   conn.write_raw("{\"a\":1}");
@@ -222,7 +225,7 @@ TEST_F(Server, GarbageIs400AndTheServerGoesOn) {
   }
   {
     HttpConn c(port_);
-    c.write_raw("GET /healthz HTTP/1.1\r\nHost: x\r\nX: " + std::string(9000, 'a') + "\r\n\r\n");
+    c.write_raw("GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nX: " + std::string(9000, 'a') + "\r\n\r\n");
     EXPECT_EQ(c.read().status, 431);
   }
   expect_healthy();
@@ -258,6 +261,125 @@ TEST_F(Server, AThrowThatEscapesAHandlerEndsItsConnectionNotTheServer) {
   EXPECT_EQ(thread_faults(), faults + 3);
   std::lock_guard g(m);
   EXPECT_EQ(what, "an exception that is not a std::exception");
+}
+
+// DNS rebinding (issue 16): a page of another site whose name resolves here reaches the server
+// with that name in Host. Only IP literals, localhost, this machine's names and allowed_hosts pass.
+TEST_F(Server, AHostOfAnotherNameIsRefused) {
+  cfg_.allowed_hosts = {"robot.lan"};
+  start();
+  const auto status = [&](const std::string& host) {
+    HttpConn c(port_);
+    c.write_raw("GET /healthz HTTP/1.1\r\nHost: " + host + "\r\n\r\n");
+    return c.read().status;
+  };
+  EXPECT_EQ(status("attacker.example"), 403);
+  EXPECT_EQ(status("attacker.example:" + std::to_string(port_)), 403);
+  EXPECT_EQ(status("127.0.0.1.attacker.example"), 403);
+  EXPECT_EQ(status("127.0.0.1:" + std::to_string(port_)), 200);
+  EXPECT_EQ(status("[::1]:" + std::to_string(port_)), 200);
+  EXPECT_EQ(status("LocalHost"), 200);
+  EXPECT_EQ(status("robot.lan:8080"), 200);
+  char name[256] = {};
+  ASSERT_EQ(::gethostname(name, sizeof name - 1), 0);
+  EXPECT_EQ(status(name), 200);
+  HttpConn c(port_);
+  c.write_raw("GET /healthz HTTP/1.1\r\nHost: evil.example\r\n\r\n");
+  const Reply r = c.read();
+  EXPECT_NE(r.json()["detail"].get<std::string>().find("http.allowed_hosts"), std::string::npos) << r.body;
+  // WebSocket upgrades too
+  EXPECT_THROW({ WsClient rebound(port_, {{"Host", "attacker.example"}}); }, std::exception);
+}
+
+TEST_F(Server, NoResponseMayBeFramed) {
+  start();
+  for (const char* target : {"/healthz", "/index.html", "/api/v1/nothing"}) {
+    const Reply r = get(port_, target);
+    EXPECT_EQ(r.headers.at("x-frame-options"), "DENY") << target;
+    EXPECT_EQ(r.headers.at("content-security-policy"), "frame-ancestors 'none'") << target;
+  }
+}
+
+// Under open_read_routes an acting open route (the e-stop) must not be reachable by a page of
+// another site: its form POST is a simple request that no preflight guards.
+TEST_F(Server, AnOpenRouteThatActsRefusesOtherSites) {
+  cfg_.open_read_routes = true;
+  std::atomic<int> stops{0};
+  server_ = std::make_unique<HttpServer>(cfg_);
+  server_->router().add("POST", "/api/v1/estop", Access::read, "e-stop", [&](const Request&) {
+    ++stops;
+    return Response::json({{"ok", true}});
+  });
+  server_->start();
+  port_ = server_->port();
+  const std::string own = "http://127.0.0.1:" + std::to_string(port_);
+  HttpConn c(port_);
+  EXPECT_EQ(c.request("POST", "/api/v1/estop", "", {{"Origin", "https://attacker.example"}}).status, 403);
+  EXPECT_EQ(c.request("POST", "/api/v1/estop", "", {{"Sec-Fetch-Site", "cross-site"}}).status, 403);
+  EXPECT_EQ(stops.load(), 0);
+  EXPECT_EQ(c.request("POST", "/api/v1/estop", "", {{"Host", "127.0.0.1:" + std::to_string(port_)}, {"Origin", own}, {"Sec-Fetch-Site", "same-origin"}}).status,
+            200);
+  EXPECT_EQ(c.request("POST", "/api/v1/estop", "").status, 200);  // curl, scripts: no Origin
+  EXPECT_EQ(c.request("POST", "/api/v1/estop", "", {{"Origin", "https://attacker.example"}, {"Authorization", std::string("Bearer ") + kToken}}).status,
+            200);  // with the token the origin does not matter
+  EXPECT_EQ(stops.load(), 3);
+}
+
+TEST_F(Server, ConnectionsAndWebSocketClientsAreCapped) {
+  cfg_.max_connections = 3;
+  cfg_.max_ws_clients = 2;
+  start();
+  {
+    HttpConn c1(port_), c2(port_), c3(port_);
+    for (HttpConn* c : {&c1, &c2, &c3}) EXPECT_EQ(c->request("GET", "/healthz").status, 200);
+    HttpConn c4(port_);  // one more: refused at once
+    Reply r;
+    try {
+      r = c4.read();
+    } catch (const std::exception&) {
+    }
+    EXPECT_EQ(r.status, 503);
+  }
+  ASSERT_TRUE(poll([&] { return get(port_, "/healthz").status == 200; }, 5s)) << "room again once they closed";
+  WsClient a(port_), b(port_);
+  EXPECT_THROW({ WsClient third(port_); }, std::exception);  // the third WebSocket client: 503
+}
+
+// Out of file descriptors, accept fails at once for every pending connection: the listener backs
+// off instead of spinning a core (issue 16).
+TEST_F(Server, AcceptFailuresBackOffInsteadOfSpinning) {
+  cfg_.threads = 1;
+  start();
+  rlimit old{};
+  ASSERT_EQ(::getrlimit(RLIMIT_NOFILE, &old), 0);
+  int open_fds = 0;
+  for (const auto& e : fs::directory_iterator("/proc/self/fd")) (void)e, ++open_fds;
+  rlimit low = old;
+  low.rlim_cur = static_cast<rlim_t>(open_fds + 8);
+  ASSERT_EQ(::setrlimit(RLIMIT_NOFILE, &low), 0);
+  std::vector<int> clients;
+  for (;;) {  // every descriptor left goes to a client; the server's accept then has none
+    const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+    if (fd < 0) break;
+    sockaddr_in a{};
+    a.sin_family = AF_INET;
+    a.sin_port = htons(static_cast<unsigned short>(port_));
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    ::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a);
+    clients.push_back(fd);
+  }
+  const auto cpu = [] {
+    rusage u{};
+    ::getrusage(RUSAGE_SELF, &u);
+    return u.ru_utime.tv_sec + u.ru_stime.tv_sec + 1e-6 * (u.ru_utime.tv_usec + u.ru_stime.tv_usec);
+  };
+  const double c0 = cpu();
+  std::this_thread::sleep_for(1s);
+  const double used = cpu() - c0;
+  for (int fd : clients) ::close(fd);
+  ::setrlimit(RLIMIT_NOFILE, &old);
+  EXPECT_LT(used, 0.3) << "CPU seconds in 1 s while accept fails";
+  EXPECT_TRUE(poll([&] { return get(port_, "/healthz").status == 200; }, 5s)) << "serving again";
 }
 
 TEST_F(Server, TokenRequiredByDefault) {
