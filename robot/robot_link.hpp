@@ -31,8 +31,11 @@ class RobotLink {
   virtual void follow(std::vector<Waypoint> waypoints) = 0;
   /// Stand still now, until the next follow(). Never blocks for long (the e-stop calls it).
   virtual void halt() = 0;
-  /// The e-stop: halt, and whatever more the link is configured to do (the G1: Damp).
+  /// The e-stop: halt, and whatever more the link is configured to do (the G1: Damp). A link that
+  /// latches it ignores follow() until release_estop(); no start lifts it.
   virtual void estop() { halt(); }
+  /// The operator's explicit release of the e-stop (after the navigator's).
+  virtual void release_estop() {}
   /// Before navigation starts: make the robot able to move (the G1: its walk mode). Throws
   /// relnwm::Error saying why it cannot.
   virtual void prepare_motion() {}

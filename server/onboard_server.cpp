@@ -421,7 +421,9 @@ struct OnboardServer::Impl {
     }
   }
 
-  void navigation(const std::string& op) {
+  // `lease`: the caller's, checked again on the navigator thread at the moment a start or resume
+  // commits the robot to move (prepare_motion can take seconds, and the lock can change hands meanwhile)
+  void navigation(const std::string& op, const std::string& lease) {
     if (op == "start" || op == "resume") {  // the robot must be able to move first (the G1: its walk mode)
       if (nav.status().estop)  // before the walk mode is touched: a latched e-stop refuses anyway
         throw HttpError(409, "refused", "cannot " + op + ": the e-stop is latched (release it first)");
@@ -434,7 +436,10 @@ struct OnboardServer::Impl {
     }
     if (op == "start") {
       const NavMode before = nav.status().mode;
-      command([](Navigator& n, double t) { n.start(t); });
+      command([this, lease](Navigator& n, double t) {
+        commit_check(lease, "start");
+        n.start(t);
+      });
       if (before != NavMode::paused) {
         std::lock_guard g(mu);
         path.clear();
@@ -442,14 +447,24 @@ struct OnboardServer::Impl {
     } else if (op == "pause") {
       command([](Navigator& n, double) { n.pause(); });
     } else if (op == "resume") {
-      command([](Navigator& n, double t) { n.resume(t); });
+      command([this, lease](Navigator& n, double t) {
+        commit_check(lease, "resume");
+        n.resume(t);
+      });
     } else if (op == "stop") {
       command([](Navigator& n, double) { n.stop("operator stop"); });
     } else if (op == "release_estop") {
       command([](Navigator& n, double) { n.release_estop(); });
+      robot.release_estop();  // the link's latch too (no start lifts it)
     } else {
       throw HttpError(400, "unknown command", "'" + op + "' (start, pause, resume, stop, release_estop, estop, ping)");
     }
+  }
+
+  void commit_check(const std::string& lease, const char* op) const {
+    if (!lock.permits(lease, now()))
+      throw Error(std::string("cannot ") + op + ": the control lock changed hands while the robot was being prepared (" +
+                  lock.snapshot(now()).holder + " holds it)");
   }
 
   void estop() {
@@ -638,7 +653,7 @@ struct OnboardServer::Impl {
     for (const std::string op : {"start", "pause", "resume", "stop"}) {
       r.add("POST", "/api/v1/navigation/" + op, Access::control, "navigation: " + op, [this, op](const Request& q) {
         require_lock(lease_of(q));
-        navigation(op);
+        navigation(op, lease_of(q));
         return Response::json(state_json());
       });
     }
@@ -651,7 +666,7 @@ struct OnboardServer::Impl {
           });
     r.add("POST", "/api/v1/estop/release", Access::control, "release a latched e-stop", [this](const Request& q) {
       require_lock(lease_of(q));
-      navigation("release_estop");
+      navigation("release_estop", lease_of(q));
       return Response::json(state_json());
     });
     r.add("POST", "/api/v1/control", Access::control, "take or renew the control lock ({\"name\", \"force\"})",
@@ -677,8 +692,14 @@ struct OnboardServer::Impl {
             return Response::json({{"lease", res.lease}, {"holder", res.holder}, {"expires_in_s", res.expires_in_s},
                                    {"lease_s", lock.lease_s()}});
           });
-    r.add("DELETE", "/api/v1/control", Access::control, "release the control lock", [this](const Request& q) {
-      if (!lock.release(lease_of(q), now())) require_lock(lease_of(q));
+    r.add("DELETE", "/api/v1/control", Access::control, "release the control lock (stops navigation)", [this](const Request& q) {
+      const std::string lease = lease_of(q);
+      require_lock(lease);
+      // the holder letting go while the robot navigates leaves it without a dead-man: stop it first
+      const NavMode m = nav.status().mode;
+      if (lock.snapshot(now()).held && (m == NavMode::navigating || m == NavMode::paused))
+        command([](Navigator& n, double) { n.stop("control released (its holder let go while navigating)"); });
+      if (!lock.release(lease, now())) require_lock(lease);
       return Response{204, "application/json", "", {}};
     });
     r.add("POST", "/api/v1/plan", Access::control,
@@ -774,7 +795,7 @@ struct OnboardServer::Impl {
       Json reply{{"type", "reply"}, {"id", id}};
       try {
         require_lock(lease);
-        navigation(op);
+        navigation(op, lease);
         reply["ok"] = true;
         reply["state"] = state_json();
       } catch (const HttpError& e) {

@@ -179,7 +179,7 @@ void DdsLink::on_image(const sensor_msgs_msg_dds__CompressedImage_& m) {
 
 void DdsLink::follow(std::vector<Waypoint> waypoints) {
   std::lock_guard lock(motion_mu_);
-  if (estopped_) return;  // latched until prepare_motion: a plan that finishes after an e-stop moves nothing
+  if (estopped_) return;  // latched until release_estop: a plan that finishes after an e-stop moves nothing
   if (config_.ros.enabled) {
     publish_path(waypoints);
     sequencer_.set(waypoints);
@@ -228,14 +228,24 @@ void DdsLink::estop() {
   }
 }
 
+void DdsLink::release_estop() {
+  std::lock_guard lock(motion_mu_);
+  estopped_ = false;
+}
+
 void DdsLink::prepare_motion() {
+  {
+    // a start never lifts the e-stop: one that races an e-stop (checked before it, preparing while it
+    // lands) would otherwise clear the latch the e-stop just set
+    std::lock_guard motion(motion_mu_);
+    if (estopped_) throw Error("the e-stop is latched at the robot link (release it first)");
+  }
   if (loco_ && !loco_->connected())
     throw Error("loco: no G1 loco server on rt/api/" + config_.loco.service + "/request (3102: is the robot on this " +
                 "network and domain " + std::to_string(config_.domain_id) + "? firmware before 1.4.0 answers on \"loco\")");
   if (const std::string f = sensor_fault(); !f.empty()) throw Error(f);
-  {  // what failed before is the operator's to judge: a start clears it, and lifts the e-stop's latch
+  {  // what failed before is the operator's to judge: a start clears it (not the e-stop's latch)
     std::lock_guard motion(motion_mu_);
-    estopped_ = false;
     std::lock_guard lock(mu_);
     motion_fault_.clear();
     jump_.clear();

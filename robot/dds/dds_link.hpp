@@ -41,6 +41,7 @@ class DdsLink final : public RobotLink {
   void follow(std::vector<Waypoint> waypoints) override;
   void halt() override;
   void estop() override;
+  void release_estop() override;
   void prepare_motion() override;
   std::string fault() const override;
   nlohmann::json describe() const override;
@@ -80,7 +81,7 @@ class DdsLink final : public RobotLink {
   WaypointSequencer sequencer_;
   bool moving_ = false;    // velocities were sent since the last stop
   bool holding_ = false;   // ROS: the waypoint is the robot's own position (after a stop)
-  bool estopped_ = false;  // follow() is ignored from an e-stop until prepare_motion()
+  bool estopped_ = false;  // follow() is ignored from an e-stop until release_estop(); prepare_motion() refuses
   double last_follow_ = 0;
 
   std::atomic<bool> running_{false};

@@ -388,6 +388,22 @@ TEST(Serve, EstopLatchesForAnyClientAndIsReleasedByTheController) {
   EXPECT_NE(s.get("/metrics").body.find("relnwm_estops_total 1"), std::string::npos);
 }
 
+// The holder letting go of the lock while the robot navigates stops it (no dead-man is left).
+TEST(Serve, ReleasingTheLockWhileNavigatingStopsTheRobot) {
+  Serve s;
+  s.camera();
+  const auto lease = s.call("POST", "/api/v1/control", R"({"name": "alice"})").json()["lease"].get<std::string>();
+  ASSERT_EQ(s.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}, {"X-Relnwm-Lease", lease}}).status,
+            201);
+  ASSERT_EQ(s.call("POST", "/api/v1/navigation/start", "", {{"X-Relnwm-Lease", lease}}).status, 200);
+  EXPECT_EQ(s.state()["mode"], "navigating");
+  ASSERT_EQ(s.call("DELETE", "/api/v1/control", "", {{"X-Relnwm-Lease", lease}}).status, 204);
+  const Json st = s.state();
+  EXPECT_EQ(st["mode"], "stopped") << st.dump();
+  EXPECT_NE(st["reason"].get<std::string>().find("control released"), std::string::npos) << st["reason"];
+  EXPECT_FALSE(st["control"]["held"]);
+}
+
 TEST(Serve, OneControllerAtATimeAndALapsedLeaseStopsTheRobot) {
   Serve s(Json{{"control_lease_s", 2.0}});
   s.camera();

@@ -503,6 +503,20 @@ TEST(DdsLink, EstopStopsAndDampsWhenConfiguredAndTheFsmIsChecked) {
   const auto s = samples(*requests);
   EXPECT_EQ(s.back()["parameter"], R"({"data":1})");  // Damp
   EXPECT_EQ(s[s.size() - 2]["parameter"], LocoClient::velocity_parameter(0, 0, 0, 1.0));  // StopMove first
+  // The latch holds at the link: a start (prepare_motion) is refused and a late plan moves nothing,
+  // until the operator releases it
+  const std::size_t sent = samples(*requests).size();
+  try {
+    link.prepare_motion();
+    ADD_FAILURE() << "a start lifted the e-stop's latch";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("the e-stop is latched at the robot link"), std::string::npos) << e.what();
+  }
+  link.follow({{seconds_since(epoch) + 1.0, engine::compose(link.latest_pose()->first, {0.5, 0.0, 0.0})}});
+  std::this_thread::sleep_for(300ms);
+  for (std::size_t i = sent; i < samples(*requests).size(); ++i)
+    EXPECT_NE(samples(*requests)[i]["api_id"], 7105) << "a velocity command after the e-stop";
+  link.release_estop();
   // A damped G1 is not started again by the link: the operator stands it up.
   try {
     link.prepare_motion();
