@@ -187,6 +187,7 @@ void CameraSourceConfig::validate() const {
     if (last.rfind("appsink", 0) != 0 || (last.size() > 7 && !std::isspace(static_cast<unsigned char>(last[7]))))
       throw Error("uri: a GStreamer pipeline must end in appsink (e.g. '... ! videoconvert ! appsink'), found '" + last + "'");
   }
+  if (max_pixels < 1) throw Error("max_pixels: must be >= 1");
   if (width < 0 || height < 0 || width > 16384 || height > 16384)
     throw Error("width, height: must be in 0..16384");
   if ((width == 0) != (height == 0)) throw Error("width, height: give both or neither (0: the source's own size)");
@@ -349,6 +350,11 @@ void CameraSource::run() {
           }
           frames_since_rewind = 0;
           continue;
+        }
+        if (static_cast<std::int64_t>(raw.cols) * raw.rows > config_.max_pixels) {
+          failure = "a frame of " + std::to_string(raw.cols) + "x" + std::to_string(raw.rows) + " exceeds max_pixels (" +
+                    std::to_string(config_.max_pixels) + ")";
+          break;
         }
         std::shared_ptr<StampedFrame> frame;
         try {

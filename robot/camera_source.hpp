@@ -46,6 +46,7 @@ struct CameraSourceConfig {
   double reconnect_s = 1.0;
   bool loop = true;
   double io_timeout_s = 5.0;
+  std::int64_t max_pixels = 16'777'216;  // a larger decoded frame is dropped (a source that misbehaves)
 
   template <class V>
   void visit(V& v) {
@@ -57,6 +58,7 @@ struct CameraSourceConfig {
     v("reconnect_s", reconnect_s, "after a failure (cannot open, read fails, end of a stream) wait this long, then reopen (s)");
     v("loop", loop, "a video file starts again at its end (false: it stays ended and error() says so)");
     v("io_timeout_s", io_timeout_s, "longest an FFmpeg open or read may block (files, rtsp://, http://; s)");
+    v("max_pixels", max_pixels, "a decoded frame of more pixels (width x height) is dropped and the source reopened");
   }
   /// Throws relnwm::Error naming the field that is wrong.
   void validate() const;

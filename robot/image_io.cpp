@@ -88,11 +88,12 @@ std::vector<std::uint8_t> encode_jpeg_rgb8(int width, int height, std::span<cons
   return out;
 }
 
-std::vector<std::uint8_t> thumbnail_jpeg(const RgbImage& image, int max_side, int quality) {
+RgbImage shrink_to(const RgbImage& image, int max_side) {
   if (image.width < 1 || image.height < 1 || max_side < 1 ||
       image.data.size() != static_cast<std::size_t>(image.width) * image.height * 3)
-    throw Error("thumbnail_jpeg: malformed image or size");
-  const double scale = std::min(1.0, static_cast<double>(max_side) / std::max(image.width, image.height));
+    throw Error("shrink_to: malformed image or size");
+  if (std::max(image.width, image.height) <= max_side) return image;
+  const double scale = static_cast<double>(max_side) / std::max(image.width, image.height);
   const cv::Mat f(image.height, image.width, CV_32FC3, const_cast<float*>(image.data.data()));
   cv::Mat small;
   cv::resize(f, small, cv::Size(std::max(1, static_cast<int>(image.width * scale + 0.5)),
@@ -100,7 +101,12 @@ std::vector<std::uint8_t> thumbnail_jpeg(const RgbImage& image, int max_side, in
              0, 0, cv::INTER_AREA);
   RgbImage out{small.cols, small.rows, std::vector<float>(static_cast<std::size_t>(small.cols) * small.rows * 3)};
   std::memcpy(out.data.data(), small.ptr<float>(), out.data.size() * sizeof(float));
-  return encode_jpeg(out, quality);
+  return out;
+}
+
+std::vector<std::uint8_t> thumbnail_jpeg(const RgbImage& image, int max_side, int quality) {
+  if (max_side < 1) throw Error("thumbnail_jpeg: malformed image or size");
+  return encode_jpeg(shrink_to(image, max_side), quality);
 }
 
 void write_png(const std::string& path, int width, int height, std::span<const std::uint8_t> rgb) {

@@ -27,6 +27,8 @@ RgbImage decode_image(std::span<const std::uint8_t> bytes, const std::string& so
 std::vector<std::uint8_t> encode_jpeg(const RgbImage& image, int quality = 90);
 /// Encodes 8-bit RGB (interleaved, top row first) as JPEG: the camera streams, without a float copy.
 std::vector<std::uint8_t> encode_jpeg_rgb8(int width, int height, std::span<const std::uint8_t> rgb, int quality = 80);
+/// `image` with its longer side at most max_side (area-averaged; the same image when it is smaller).
+RgbImage shrink_to(const RgbImage& image, int max_side);
 /// The image shrunk (area filter) so that its longer side is at most `max_side`, as JPEG; never enlarged.
 std::vector<std::uint8_t> thumbnail_jpeg(const RgbImage& image, int max_side, int quality = 85);
 

@@ -30,7 +30,14 @@ cv::Mat gray8(const RgbImage& img) {
 }  // namespace
 
 ViewMatch match_views(const RgbImage& a, const RgbImage& b, const ViewMatchOptions& o) {
-  const cv::Mat ga = gray8(a), gb = gray8(b);
+  const cv::Mat ga = gray8(a);
+  cv::Mat gb = gray8(b);
+  if (gb.cols != ga.cols) {  // one scale for both (a goal photo kept smaller than the camera's frames): the zoom compares views, not resolutions
+    cv::Mat scaled;
+    cv::resize(gb, scaled, cv::Size(ga.cols, std::max(16, static_cast<int>(std::lround(gb.rows * double(ga.cols) / gb.cols)))), 0,
+               0, gb.cols > ga.cols ? cv::INTER_AREA : cv::INTER_LINEAR);
+    gb = scaled;
+  }
   auto orb = cv::ORB::create(o.features, 1.2f, 8, 15, 0, 2, cv::ORB::HARRIS_SCORE, 15);
   std::vector<cv::KeyPoint> ka, kb;
   cv::Mat da, db;
@@ -56,7 +63,7 @@ ViewMatch match_views(const RgbImage& a, const RgbImage& b, const ViewMatchOptio
   if (h.empty()) return m;
   for (auto v : mask) m.inliers += v != 0;
   // where the goal view's centre lands in view a, as a bearing
-  const double cx = 0.5 * b.width, cy = 0.5 * b.height;
+  const double cx = 0.5 * gb.cols, cy = 0.5 * gb.rows;
   const double w = h.at<double>(2, 0) * cx + h.at<double>(2, 1) * cy + h.at<double>(2, 2);
   if (std::abs(w) > 1e-9) {
     const double x = (h.at<double>(0, 0) * cx + h.at<double>(0, 1) * cy + h.at<double>(0, 2)) / w;

@@ -31,10 +31,18 @@ CheckedImage decode_upload(std::span<const std::uint8_t> bytes, const GoalStoreC
   return out;
 }
 
+GoalStore::GoalStore(GoalStoreConfig config) : config_(config) {
+  if (config_.max_pixels < 1) throw Error("goals.max_pixels: must be >= 1");
+  if (config_.max_request_pixels < config_.max_pixels) throw Error("goals.max_request_pixels: must be >= max_pixels");
+  if (config_.max_side < 64 || config_.max_side > 8192) throw Error("goals.max_side: must be in [64, 8192]");
+  if (config_.max_goals < 1 || config_.max_goals > 4096) throw Error("goals.max_goals: must be in [1, 4096]");
+  if (config_.thumbnail_side < 16 || config_.thumbnail_side > 1024) throw Error("goals.thumbnail_side: must be in [16, 1024]");
+}
+
 std::shared_ptr<const Goal> GoalStore::add(std::span<const std::uint8_t> bytes, double now) {
   auto [image, format] = decode_upload(bytes, config_, "goal image");
   Goal g;
-  g.image = std::move(image);
+  g.image = robot::shrink_to(image, config_.max_side);
   g.source = "upload";
   g.format = format;
   g.created = now;
@@ -44,7 +52,7 @@ std::shared_ptr<const Goal> GoalStore::add(std::span<const std::uint8_t> bytes, 
 std::shared_ptr<const Goal> GoalStore::add_frame(const robot::RgbImage& frame, double now, const std::string& source,
                                                  std::optional<std::array<double, 3>> place) {
   Goal g;
-  g.image = frame;
+  g.image = robot::shrink_to(frame, config_.max_side);
   g.source = source;
   g.format = source;
   g.place = place;

@@ -26,6 +26,8 @@ namespace relnwm::server {
 struct GoalStoreConfig {
   std::size_t max_body_bytes = 10u << 20;   // 10 MB → 413
   std::int64_t max_pixels = 40'000'000;    // 40 MP → 400, checked from the header
+  std::int64_t max_request_pixels = 80'000'000;  // all images of one request together (POST /api/v1/plan)
+  int max_side = 512;                       // goals are kept with their longer side at most this (float RGB)
   int max_goals = 64;                       // the oldest is dropped beyond this
   int thumbnail_side = 160;
 
@@ -33,6 +35,9 @@ struct GoalStoreConfig {
   void visit(V& v) {
     v("max_body_bytes", max_body_bytes, "largest goal upload (bytes); larger is refused with 413");
     v("max_pixels", max_pixels, "largest image (width x height, read from its header before decoding)");
+    v("max_request_pixels", max_request_pixels, "all images of one request together (POST /api/v1/plan), from their headers");
+    v("max_side", max_side,
+      "goals are kept shrunk to this longer side (float RGB: at most 3.1 MB a goal at 512; the encoder sees 112-224)");
     v("max_goals", max_goals, "goals kept; the oldest is dropped beyond this");
     v("thumbnail_side", thumbnail_side, "longer side of the goal thumbnails (pixels)");
   }
@@ -68,7 +73,8 @@ struct Goal {
 
 class GoalStore {
  public:
-  explicit GoalStore(GoalStoreConfig config = {}) : config_(config) {}
+  /// Throws relnwm::Error for limits out of range.
+  explicit GoalStore(GoalStoreConfig config = {});
   /// Checks, decodes and keeps an uploaded image (JPEG, PNG or WebP).
   std::shared_ptr<const Goal> add(std::span<const std::uint8_t> bytes, double now);
   /// Keeps a camera frame (source "camera") or a rendered view ("sim", with its place) as a goal.

@@ -21,6 +21,7 @@
 #include "server/sim_robot.hpp"
 #if RELNWM_WITH_DDS
 #include "robot/dds/dds_link.hpp"
+#include "robot/image_probe.hpp"
 #endif
 
 namespace relnwm::server {
@@ -707,47 +708,80 @@ struct OnboardServer::Impl {
           [this](const Request& q) { return Response::json(plan_from_images(q)); });
   }
 
+  // What a request may ask of the planner (docs/api.md §POST /api/v1/plan): a plan's work grows with
+  // samples x iterations x horizon, and the server's memory with samples x horizon.
+  static constexpr int kMaxRequestSamples = 1024, kMaxRequestIterations = 10, kMaxRequestHorizon = 32;
+
   Json plan_from_images(const Request& q) {
     const std::string* ct = q.header("content-type");
     const auto boundary = ct ? http::multipart_boundary(*ct) : std::nullopt;
     if (!boundary)
       throw HttpError(400, "bad request", "POST /api/v1/plan takes multipart/form-data (parts context..., goal, config)");
-    const auto parts = http::parse_multipart(q.body, *boundary);
-    std::vector<robot::RgbImage> context;
-    std::optional<robot::RgbImage> goal;
+    const int history = model.config().history;
+    const auto parts = http::parse_multipart(q.body, *boundary, history + 2);
+    // first what costs nothing: the parts' names and counts, the config, the images' headers
+    std::vector<std::string_view> context_bytes;
+    std::optional<std::string_view> goal_bytes;
     engine::PlannerConfig pc = cfg.navigator.planner;
     for (const auto& p : parts) {
-      try {
-        if (p.name == "context") {
-          context.push_back(decode_upload(bytes_of(p.data), cfg.goals, "context image " + std::to_string(context.size() + 1)).image);
-        } else if (p.name == "goal") {
-          if (goal) throw HttpError(400, "bad request", "more than one goal part");
-          goal = decode_upload(bytes_of(p.data), cfg.goals, "goal image").image;
-        } else if (p.name == "config") {
-          Json base = config::to_json(pc);
-          Json over;
-          try {
-            over = http::parse_untrusted_json(p.data);
-          } catch (const std::exception& e) {
-            throw HttpError(400, "malformed JSON", std::string("config part: ") + e.what());
-          }
-          if (!over.is_object()) throw HttpError(400, "bad request", "the config part must be a JSON object");
-          base.merge_patch(over);
-          pc = config::from_json<engine::PlannerConfig>(base, "config");
-        } else {
-          throw HttpError(400, "bad request", "unknown part '" + p.name + "' (context, goal, config)");
+      if (p.name == "context") {
+        if (static_cast<int>(context_bytes.size()) == history)
+          throw HttpError(400, "bad request", "more than " + std::to_string(history) + " context parts (the model's history T)");
+        context_bytes.push_back(p.data);
+      } else if (p.name == "goal") {
+        if (goal_bytes) throw HttpError(400, "bad request", "more than one goal part");
+        goal_bytes = p.data;
+      } else if (p.name == "config") {
+        Json base = config::to_json(pc);
+        Json over;
+        try {
+          over = http::parse_untrusted_json(p.data);
+        } catch (const std::exception& e) {
+          throw HttpError(400, "malformed JSON", std::string("config part: ") + e.what());
         }
-      } catch (const GoalRejected& e) {
-        throw HttpError(e.status(), e.status() == 413 ? "image too large" : "bad image", e.what());
-      } catch (const HttpError&) {
-        throw;
-      } catch (const Error& e) {
-        throw HttpError(400, "bad request", e.what());
+        if (!over.is_object()) throw HttpError(400, "bad request", "the config part must be a JSON object");
+        base.merge_patch(over);
+        try {
+          pc = config::from_json<engine::PlannerConfig>(base, "config");
+        } catch (const Error& e) {
+          throw HttpError(400, "bad request", e.what());
+        }
+        if (pc.samples > kMaxRequestSamples || pc.iterations > kMaxRequestIterations || pc.horizon > kMaxRequestHorizon)
+          throw HttpError(400, "bad request",
+                          "config: samples <= " + std::to_string(kMaxRequestSamples) + ", iterations <= " +
+                              std::to_string(kMaxRequestIterations) + ", horizon <= " + std::to_string(kMaxRequestHorizon) +
+                              " (asked " + std::to_string(pc.samples) + ", " + std::to_string(pc.iterations) + ", " +
+                              std::to_string(pc.horizon) + ")");
+      } else {
+        throw HttpError(400, "bad request", "unknown part '" + p.name + "' (context, goal, config)");
       }
     }
-    if (!goal) throw HttpError(400, "bad request", "no goal part");
+    if (!goal_bytes) throw HttpError(400, "bad request", "no goal part");
+    std::int64_t pixels = 0;
+    for (std::size_t i = 0; i <= context_bytes.size(); ++i) {
+      const std::string_view b = i < context_bytes.size() ? context_bytes[i] : *goal_bytes;
+      try {
+        const auto h = robot::probe_image(bytes_of(b), "image");
+        pixels += static_cast<std::int64_t>(h.width) * h.height;
+      } catch (const Error&) {  // decode_upload below says what is wrong with it
+      }
+    }
+    if (pixels > cfg.goals.max_request_pixels)
+      throw HttpError(413, "image too large",
+                      "the request's images hold " + std::to_string(pixels) + " pixels together, more than goals.max_request_pixels (" +
+                          std::to_string(cfg.goals.max_request_pixels) + ")");
+    // then the planner's turn, before anything is decoded: a second request is refused cheaply
     std::unique_lock g(image_planner_mu, std::try_to_lock);
     if (!g.owns_lock()) throw HttpError(503, "planner busy", "one POST /api/v1/plan at a time; retry");
+    std::vector<robot::RgbImage> context;
+    std::optional<robot::RgbImage> goal;
+    try {
+      for (const auto b : context_bytes)
+        context.push_back(decode_upload(bytes_of(b), cfg.goals, "context image " + std::to_string(context.size() + 1)).image);
+      goal = decode_upload(bytes_of(*goal_bytes), cfg.goals, "goal image").image;
+    } catch (const GoalRejected& e) {
+      throw HttpError(e.status(), e.status() == 413 ? "image too large" : "bad image", e.what());
+    }
     ImagePlanner::Result res;
     try {
       const auto turn = lane.enter();  // after the navigator's plan in progress, if any

@@ -66,4 +66,22 @@ class TempDir {
   std::filesystem::path path_;
 };
 
+// A PNG header that claims width x height (IHDR with a valid CRC), then IEND: a decompression bomb.
+inline std::string png_claiming(std::uint32_t w, std::uint32_t h) {
+  auto be = [](std::uint32_t v) { return std::string{char(v >> 24), char(v >> 16), char(v >> 8), char(v)}; };
+  auto crc = [](const std::string& s) {
+    std::uint32_t c = 0xffffffffu;
+    for (unsigned char ch : s) {
+      c ^= ch;
+      for (int k = 0; k < 8; ++k) c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
+    }
+    return c ^ 0xffffffffu;
+  };
+  auto chunk = [&](const std::string& type, const std::string& data) {
+    return be(static_cast<std::uint32_t>(data.size())) + type + data + be(crc(type + data));
+  };
+  return std::string("\x89PNG\r\n\x1a\n", 8) + chunk("IHDR", be(w) + be(h) + std::string("\x08\x02\x00\x00\x00", 5)) +
+         chunk("IDAT", std::string("\x78\x9c\x03\x00\x00\x00\x00\x01", 8)) + chunk("IEND", "");
+}
+
 }  // namespace relnwm::test

@@ -15,6 +15,8 @@ void DdsLinkConfig::validate() const {
   if (!(odometry.timeout_s > 0)) throw Error("dds.odometry.timeout_s: must be > 0");
   if (camera.source == CameraKind::dds && camera.topic.empty()) throw Error("dds.camera.topic: must not be empty");
   if (camera.max_bytes < 1024) throw Error("dds.camera.max_bytes: must be >= 1024");
+  if (camera.max_pixels < 1) throw Error("dds.camera.max_pixels: must be >= 1");
+  if (camera.max_side < 16 || camera.max_side > 65500) throw Error("dds.camera.max_side: must be in [16, 65500] (JPEG's limit)");
   if (!(camera.timeout_s > 0)) throw Error("dds.camera.timeout_s: must be > 0");
   if (camera.source == CameraKind::opencv) camera.opencv.validate();
   if (!loco_velocity && !ros.enabled)

@@ -53,6 +53,8 @@ struct CameraConfig {
   CameraKind source = CameraKind::dds;
   std::string topic = "rt/camera/image_raw/compressed";  // source dds
   int max_bytes = 8 << 20;                               // a larger image sample is dropped
+  std::int64_t max_pixels = 16'777'216;                  // ... and one whose header claims more pixels
+  int max_side = 8192;                                   // ... or a longer side (the streams re-encode it as JPEG)
   double timeout_s = 1.0;
   CameraSourceConfig opencv;                             // source opencv
   template <class V>
@@ -60,6 +62,8 @@ struct CameraConfig {
     v("source", source, "dds (sensor_msgs/CompressedImage) | opencv (V4L2 device, file, RTSP, GStreamer)");
     v("topic", topic, "DDS topic of the CompressedImage (source dds)");
     v("max_bytes", max_bytes, "image samples larger than this are dropped (bytes)");
+    v("max_pixels", max_pixels, "image samples whose header claims more pixels are dropped before decoding");
+    v("max_side", max_side, "image samples with a longer side are dropped before decoding (pixels)");
     v("timeout_s", timeout_s, "a camera frame older than this stops the robot (s)");
     v("opencv", opencv, "the OpenCV capture (source opencv)");
   }

@@ -6,6 +6,7 @@
 #include "engine/core/config.hpp"
 #include "engine/core/fault_barrier.hpp"
 #include "engine/core/log.hpp"
+#include "robot/image_probe.hpp"
 #include "robot/image_io.hpp"
 
 namespace relnwm::robot::dds {
@@ -163,6 +164,13 @@ void DdsLink::on_image(const sensor_msgs_msg_dds__CompressedImage_& m) {
   if (n == 0 || m.data._buffer == nullptr) return drop("an empty image");
   auto f = std::make_shared<StampedFrame>();
   try {
+    // the size from the header before anything is decoded: a small file can claim a gigapixel
+    const ImageHeader h = probe_image({m.data._buffer, n}, config_.camera.topic);
+    if (static_cast<std::int64_t>(h.width) * h.height > config_.camera.max_pixels ||
+        std::max(h.width, h.height) > config_.camera.max_side)
+      return drop("a " + std::to_string(h.width) + "x" + std::to_string(h.height) + " " + h.format +
+                  " image exceeds camera.max_pixels (" + std::to_string(config_.camera.max_pixels) + ") or camera.max_side (" +
+                  std::to_string(config_.camera.max_side) + ")");
     f->image = decode_image({m.data._buffer, n}, config_.camera.topic);
   } catch (const Error& e) {
     return drop(e.what());

@@ -67,7 +67,7 @@ std::optional<std::string> multipart_boundary(std::string_view content_type) {
   return b;
 }
 
-std::vector<FormPart> parse_multipart(std::string_view body, std::string_view boundary) {
+std::vector<FormPart> parse_multipart(std::string_view body, std::string_view boundary, std::size_t max_parts) {
   const std::string delim = "--" + std::string(boundary);
   // The first delimiter may open the body or follow a preamble line.
   std::size_t pos = body.substr(0, delim.size()) == delim ? 0 : body.find("\r\n" + delim);
@@ -78,6 +78,7 @@ std::vector<FormPart> parse_multipart(std::string_view body, std::string_view bo
   for (;;) {
     pos += delim.size();
     if (body.substr(pos, 2) == "--") return parts;  // the closing delimiter
+    if (parts.size() == max_parts) bad("more than " + std::to_string(max_parts) + " parts");
     // transport padding, then CRLF
     while (pos < body.size() && (body[pos] == ' ' || body[pos] == '\t')) ++pos;
     if (body.substr(pos, 2) != "\r\n") bad("a boundary line does not end with CRLF");

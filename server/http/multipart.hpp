@@ -19,8 +19,8 @@ struct FormPart {
 /// The boundary of a `multipart/form-data; boundary=...` Content-Type; nullopt for any other type.
 std::optional<std::string> multipart_boundary(std::string_view content_type);
 
-/// Splits a multipart body. Throws HttpError 400 naming the problem (no closing delimiter, a part
-/// without Content-Disposition, ...).
-std::vector<FormPart> parse_multipart(std::string_view body, std::string_view boundary);
+/// Splits a multipart body of at most `max_parts` parts. Throws HttpError 400 naming the problem (no
+/// closing delimiter, a part without Content-Disposition, more parts than max_parts, ...).
+std::vector<FormPart> parse_multipart(std::string_view body, std::string_view boundary, std::size_t max_parts = 16);
 
 }  // namespace relnwm::server::http

@@ -26,6 +26,21 @@ int status_of(GoalStore& s, std::span<const std::uint8_t> bytes) {
   return 200;
 }
 
+// The gallery's memory is bounded by goals.max_side, whatever size the uploads have (float RGB at
+// full resolution was 480 MB for one 40 MP photo).
+TEST(GoalStore, KeepsGoalsShrunkToMaxSide) {
+  GoalStore s({.max_side = 256});
+  const auto g = s.add(robot::encode_jpeg(picture(1024, 512)), 0);
+  EXPECT_EQ(g->image.width, 256);
+  EXPECT_EQ(g->image.height, 128);
+  EXPECT_EQ(g->image.data.size(), 256u * 128 * 3);
+  const auto f = s.add_frame(picture(600, 800), 0);
+  EXPECT_EQ(f->image.width, 192);
+  EXPECT_EQ(f->image.height, 256);
+  EXPECT_EQ(s.add(robot::encode_jpeg(picture(200, 100)), 0)->image.width, 200);  // never enlarged
+  EXPECT_THROW(GoalStore({.max_side = 8}), Error);
+}
+
 TEST(GoalStore, KeepsDecodedGoalsWithThumbnails) {
   GoalStore s({.max_goals = 2});
   const auto jpeg = robot::encode_jpeg(picture(400, 300));

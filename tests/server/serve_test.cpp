@@ -440,24 +440,6 @@ TEST(Serve, OneControllerAtATimeAndALapsedLeaseStopsTheRobot) {
   EXPECT_FALSE(s.state()["control"]["held"]);
 }
 
-// A PNG header that claims width x height (IHDR with a valid CRC), then IEND: a decompression bomb.
-std::string png_claiming(std::uint32_t w, std::uint32_t h) {
-  auto be = [](std::uint32_t v) { return std::string{char(v >> 24), char(v >> 16), char(v >> 8), char(v)}; };
-  auto crc = [](const std::string& s) {
-    std::uint32_t c = 0xffffffffu;
-    for (unsigned char ch : s) {
-      c ^= ch;
-      for (int k = 0; k < 8; ++k) c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
-    }
-    return c ^ 0xffffffffu;
-  };
-  auto chunk = [&](const std::string& type, const std::string& data) {
-    return be(static_cast<std::uint32_t>(data.size())) + type + data + be(crc(type + data));
-  };
-  return std::string("\x89PNG\r\n\x1a\n", 8) + chunk("IHDR", be(w) + be(h) + std::string("\x08\x02\x00\x00\x00", 5)) +
-         chunk("IDAT", std::string("\x78\x9c\x03\x00\x00\x00\x00\x01", 8)) + chunk("IEND", "");
-}
-
 TEST(Serve, BadInputIsRefusedAndTheServerKeepsServing) {
   Serve s;
   const std::string frame = s.camera();
@@ -472,7 +454,7 @@ TEST(Serve, BadInputIsRefusedAndTheServerKeepsServing) {
       {"0 bytes", "POST", "/api/v1/goal", "", {{"Content-Type", "image/jpeg"}}, 400},
       {"text sent as an image", "POST", "/api/v1/goal", "hello, I am not a picture", {{"Content-Type", "image/jpeg"}}, 400},
       {"text/plain body", "POST", "/api/v1/goal", "hello", {{"Content-Type", "text/plain"}}, 400},
-      {"20000x20000 PNG", "POST", "/api/v1/goal", png_claiming(20000, 20000), {{"Content-Type", "image/png"}}, 400},
+      {"20000x20000 PNG", "POST", "/api/v1/goal", test::png_claiming(20000, 20000), {{"Content-Type", "image/png"}}, 400},
       {"multipart without a file", "POST", "/api/v1/goal", multipart({{"note", "", "hi"}}), multipart_headers(), 400},
       {"broken multipart", "POST", "/api/v1/goal", "--relnwmtestboundary\r\nnonsense", multipart_headers(), 400},
       {"malformed JSON", "POST", "/api/v1/control", "{\"name\": ", {{"Content-Type", "application/json"}}, 400},
@@ -505,7 +487,7 @@ TEST(Serve, BadInputIsRefusedAndTheServerKeepsServing) {
     EXPECT_TRUE(s.healthy());
   }
   EXPECT_TRUE(s.get("/api/v1/goals").json()["goals"].empty()) << "no bad upload was kept";
-  const auto bomb = s.call("POST", "/api/v1/goal", png_claiming(20000, 20000), {{"Content-Type", "image/png"}});
+  const auto bomb = s.call("POST", "/api/v1/goal", test::png_claiming(20000, 20000), {{"Content-Type", "image/png"}});
   EXPECT_NE(bomb.json()["detail"].get<std::string>().find("20000x20000"), std::string::npos) << bomb.body;
   EXPECT_EQ(s.stop(), 0);
 }
@@ -547,6 +529,25 @@ TEST(Serve, PlanFromImagesMovesNothing) {
                              multipart({{"goal", "image/png", room}, {"config", "", R"({"samples": "many"})"}}),
                              multipart_headers());
   EXPECT_EQ(badcfg.status, 400) << badcfg.body;
+  // bounded before any image is decoded: the planner's work, the parts, the pixels of the request
+  const auto expect_refused = [&](const std::vector<std::tuple<std::string, std::string, std::string>>& parts, int status,
+                                  const std::string& says) {
+    const auto r = s.call("POST", "/api/v1/plan", multipart(parts), multipart_headers());
+    EXPECT_EQ(r.status, status) << r.body;
+    EXPECT_NE(r.body.find(says), std::string::npos) << r.body;
+  };
+  expect_refused({{"goal", "image/png", room}, {"config", "", R"({"samples": 100000, "elites": 4})"}}, 400, "samples <= 1024");
+  expect_refused({{"goal", "image/png", room}, {"config", "", R"({"horizon": 1000})"}}, 400, "horizon <= 32");
+  std::vector<std::tuple<std::string, std::string, std::string>> five(5, {"context", "image/jpeg", frame});
+  five.push_back({"goal", "image/png", room});
+  expect_refused(five, 400, "more than 4 context parts");
+  expect_refused(std::vector<std::tuple<std::string, std::string, std::string>>(20, {"config", "", "{}"}), 400,
+                 "more than 6 parts");
+  const std::string big = test::png_claiming(5000, 5000);  // 25 MP each, under goals.max_pixels; 125 MP together
+  expect_refused({{"context", "image/png", big}, {"context", "image/png", big}, {"context", "image/png", big},
+                  {"context", "image/png", big}, {"goal", "image/png", big}},
+                 413, "goals.max_request_pixels");
+  EXPECT_TRUE(s.healthy());
 }
 
 // Every route in docs/api.md's table is served (OpenAPI is generated from the router), and back.

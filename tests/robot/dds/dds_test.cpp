@@ -350,6 +350,16 @@ TEST(DdsLink, BadSamplesAreDroppedAndTheLinkGoesOn) {
   send(std::vector<std::uint8_t>(10000, 0xff));  // over max_bytes
   ASSERT_TRUE(eventually([&] { return link.describe()["camera"]["dropped"] == 2; }, 5s));
   EXPECT_NE(link.describe()["camera"]["error"].get<std::string>().find("exceeds camera.max_bytes (4096)"), std::string::npos);
+  // headers that claim too many pixels or too long a side (the JPEG encoder of the streams throws on
+  // a 70000-pixel side), refused before anything is decoded
+  const auto bytes = [](const std::string& s) { return std::vector<std::uint8_t>(s.begin(), s.end()); };
+  send(bytes(test::png_claiming(70000, 4)));
+  ASSERT_TRUE(eventually([&] { return link.describe()["camera"]["dropped"] == 3; }, 5s));
+  EXPECT_NE(link.describe()["camera"]["error"].get<std::string>().find("70000x4 png image exceeds"), std::string::npos)
+      << link.describe().dump();
+  send(bytes(test::png_claiming(40000, 40000)));
+  ASSERT_TRUE(eventually([&] { return link.describe()["camera"]["dropped"] == 4; }, 5s));
+  EXPECT_NE(link.describe()["camera"]["error"].get<std::string>().find("camera.max_pixels (16777216)"), std::string::npos);
   EXPECT_EQ(link.latest_frame(), nullptr);
   unitree_go_msg_dds__SportModeState_ bad{};
   bad.position[0] = std::nanf("");
