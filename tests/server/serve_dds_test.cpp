@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <regex>
@@ -84,6 +85,7 @@ class DdsPair {
     return f();
   }
   int domain() const { return domain_; }
+  int port() const { return port_; }
   test::Process& sim() { return *sim_; }
   test::Process& serve() { return *serve_; }
   std::string serve_err() const { return slurp(dir_.file("serve.err")); }
@@ -184,25 +186,37 @@ TEST(ServeDds, AKilledPeerStopsTheRobotAndAnOperatorRecovers) {
   ASSERT_TRUE(p.until([&] { return p.state()["link"]["loco"]["velocity_commands"].get<int>() > before + 10; }, 60s))
       << p.state()["mode"] << " " << p.state()["reason"] << " " << p.state()["link"].dump() << "\n" << p.serve_err();
 
-  // SIGTERM while driving: the last word to the robot is StopMove.
+  // SIGTERM while driving: the robot is stopped first (StopMove within 0.2 s: before the HTTP server
+  // begins its graceful stop), the process ends within 5 s, and the last word to the robot is StopMove.
   robot::dds::Participant pp({p.domain(), robot::dds::read_cyclone_config(kLoopback)});
   std::mutex mu;
-  std::vector<std::string> seen;
+  std::vector<std::pair<test::Clock::time_point, std::string>> seen;
   robot::dds::Subscription<unitree_api_msg_dds__Request_> requests(
       pp, unitree_api_msg_dds__Request__desc, "rt/api/sport/request", {.reliable = true, .depth = 100},
       [&](const unitree_api_msg_dds__Request_& r) {
         std::lock_guard l(mu);
-        seen.push_back(r.parameter);
+        seen.emplace_back(test::Clock::now(), r.parameter);
       });
   ASSERT_TRUE(p.until([&] {
     std::lock_guard l(mu);
     return seen.size() > 5;
   }, 20s));
+  // a viewer that never reads: the HTTP server's graceful stop waits for it (shutdown_timeout_s),
+  // which must not delay the robot's stop
+  test::WsClient viewer(p.port());
+  viewer.send(Json{{"token", kToken}}.dump());
+  std::this_thread::sleep_for(500ms);
+  const std::string stop = robot::dds::LocoClient::velocity_parameter(0, 0, 0, 1.0);
+  const auto sent = test::Clock::now();
   p.serve().signal(SIGTERM);
   EXPECT_EQ(p.serve().wait(20s), 0) << p.serve_err();
+  EXPECT_LT(test::seconds_since(sent), 5.0) << "exit after SIGTERM";
   std::this_thread::sleep_for(300ms);
   std::lock_guard l(mu);
-  EXPECT_EQ(seen.back(), robot::dds::LocoClient::velocity_parameter(0, 0, 0, 1.0));
+  EXPECT_EQ(seen.back().second, stop);
+  const auto first_stop = std::find_if(seen.begin(), seen.end(), [&](const auto& e) { return e.first >= sent && e.second == stop; });
+  ASSERT_NE(first_stop, seen.end());
+  EXPECT_LT(std::chrono::duration<double>(first_stop->first - sent).count(), 0.2) << "StopMove after SIGTERM";
 }
 
 }  // namespace
