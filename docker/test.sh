@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Installs every dependency, builds, and runs all tests: the safetensors fuzzer for a fixed 30 s
+# Installs every dependency, builds, and runs all tests: the libFuzzer targets (safetensors, pickle,
+# image probe, multipart, client JSON) for a fixed 15-30 s each
 # (clang, ASan + UBSan), then ctest over every GoogleTest suite (unit, integration, libtorch
 # parity) of the warnings-as-errors build. The README's test command; .ci/run calls exactly this.
 set -euo pipefail

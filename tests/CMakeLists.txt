@@ -144,17 +144,24 @@ if(RELNWM_WITH_TRAINER)
 endif()
 
 if(RELNWM_FUZZ)
-  # The sources under test are compiled into the fuzzer itself so that they carry coverage.
-  add_executable(safetensors_fuzz fuzz/safetensors_fuzz.cpp ${PROJECT_SOURCE_DIR}/engine/safetensors.cpp
-                 ${PROJECT_SOURCE_DIR}/engine/float16.cpp ${PROJECT_SOURCE_DIR}/engine/core/error.cpp)
-  target_link_libraries(safetensors_fuzz PRIVATE relnwm_options nlohmann_json::nlohmann_json)
-  target_compile_options(safetensors_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
-  target_link_options(safetensors_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
-  # A short, fixed-time run from the committed seed corpus.
-  add_test(NAME safetensors_fuzz
-           COMMAND safetensors_fuzz -max_total_time=30 -seed=1 -rss_limit_mb=2048
-                   ${CMAKE_CURRENT_BINARY_DIR}/fuzz_corpus ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/safetensors)
+  # Each target compiles the sources under test into the fuzzer itself so that they carry coverage,
+  # and runs briefly (a fixed time, a fixed seed) from its committed seed corpus under ASan + UBSan.
   file(MAKE_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR}/fuzz_corpus)
+  function(relnwm_fuzz name seconds corpus)
+    add_executable(${name} fuzz/${name}.cpp ${ARGN} ${PROJECT_SOURCE_DIR}/engine/core/error.cpp)
+    target_link_libraries(${name} PRIVATE relnwm_options nlohmann_json::nlohmann_json)
+    target_compile_options(${name} PRIVATE -fsanitize=fuzzer,address,undefined)
+    target_link_options(${name} PRIVATE -fsanitize=fuzzer,address,undefined)
+    file(MAKE_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR}/fuzz_corpus/${name})
+    add_test(NAME ${name}
+             COMMAND ${name} -max_total_time=${seconds} -seed=1 -rss_limit_mb=2048 -timeout=10
+                     ${CMAKE_CURRENT_BINARY_DIR}/fuzz_corpus/${name} ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/${corpus})
+  endfunction()
+  relnwm_fuzz(safetensors_fuzz 30 safetensors ${PROJECT_SOURCE_DIR}/engine/safetensors.cpp ${PROJECT_SOURCE_DIR}/engine/float16.cpp)
+  relnwm_fuzz(pickle_fuzz 15 pickle ${PROJECT_SOURCE_DIR}/robot/dataset/pickle_reader.cpp)
+  relnwm_fuzz(image_probe_fuzz 15 image ${PROJECT_SOURCE_DIR}/robot/image_probe.cpp)
+  relnwm_fuzz(multipart_fuzz 15 multipart ${PROJECT_SOURCE_DIR}/server/http/multipart.cpp)
+  relnwm_fuzz(json_fuzz 15 json ${PROJECT_SOURCE_DIR}/server/http/router.cpp)
 endif()
 
 # Includes that point up the module graph fail the build's tests.

@@ -14,6 +14,13 @@
 #include "engine/core/error.hpp"
 
 namespace relnwm::robot {
+
+PickleValue::PickleValue() = default;
+PickleValue::PickleValue(const PickleValue&) = default;
+PickleValue::PickleValue(PickleValue&&) noexcept = default;
+PickleValue& PickleValue::operator=(const PickleValue&) = default;
+PickleValue& PickleValue::operator=(PickleValue&&) noexcept = default;
+PickleValue::~PickleValue() = default;
 namespace {
 
 // Array elements are copied with memcpy, which matches numpy's little-endian data only on a

@@ -34,6 +34,15 @@ struct NdArray {
 struct PickleValue {
   enum class Kind { None, Bool, Int, Float, String, Bytes, List, Tuple, Dict, NdArray };
 
+  // declared here, defined where PickleValue is complete: pair<PickleValue, PickleValue> of an
+  // incomplete type cannot be checked for default construction in the class itself (clang)
+  PickleValue();
+  PickleValue(const PickleValue&);
+  PickleValue(PickleValue&&) noexcept;
+  PickleValue& operator=(const PickleValue&);
+  PickleValue& operator=(PickleValue&&) noexcept;
+  ~PickleValue();
+
   Kind kind = Kind::None;
   bool boolean = false;
   std::int64_t integer = 0;
