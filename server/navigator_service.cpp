@@ -40,18 +40,23 @@ void NavigatorService::stop() {
   if (thread_.joinable()) thread_.join();
   robot_.halt();  // after the join: the loop cannot follow() once more
   std::lock_guard lock(mu_);  // nobody waits forever on a command that will never run
-  for (auto& [cmd, done] : queue_) done.set_exception(std::make_exception_ptr(Error("the navigator has stopped")));
+  for (auto& q : queue_) q.done.set_exception(std::make_exception_ptr(Error("the navigator has stopped")));
   queue_.clear();
 }
 
-void NavigatorService::call(const Command& command) {
+void NavigatorService::call(const Command& command, std::chrono::milliseconds timeout) {
   std::future<void> f;
+  auto claimed = std::make_shared<std::atomic<bool>>(false);
   {
     std::lock_guard lock(mu_);
     if (!running_.load()) throw Error("the navigator is not running");
-    queue_.emplace_back(command, std::promise<void>());
-    f = queue_.back().second.get_future();
+    queue_.push_back({command, std::promise<void>(), claimed});
+    f = queue_.back().done.get_future();
   }
+  // the caller and the navigator race to claim the command: whoever flips `claimed` first decides
+  // whether it runs (then the caller waits for it to finish) or is withdrawn (it never runs)
+  if (f.wait_for(timeout) != std::future_status::ready && !claimed->exchange(true))
+    throw NavigatorTimeout("the navigator did not take the command within " + std::to_string(timeout.count()) + " ms (withdrawn)");
   f.get();
 }
 
@@ -62,12 +67,11 @@ void NavigatorService::estop() {
     robot_.estop();                      // now, even while a plan is being computed
   }
   std::lock_guard lock(mu_);
-  queue_.emplace_back(
-      [this](Navigator& n, double) {
-        n.estop();
-        estop_pending_.store(false);  // the navigator has latched it
-      },
-      std::promise<void>());
+  queue_.push_back({[this](Navigator& n, double) {
+                      n.estop();
+                      estop_pending_.store(false);  // the navigator has latched it
+                    },
+                    std::promise<void>(), nullptr});
 }
 
 void NavigatorService::fault(const std::string& reason) {
@@ -77,12 +81,11 @@ void NavigatorService::fault(const std::string& reason) {
     robot_.halt();
   }
   std::lock_guard lock(mu_);
-  queue_.emplace_back(
-      [this, reason](Navigator& n, double) {
-        fault_pending_.store(false);
-        n.fault(reason);
-      },
-      std::promise<void>());
+  queue_.push_back({[this, reason](Navigator& n, double) {
+                      fault_pending_.store(false);
+                      n.fault(reason);
+                    },
+                    std::promise<void>(), nullptr});
 }
 
 NavigatorStatus NavigatorService::status() const {
@@ -131,7 +134,7 @@ void NavigatorService::step(Seen& seen) {
     seen.pose = p->second;
     nav_.on_odometry(p->first, p->second);
   }
-  std::deque<std::pair<Command, std::promise<void>>> commands;
+  std::deque<Queued> commands;
   Listener listener;
   {
     std::lock_guard lock(mu_);
@@ -140,8 +143,12 @@ void NavigatorService::step(Seen& seen) {
   }
   std::vector<std::exception_ptr> results(commands.size());
   for (std::size_t i = 0; i < commands.size(); ++i) {
+    if (commands[i].claimed && commands[i].claimed->exchange(true)) {  // withdrawn: its caller was told it failed
+      results[i] = std::make_exception_ptr(Error("withdrawn"));
+      continue;
+    }
     try {
-      commands[i].first(nav_, seconds_since(epoch_));
+      commands[i].command(nav_, seconds_since(epoch_));
     } catch (...) {
       results[i] = std::current_exception();
     }
@@ -151,7 +158,7 @@ void NavigatorService::step(Seen& seen) {
     status_ = nav_.status();
   }
   for (std::size_t i = 0; i < commands.size(); ++i)
-    results[i] ? commands[i].second.set_exception(results[i]) : commands[i].second.set_value();
+    results[i] ? commands[i].done.set_exception(results[i]) : commands[i].done.set_value();
   // A link fault (a dead peer, stale sensors) ends navigation; the link has stopped the robot itself.
   if (const std::string f = robot_.fault(); !f.empty()) nav_.fault("robot link: " + f);
   const MotionCommand c = nav_.tick(seconds_since(epoch_));

@@ -11,8 +11,10 @@
 #pragma once
 
 #include <atomic>
+#include <chrono>
 #include <deque>
 #include <functional>
+#include <memory>
 #include <future>
 #include <mutex>
 #include <thread>
@@ -21,6 +23,12 @@
 #include "server/navigator.hpp"
 
 namespace relnwm::server {
+
+/// NavigatorService::call gave up waiting: the command was withdrawn and will not run.
+class NavigatorTimeout : public Error {
+ public:
+  using Error::Error;
+};
 
 class NavigatorService {
  public:
@@ -43,8 +51,9 @@ class NavigatorService {
   void stop();
 
   /// Runs `command` on the navigator thread before its next tick and waits for it; an exception
-  /// it throws (relnwm::Error: a refused command) is rethrown here.
-  void call(const Command& command);
+  /// it throws (relnwm::Error: a refused command) is rethrown here. Waits at most `timeout`: then
+  /// the command is withdrawn (it will not run late) and NavigatorTimeout says so.
+  void call(const Command& command, std::chrono::milliseconds timeout = std::chrono::seconds(10));
   /// The e-stop: latches at once (without waiting for a plan in progress: the robot is stopped
   /// from this thread through RobotLink::estop, the navigator latches at its next tick).
   void estop();
@@ -74,7 +83,12 @@ class NavigatorService {
   std::atomic<bool> halted_{false};  // stop() has begun
   std::mutex motion_mu_;  // estop() and the loop's check-then-follow: an e-stop is never overtaken
   std::mutex mu_;  // guards the queue and the listener
-  std::deque<std::pair<Command, std::promise<void>>> queue_;
+  struct Queued {
+    Command command;
+    std::promise<void> done;
+    std::shared_ptr<std::atomic<bool>> claimed;  // set by the navigator (runs it) or the caller (withdrawn); null: no caller waits
+  };
+  std::deque<Queued> queue_;
   Listener listener_;
   NavigatorStatus notified_;  // the loop thread's last report to the listener
   std::shared_ptr<const PlanRecord> notified_plan_;

@@ -417,6 +417,8 @@ struct OnboardServer::Impl {
       nav.call(c);
     } catch (const HttpError&) {
       throw;
+    } catch (const NavigatorTimeout& e) {
+      throw HttpError(503, "navigator busy", e.what());
     } catch (const Error& e) {
       throw HttpError(409, "refused", e.what());
     }

@@ -128,6 +128,32 @@ TEST(NavigatorService, AThrowOnItsThreadHaltsTheRobotAndTheServiceGoesOn) {
   robot.stop();
 }
 
+// A caller never waits forever on a navigator that does not answer: the command is withdrawn and
+// never runs late (a start the client was told had failed must not move the robot afterwards).
+TEST(NavigatorService, ACallThatTimesOutIsWithdrawn) {
+  const test::SmallNets nets;
+  NavigatorConfig nc;
+  nc.threads = 1;
+  const auto epoch = Clock::now();
+  robot::sim::SimConfig sc;
+  sc.camera.samples = 0;
+  SimRobot robot(sc, 3, {.camera_hz = 4.0}, epoch);
+  NavigatorService svc(nc, nets.encoder, nets.model, robot, epoch);
+  robot.start();
+  svc.start();
+  std::thread busy([&] { svc.call([](Navigator&, double) { std::this_thread::sleep_for(std::chrono::milliseconds(1500)); }); });
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));  // the navigator thread is in the sleep
+  std::atomic<bool> ran{false};
+  const auto t0 = Clock::now();
+  EXPECT_THROW(svc.call([&](Navigator&, double) { ran = true; }, std::chrono::milliseconds(300)), NavigatorTimeout);
+  EXPECT_LT(std::chrono::duration<double>(Clock::now() - t0).count(), 1.0);
+  busy.join();
+  svc.call([](Navigator&, double) {});  // the queue moves on
+  EXPECT_FALSE(ran.load()) << "a withdrawn command ran";
+  svc.stop();
+  robot.stop();
+}
+
 // The embedded simulator is driven by the motion layer of the G1 link (robot/waypoint_follower):
 // its limits hold, whatever pace the waypoints ask for.
 TEST(SimRobot, FollowsWaypointsThroughTheWaypointFollower) {

@@ -1,9 +1,12 @@
 // `relnwm serve` end to end: the real binary on an ephemeral loopback port (the embedded
 // simulator, a small random encoder and a random world model made by the binary itself: not a
 // trained model), driven by real HTTP and WebSocket clients (tests/server/http/test_client.hpp).
+#include <arpa/inet.h>
 #include <fcntl.h>
+#include <netinet/in.h>
 #include <poll.h>
 #include <signal.h>
+#include <sys/socket.h>
 #include <sys/syscall.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -637,6 +640,40 @@ TEST(Serve, WebSocketStreamsCommandsAndAPausedClient) {
   EXPECT_EQ(reply(4)["ok"], true);
   ASSERT_TRUE(poll([&] { return s.state()["estop"] == true; }, 10s));
   EXPECT_EQ(s.state()["mode"], "stopped");
+}
+
+// 300 unauthenticated clients each pushing the start of a 10 MB body: refused from their headers,
+// their bodies never buffered (issue 16: +1 GB before), and the server serves on.
+TEST(Serve, UnauthenticatedLargeBodiesCostNoMemory) {
+  Serve s;
+  ASSERT_TRUE(s.healthy());
+  const long before = rss_kb(s.pid());
+  const std::string header = "POST /api/v1/goal HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: image/png\r\nContent-Length: 10000000\r\n\r\n";
+  const std::string chunk(1 << 20, 'x');
+  std::vector<int> fds;
+  std::size_t pushed = 0;
+  for (int i = 0; i < 300; ++i) {
+    const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+    ASSERT_GE(fd, 0);
+    sockaddr_in a{};
+    a.sin_family = AF_INET;
+    a.sin_port = htons(static_cast<unsigned short>(s.port()));
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a), 0);
+    ::fcntl(fd, F_SETFL, O_NONBLOCK);
+    ::send(fd, header.data(), header.size(), MSG_NOSIGNAL);
+    const ssize_t n = ::send(fd, chunk.data(), chunk.size(), MSG_NOSIGNAL);
+    if (n > 0) pushed += static_cast<std::size_t>(n);
+    fds.push_back(fd);
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(1500));
+  const long after = rss_kb(s.pid());
+  EXPECT_TRUE(s.healthy());
+  for (int fd : fds) ::close(fd);
+  EXPECT_GT(pushed, std::size_t{100} << 20) << "the clients pushed less than the bound they test";
+  EXPECT_LT(after - before, 100 * 1024) << "RSS " << before << " kB -> " << after << " kB with " << (pushed >> 20)
+                                        << " MB of bodies pushed";
+  EXPECT_TRUE(s.healthy());
 }
 
 }  // namespace
