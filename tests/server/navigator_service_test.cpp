@@ -31,18 +31,27 @@ bool eventually(Pred pred, double seconds) {
   return pred();
 }
 
-TEST(NavigatorService, PlansMoveTheRobotAndTheEstopHaltsIt) {
-  const test::SmallNets nets;
-  const auto& enc = nets.encoder;
-  const auto& model = nets.model;
+// Small plans, one thread, no arrival: the navigator keeps planning.
+NavigatorConfig quick_config() {
   NavigatorConfig nc;
   nc.planner.samples = 12, nc.planner.iterations = 1, nc.planner.elites = 3;
   nc.arrival_energy = 0;
   nc.threads = 1;
-  const auto epoch = Clock::now();
+  return nc;
+}
+robot::sim::SimConfig plain_sim() {
   robot::sim::SimConfig sc;
   sc.camera.samples = 0;
-  SimRobot robot(sc, 3, {.camera_hz = 8.0}, epoch);
+  return sc;
+}
+
+TEST(NavigatorService, PlansMoveTheRobotAndTheEstopHaltsIt) {
+  const test::SmallNets nets;
+  const auto& enc = nets.encoder;
+  const auto& model = nets.model;
+  const NavigatorConfig nc = quick_config();
+  const auto epoch = Clock::now();
+  SimRobot robot(plain_sim(), 3, {.camera_hz = 8.0}, epoch);
   NavigatorService svc(nc, enc, model, robot, epoch);
   std::atomic<int> plans_heard{0}, stops_heard{0};
   svc.set_listener([&](const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& plan, const std::vector<NavEvent>&) {
@@ -87,14 +96,9 @@ TEST(NavigatorService, PlansMoveTheRobotAndTheEstopHaltsIt) {
 // and the service goes on taking commands.
 TEST(NavigatorService, AThrowOnItsThreadHaltsTheRobotAndTheServiceGoesOn) {
   const test::SmallNets nets;
-  NavigatorConfig nc;
-  nc.planner.samples = 12, nc.planner.iterations = 1, nc.planner.elites = 3;
-  nc.arrival_energy = 0;
-  nc.threads = 1;
+  const NavigatorConfig nc = quick_config();
   const auto epoch = Clock::now();
-  robot::sim::SimConfig sc;
-  sc.camera.samples = 0;
-  SimRobot robot(sc, 3, {.camera_hz = 8.0}, epoch);
+  SimRobot robot(plain_sim(), 3, {.camera_hz = 8.0}, epoch);
   NavigatorService svc(nc, nets.encoder, nets.model, robot, epoch);
   std::atomic<bool> armed{false};
   svc.set_listener([&](const NavigatorStatus&, const std::shared_ptr<const PlanRecord>& plan, const std::vector<NavEvent>&) {
@@ -132,13 +136,9 @@ TEST(NavigatorService, AThrowOnItsThreadHaltsTheRobotAndTheServiceGoesOn) {
 // never runs late (a start the client was told had failed must not move the robot afterwards).
 TEST(NavigatorService, ACallThatTimesOutIsWithdrawn) {
   const test::SmallNets nets;
-  NavigatorConfig nc;
-  nc.threads = 1;
   const auto epoch = Clock::now();
-  robot::sim::SimConfig sc;
-  sc.camera.samples = 0;
-  SimRobot robot(sc, 3, {.camera_hz = 4.0}, epoch);
-  NavigatorService svc(nc, nets.encoder, nets.model, robot, epoch);
+  SimRobot robot(plain_sim(), 3, {.camera_hz = 4.0}, epoch);
+  NavigatorService svc(quick_config(), nets.encoder, nets.model, robot, epoch);
   robot.start();
   svc.start();
   std::thread busy([&] { svc.call([](Navigator&, double) { std::this_thread::sleep_for(std::chrono::milliseconds(1500)); }); });
@@ -157,13 +157,11 @@ TEST(NavigatorService, ACallThatTimesOutIsWithdrawn) {
 // The embedded simulator is driven by the motion layer of the G1 link (robot/waypoint_follower):
 // its limits hold, whatever pace the waypoints ask for.
 TEST(SimRobot, FollowsWaypointsThroughTheWaypointFollower) {
-  robot::sim::SimConfig sc;
-  sc.camera.samples = 0;
   robot::FollowerConfig fc;
   fc.limits.max_forward_mps = 0.1;
   fc.limits.max_lateral_mps = 0.05;
   const auto epoch = Clock::now();
-  SimRobot robot(sc, 3, {.camera_hz = 4.0, .follower = fc}, epoch);
+  SimRobot robot(plain_sim(), 3, {.camera_hz = 4.0, .follower = fc}, epoch);
   robot.start();
   ASSERT_TRUE(eventually([&] { return robot.latest_pose().has_value(); }, 5.0));
   const auto [p0, t0] = *robot.latest_pose();
