@@ -283,7 +283,8 @@ TEST(Serve, GoalsNavigationAndThePlan) {
   ASSERT_EQ(up.status, 201) << up.body;
   const Json g1 = up.json();
   EXPECT_EQ(g1["format"], "png");
-  EXPECT_EQ(g1["width"], 640);
+  EXPECT_EQ(g1["width"], 512);  // the 640 x 480 photo is kept shrunk to goals.max_side
+  EXPECT_EQ(g1["height"], 384);
   EXPECT_EQ(g1["active"], true);
   const auto up2 = s.call("POST", "/api/v1/goal?activate=false", multipart({{"image", "image/jpeg", frame}}),
                           multipart_headers());
