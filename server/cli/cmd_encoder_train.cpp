@@ -183,7 +183,9 @@ int cmd_encoder_train(std::span<const std::string> argv) {
   p.option("data", "DATASET", "GNM-layout dataset (docs/datasets.md)")
       .option("split", "NAME", "the dataset split to train on (validation holds out frame groups of it); all = every trajectory", "train")
       .option("out", "ENCODER", "encoder file to write (.safetensors)")
-      .option("config", "FILE", "the ViT architecture (JSON, keys below); default: the demo encoder's")
+      .option("config", "FILE",
+              "the ViT architecture (JSON, keys below); default: patch 8, width 192, depth 6 (with the recipe's default "
+              "pool 2: 7 x 7 at 112 px); the shipped demo encoder is config/demo/encoder.json (patch 16, pool 1)")
       .option("train-config", "FILE", "training recipe (JSON, keys below)")
       .option("frame-groups", "MODE",
               "which trajectories share an odometry frame: trajectory (each its own: recorded runs) or prefix:SEP "
@@ -208,7 +210,8 @@ int cmd_encoder_train(std::span<const std::string> argv) {
     return 0;
   }
   train::EncoderTrainJob job;
-  // the demo encoder's architecture: patch 8 at 112 px (14 x 14 grid, pooled 7 x 7), width 192, depth 6
+  // the default architecture: patch 8 at 112 px (14 x 14 grid, pooled 2 to 7 x 7 by the recipe's default),
+  // width 192, depth 6; the shipped demo encoder (config/demo/encoder.json) is patch 16 with pool 1
   job.vit.patch_size = 8;
   job.vit.embed_dim = 192;
   job.vit.depth = 6;
