@@ -12,6 +12,7 @@
 #include "engine/core/config.hpp"
 #include "engine/core/fault_barrier.hpp"
 #include "engine/core/log.hpp"
+#include "robot/image_probe.hpp"
 #include "server/control_lock.hpp"
 #include "server/cpus.hpp"
 #include "server/http/multipart.hpp"
@@ -21,7 +22,6 @@
 #include "server/sim_robot.hpp"
 #if RELNWM_WITH_DDS
 #include "robot/dds/dds_link.hpp"
-#include "robot/image_probe.hpp"
 #endif
 
 namespace relnwm::server {

@@ -132,7 +132,7 @@ int cmd_serve(std::span<const std::string> argv) {
               cfg.mode.c_str(), static_cast<unsigned long long>(cfg.sim.seed));
   // a new token is shown only on a terminal, never to a log stream (journald, docker logs): read it from the file
   const bool show = generated && ::isatty(STDOUT_FILENO) == 1;
-  if (generated && show)
+  if (show)
     std::printf("serve: generated a control token, kept in %s (printed this once): %s\n", token_source.c_str(),
                 srv.token().c_str());
   else if (generated)

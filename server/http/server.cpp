@@ -142,6 +142,11 @@ struct HttpServer::Impl {
   }
 
   bool needs_token(Access a) const { return a == Access::control || (a == Access::read && !cfg.open_read_routes); }
+  // Whether an Authorization header value presents the token (Bearer, compared in constant time).
+  bool presents_token(std::string_view authorization) const {
+    const auto presented = bearer_token(authorization);
+    return presented && constant_time_equal(*presented, token);
+  }
 
   // DNS rebinding: a page of another site whose name resolves to this machine reaches the server
   // with its own name in Host. IP literals, localhost, this machine's names and allowed_hosts pass;
@@ -631,12 +636,10 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
   }
 
   bool refused_by_header(const bhttp::request<bhttp::string_body>& req) const {
-    const std::string target(req.target()), authorization(req[bhttp::field::authorization]);
+    const std::string target(req.target());
     const auto m = impl_.router.match(std::string(req.method_string()), target.substr(0, target.find('?')));
     if (!m.route) return true;
-    if (!impl_.needs_token(m.route->access)) return false;
-    const auto presented = bearer_token(authorization);
-    return !(presented && constant_time_equal(*presented, impl_.token));
+    return impl_.needs_token(m.route->access) && !impl_.presents_token(sv(req[bhttp::field::authorization]));
   }
 
   void read_body() {
@@ -712,7 +715,7 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     }
     const std::string* auth = req.header("authorization");
     const auto presented = auth ? bearer_token(*auth) : std::nullopt;
-    req.authenticated = presented && constant_time_equal(*presented, impl_.token);
+    req.authenticated = auth && impl_.presents_token(*auth);
     if (req.authenticated) impl_.throttle.on_success(remote_);
     if (impl_.needs_token(m.route->access) && !req.authenticated) {
       Response r = Response::error(401, "unauthorized",
