@@ -122,8 +122,41 @@ struct Navigator::Pending {
   std::string error;
 };
 
+// The recognizer's encoder, its workspace and its goal state.
+struct Navigator::Recognition {
+  Recognizer r;
+  engine::VitWorkspace ws;
+  int grid = 0, tokens = 0, dim = 0;
+  std::vector<float> pixels, goal, state;
+  Recognition(const Recognizer& rec, int threads)
+      : r(rec),
+        ws(*rec.encoder, {.max_batch = 1, .max_height = rec.image_size, .max_width = rec.image_size, .threads = threads}) {
+    const auto& c = rec.encoder->config();
+    if (rec.image_size < c.patch_size || rec.image_size % c.patch_size != 0)
+      throw Error("recognizer: image size " + std::to_string(rec.image_size) + " is not a multiple of its patch size " +
+                  std::to_string(c.patch_size));
+    grid = rec.image_size / c.patch_size;
+    if (rec.state_pool < 1 || grid % rec.state_pool != 0)
+      throw Error("recognizer: state pool " + std::to_string(rec.state_pool) + " does not divide its " + std::to_string(grid) +
+                  " x " + std::to_string(grid) + " patch grid");
+    tokens = (grid / rec.state_pool) * (grid / rec.state_pool);
+    dim = c.embed_dim;
+    pixels.assign(static_cast<std::size_t>(3) * rec.image_size * rec.image_size, 0.0f);
+    goal.assign(static_cast<std::size_t>(tokens) * dim, 0.0f);
+    state = goal;
+  }
+  /// The image's recognition state into `out`; false if any value is not finite.
+  bool encode(const robot::RgbImage& image, std::span<float> out) {
+    const int size = r.image_size;
+    engine::preprocess_rgb(image.data, image.height, image.width, pixels, size, size);
+    r.encoder->forward(pixels, 1, size, size, ws);
+    engine::pool_patch_grid(ws.patches(0), grid, grid, dim, r.state_pool, out);
+    return std::all_of(out.begin(), out.end(), [](float v) { return std::isfinite(v); });
+  }
+};
+
 Navigator::Navigator(NavigatorConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model,
-                     std::unique_ptr<PlanExecutor> executor)
+                     std::unique_ptr<PlanExecutor> executor, std::optional<Recognizer> recognizer)
     : config_(fitted(std::move(config), encoder, model)),
       executor_(executor ? std::move(executor) : std::make_unique<ModelledLatencyExecutor>(PlanClock::frozen, 0.0, 0.0)),
       encoder_(encoder),
@@ -142,6 +175,10 @@ Navigator::Navigator(NavigatorConfig config, const engine::VitEncoder& encoder, 
   history_->poses.assign(mc.history, {});
   pixels_.assign(static_cast<std::size_t>(3) * config_.image_size * config_.image_size, 0.0f);
   goal_.assign(state, 0.0f);
+  if (recognizer) {
+    if (recognizer->encoder == nullptr) throw Error("recognizer: no encoder");
+    recognition_ = std::make_unique<Recognition>(*recognizer, config_.encoder_threads);
+  }
 }
 
 Navigator::~Navigator() { executor_->wait(); }  // the job uses the planner and the rollouts
@@ -191,9 +228,13 @@ bool Navigator::encode(const robot::RgbImage& image, std::span<float> state) {
 }
 
 void Navigator::set_goal(const robot::RgbImage& image) {
-  const auto& mc = model_.config();
   std::vector<float> g(goal_.size());
   if (!encode(image, g)) throw Error("goal image: the encoder produced non-finite features");
+  if (recognition_) {
+    std::vector<float> rg(recognition_->goal.size());
+    if (!recognition_->encode(image, rg)) throw Error("goal image: the recognizer produced non-finite features");
+    recognition_->goal = std::move(rg);
+  }
   goal_ = std::move(g);
   if (config_.arrival_min_inliers > 0) {  // kept only for the geometric check
     goal_image_ = image;
@@ -204,7 +245,13 @@ void Navigator::set_goal(const robot::RgbImage& image) {
   fresh_goal_ = true;  // a warm start toward the old goal means nothing for the new one
   ++generation_;       // nor does a plan in progress
   goal_energy_.reset();
-  if (history_->count > 0) goal_energy_ = energy(history_->newest_state(), goal_, mc.state_tokens(), mc.state_dim);
+  // the newest history frame's energy toward the new goal (the recognizer keeps that frame's state)
+  if (history_->count > 0) {
+    if (!recognition_)
+      goal_energy_ = energy(history_->newest_state(), goal_, model_.config().state_tokens(), model_.config().state_dim);
+    else if (recognition_has_newest_)
+      goal_energy_ = energy(recognition_->state, recognition_->goal, recognition_->tokens, recognition_->dim);
+  }
   if (phase_ != NavPhase::plan) begin_scan();  // what the scan saw was compared with the old goal
 }
 
@@ -345,8 +392,22 @@ void Navigator::encode_latest() {
     return;
   }
   history_->push(state, frame_stamp_, pose_at(frame_stamp_));
+  recognition_has_newest_ = false;
   if (has_goal_) {
-    goal_energy_ = energy(state, goal_, mc.state_tokens(), mc.state_dim);
+    const auto t1 = Clock::now();
+    std::optional<float> e;
+    if (recognition_) {
+      recognition_has_newest_ = recognition_->encode(*frame_, recognition_->state);
+      if (recognition_has_newest_) e = energy(recognition_->state, recognition_->goal, recognition_->tokens, recognition_->dim);
+    } else {
+      e = energy(state, goal_, mc.state_tokens(), mc.state_dim);
+    }
+    last_encode_ms_ += ms_since(t1);
+    if (!e) {
+      enter(NavMode::fault, "camera frame at t=" + seconds(frame_stamp_) + " gave non-finite recognition features");
+      return;
+    }
+    goal_energy_ = *e;
     frames_below_ = *goal_energy_ <= config_.arrival_energy ? frames_below_ + 1 : 0;
   }
 }

@@ -118,6 +118,15 @@ struct NavigatorConfig {
 
 using robot::Waypoint;
 
+/// A second encoder that decides what looks like the goal — the goal energy of arrival, of the
+/// look-arounds and of the stuck clock — while the world model plans on its own encoder's states
+/// (docs/design/recognition.md). Without one the goal energy is taken on the model's states.
+struct Recognizer {
+  const engine::VitEncoder* encoder = nullptr;  // must outlive the navigator
+  int image_size = 224;                         // its input side
+  int state_pool = 1;                           // its patch grid pooled by this before the cosine
+};
+
 /// What the motion layer should do after a tick.
 struct MotionCommand {
   enum class Kind { none, follow, stop };
@@ -180,9 +189,9 @@ class Navigator {
  public:
   /// `encoder` and `model` must outlive the navigator. Throws relnwm::Error when they do not fit
   /// together or the config is invalid. Without an executor plans are computed inside tick() and
-  /// used at once (a frozen clock: tests).
+  /// used at once (a frozen clock: tests). With a recognizer the arrival_* thresholds are on its energy.
   Navigator(NavigatorConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model,
-            std::unique_ptr<PlanExecutor> executor = nullptr);
+            std::unique_ptr<PlanExecutor> executor = nullptr, std::optional<Recognizer> recognizer = std::nullopt);
   ~Navigator();
 
   // ---- operator commands (relnwm::Error when refused, with the reason) ----
@@ -224,6 +233,7 @@ class Navigator {
   void encode_latest();
   /// The image's state [M, Ds] (preprocess, encode, pool); false if any value is not finite.
   bool encode(const robot::RgbImage& image, std::span<float> state);
+  struct Recognition;
   struct Pending;
   /// Starts a plan from the newest context; may return the followed path extended (planner behind).
   MotionCommand begin_plan(double now);
@@ -251,6 +261,8 @@ class Navigator {
   engine::CemPlanner planner_;
   std::unique_ptr<History> history_;
   std::vector<float> pixels_, goal_;
+  std::unique_ptr<Recognition> recognition_;  // with a recognizer
+  bool recognition_has_newest_ = false;       // its state is the newest history frame's
   bool has_goal_ = false;
   NavMode mode_ = NavMode::idle;
   bool estop_ = false;

@@ -13,8 +13,8 @@ using robot::seconds_since;
 
 NavigatorService::NavigatorService(NavigatorConfig config, const engine::VitEncoder& encoder,
                                    const engine::WorldModel& model, robot::RobotLink& robot, Clock::time_point epoch,
-                                   double tick_hz, ComputeLane* lane)
-    : nav_(std::move(config), encoder, model, std::make_unique<ThreadPlanExecutor>(lane)),
+                                   double tick_hz, ComputeLane* lane, std::optional<Recognizer> recognizer)
+    : nav_(std::move(config), encoder, model, std::make_unique<ThreadPlanExecutor>(lane), recognizer),
       robot_(robot),
       epoch_(epoch),
       tick_hz_(tick_hz) {

@@ -41,7 +41,7 @@ class NavigatorService {
   /// `lane` (may be null): the plans' rollouts take turns on it with other multi-threaded work.
   NavigatorService(NavigatorConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model,
                    robot::RobotLink& robot, std::chrono::steady_clock::time_point epoch, double tick_hz = 20.0,
-                   ComputeLane* lane = nullptr);
+                   ComputeLane* lane = nullptr, std::optional<Recognizer> recognizer = std::nullopt);
   ~NavigatorService();
   NavigatorService(const NavigatorService&) = delete;
   NavigatorService& operator=(const NavigatorService&) = delete;

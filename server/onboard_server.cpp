@@ -159,13 +159,13 @@ struct OnboardServer::Impl {
   std::mutex run_mu;
   std::condition_variable run_cv;
 
-  Impl(ServeConfig c, const engine::VitEncoder& e, const engine::WorldModel& m)
+  Impl(ServeConfig c, const engine::VitEncoder& e, const engine::WorldModel& m, std::optional<Recognizer> rec)
       : cfg(std::move(c)),
         encoder(e),
         model(m),
         link(make_link(cfg, epoch, sim_robot)),
         robot(*link),
-        nav(cfg.navigator, e, m, robot, epoch, 20.0, &lane),
+        nav(cfg.navigator, e, m, robot, epoch, 20.0, &lane, rec),
         goals(cfg.goals),
         lock(cfg.control_lease_s),
         http(cfg.http),
@@ -876,9 +876,10 @@ struct OnboardServer::Impl {
   }
 };
 
-OnboardServer::OnboardServer(ServeConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model) {
+OnboardServer::OnboardServer(ServeConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model,
+                             std::optional<Recognizer> recognizer) {
   config.validate();
-  impl_ = std::make_unique<Impl>(std::move(config), encoder, model);
+  impl_ = std::make_unique<Impl>(std::move(config), encoder, model, recognizer);
 }
 
 OnboardServer::~OnboardServer() { stop(); }

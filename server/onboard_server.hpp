@@ -64,6 +64,7 @@ struct ServeConfig {
   std::string mode = "sim";
   std::string model = "demo/model.safetensors";  // relative paths: to the config file's folder
   std::string encoder_weights;                   // empty: the deterministic random ViT-S/16 of seed 0
+  std::string recognition_weights;               // empty: the goal energy on the model's states
   std::string token_file;                        // empty: ~/.local/state/relnwm/token
   double control_lease_s = 15;
   int plan_threads = 0;                          // POST /api/v1/plan (0: every core)
@@ -80,6 +81,9 @@ struct ServeConfig {
     v("model", model, "world model (.safetensors); relative to this file's folder");
     v("encoder_weights", encoder_weights,
       "encoder weights (.safetensors); empty: the deterministic random ViT-S/16 of seed 0 (the demo's, not DINOv3)");
+    v("recognition_weights", recognition_weights,
+      "a second encoder (.safetensors) that decides what looks like the goal: arrival, the look-arounds (navigator.arrival_* "
+      "are on its energy; docs/design/recognition.md); empty: the goal energy on the world model's states");
     v("token_file", token_file, "where a generated control token is kept (empty: ~/.local/state/relnwm/token)");
     v("control_lease_s", control_lease_s, "the control lock's lease; a lapsed lease stops the robot (s)");
     v("plan_threads", plan_threads, "threads of POST /api/v1/plan (0: every core)");
@@ -96,8 +100,10 @@ struct ServeConfig {
 
 class OnboardServer {
  public:
-  /// `encoder` and `model` must outlive the server. Throws relnwm::Error when they do not fit.
-  OnboardServer(ServeConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model);
+  /// `encoder` and `model` (and the recognizer's encoder) must outlive the server. Throws
+  /// relnwm::Error when they do not fit.
+  OnboardServer(ServeConfig config, const engine::VitEncoder& encoder, const engine::WorldModel& model,
+                std::optional<Recognizer> recognizer = std::nullopt);
   ~OnboardServer();
   OnboardServer(const OnboardServer&) = delete;
   OnboardServer& operator=(const OnboardServer&) = delete;

@@ -13,6 +13,7 @@
 #include "server/cli/commands.hpp"
 #include "server/cli/dispatch.hpp"
 #include "server/cli/progress.hpp"
+#include "server/navigator.hpp"
 
 #if RELNWM_WITH_SIM
 #include "server/eval/navigate_eval.hpp"
@@ -45,6 +46,11 @@ engine::VitEncoder encoder_for_model(const std::string& weights, const engine::W
                       : engine::VitEncoder::load(path);
 }
 
+server::Recognizer recognizer_of(const engine::VitEncoder& encoder, const std::string& weights) {
+  const EncoderDefaults d = encoder_defaults_of(weights);
+  return {&encoder, d.image_size, d.state_pool};
+}
+
 engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path) {
   return encoder_for_model(a.has("weights") ? a.get("weights") : "", mc, model_path, "pass --weights");
 }
@@ -62,6 +68,9 @@ int eval_navigate(std::span<const std::string> argv) {
       .option("json", "FILE", "results as JSON")
       .option("model", "M", "world model (default: the shipped demo model, config/demo/model.safetensors)")
       .option("weights", "E", "encoder weights (default: the model's: the shipped demo encoder, or the random ViT-S/16 of seed 0)")
+      .option("recognition-weights", "E",
+              "a second encoder that decides what looks like the goal (arrival, look-arounds; the config's arrival_* "
+              "thresholds are on its energy) while the model plans on its own encoder's states")
       .option("config", "FILE", "evaluation config as JSON (fields below)")
       .option("clock", "C",
               "simulated time while the planner thinks: measured (the plan's compute time x --latency-factor), fixed "
@@ -100,6 +109,15 @@ int eval_navigate(std::span<const std::string> argv) {
   const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(model_path));
   const engine::WorldModel model(mc, mw);
   const engine::VitEncoder encoder = eval_encoder(a, mc, model_path);
+  const std::string recognition_path = a.has("recognition-weights") ? a.get("recognition-weights") : std::string();
+  std::optional<engine::VitEncoder> recognition_encoder;
+  std::optional<server::Recognizer> recognizer;
+  if (!recognition_path.empty()) {
+    recognition_encoder.emplace(engine::VitEncoder::load(recognition_path));
+    recognizer = recognizer_of(*recognition_encoder, recognition_path);
+    std::printf("eval navigate: recognition by %s (%d px, pool %d): arrival_* thresholds on its energy\n",
+                recognition_path.c_str(), recognizer->image_size, recognizer->state_pool);
+  }
   std::printf("eval navigate: %d episodes, seed %llu, model %s (D %d, depth %d), encoder %s\n", episodes,
               static_cast<unsigned long long>(seed), model_path.c_str(), mc.dim, mc.depth,
               a.has("weights") ? a.get("weights").c_str() : "random ViT-S/16 seed 0");
@@ -117,6 +135,7 @@ int eval_navigate(std::span<const std::string> argv) {
                                {"model", model_path},
                                {"model_bytes", std::filesystem::file_size(model_path)},
                                {"weights", a.has("weights") ? a.get("weights") : std::string()},
+                               {"recognition_weights", recognition_path},
                                {"config", config::to_json(cfg)}};
   if (std::filesystem::exists(journal_path)) {
     std::ifstream in(journal_path);
@@ -157,7 +176,7 @@ int eval_navigate(std::span<const std::string> argv) {
   std::ofstream journal(journal_path, std::ios::app);
   Progress progress("eval navigate", episodes, "episodes", a.has("no-progress") ? 0 : -1);
   for (int i = static_cast<int>(results.size()); i < episodes; ++i) {
-    results.push_back(server::run_episode(cfg, encoder, model, server::episode_seed(seed, i), i));
+    results.push_back(server::run_episode(cfg, encoder, model, server::episode_seed(seed, i), i, recognizer));
     journal << server::episode_json(results.back()).dump() << "\n" << std::flush;
     server::write_episode_png(stem + "_episode_" + std::to_string(i) + ".png", cfg, results.back());
     const auto s = server::summarize(results);

@@ -107,6 +107,7 @@ int cmd_serve(std::span<const std::string> argv) {
   if (a.has("bind")) cfg.http.bind_address = a.get("bind");
   cfg.model = resolve(cfg.model, base);
   cfg.encoder_weights = resolve(cfg.encoder_weights, base);
+  cfg.recognition_weights = resolve(cfg.recognition_weights, base);
   cfg.http.static_dir = resolve(cfg.http.static_dir, base);
   cfg.dds.cyclone_config = resolve(cfg.dds.cyclone_config, base);
   std::string token_source;
@@ -119,16 +120,23 @@ int cmd_serve(std::span<const std::string> argv) {
   const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(cfg.model));
   const engine::WorldModel model(mc, mw);
   const engine::VitEncoder encoder = server_encoder(cfg.encoder_weights, mc, cfg.model);
+  std::optional<engine::VitEncoder> recognition_encoder;
+  std::optional<server::Recognizer> recognizer;
+  if (!cfg.recognition_weights.empty()) {
+    recognition_encoder.emplace(engine::VitEncoder::load(cfg.recognition_weights));
+    recognizer = recognizer_of(*recognition_encoder, cfg.recognition_weights);
+  }
 
   StopSignals signals;  // before any thread of ours starts: SIGINT/SIGTERM go to signals.wait() below
 
   const std::string bind = cfg.http.bind_address;
-  server::OnboardServer srv(cfg, encoder, model);
+  server::OnboardServer srv(cfg, encoder, model, recognizer);
   srv.start();
   const std::string host = bind == "0.0.0.0" || bind == "::" ? "127.0.0.1" : bind;
   const std::string url = "http://" + host + ":" + std::to_string(srv.port()) + "/";
-  std::printf("serve: model %s (D %d, depth %d), encoder %s, mode %s, world seed %llu\n", cfg.model.c_str(), mc.dim, mc.depth,
+  std::printf("serve: model %s (D %d, depth %d), encoder %s%s%s, mode %s, world seed %llu\n", cfg.model.c_str(), mc.dim, mc.depth,
               cfg.encoder_weights.empty() ? "random ViT-S/16 seed 0 (not DINOv3)" : cfg.encoder_weights.c_str(),
+              recognizer ? ", recognition by " : "", recognizer ? cfg.recognition_weights.c_str() : "",
               cfg.mode.c_str(), static_cast<unsigned long long>(cfg.sim.seed));
   // a new token is shown only on a terminal, never to a log stream (journald, docker logs): read it from the file
   const bool show = generated && ::isatty(STDOUT_FILENO) == 1;

@@ -9,6 +9,9 @@ namespace relnwm::engine {
 class VitEncoder;
 struct WorldModelConfig;
 }  // namespace relnwm::engine
+namespace relnwm::server {
+struct Recognizer;
+}  // namespace relnwm::server
 
 namespace relnwm::cli {
 
@@ -45,6 +48,10 @@ int cmd_bench_rollouts(std::span<const std::string> args);
 
 /// Threads to use by default: the CPUs this process may use (affinity, cgroup quota).
 int default_threads();
+
+/// The navigator's recognizer around `encoder`, loaded from `weights`: its input size and pooling from
+/// the file's metadata (encoder_defaults_of).
+server::Recognizer recognizer_of(const engine::VitEncoder& encoder, const std::string& weights);
 
 /// The encoder identifier a weights file carries (`relnwm.encoder_id`, as `encoder init` writes it),
 /// else "dinov3_vits16" (the official files carry no relnwm metadata). Caches and models record it.

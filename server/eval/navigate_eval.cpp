@@ -66,7 +66,8 @@ double arrival_heading(const std::vector<sim::Point>& path, double span) {
 }  // namespace
 
 EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEncoder& encoder,
-                          const engine::WorldModel& model, std::uint64_t world_seed, int index) {
+                          const engine::WorldModel& model, std::uint64_t world_seed, int index,
+                          std::optional<Recognizer> recognizer) {
   sim::Simulator s(config.sim, world_seed);
   const auto& grid = s.world().grid;
   const double radius = config.sim.robot.radius;
@@ -100,7 +101,8 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
   }
 
   Navigator nav(config.navigator, encoder, model,
-                std::make_unique<ModelledLatencyExecutor>(config.clock, config.latency_factor, config.fixed_latency_s));
+                std::make_unique<ModelledLatencyExecutor>(config.clock, config.latency_factor, config.fixed_latency_s),
+                recognizer);
   nav.set_goal(sim::to_rgb_image(s.render_at(r.goal)));
   // control ticks at control_hz (the follower, odometry), a camera frame every model period
   const double period = nav.config().planner.step_seconds;

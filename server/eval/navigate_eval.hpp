@@ -130,7 +130,8 @@ EpisodeResult episode_from_json(const config::Json& j);
 /// Runs one episode in the world of `world_seed`. Throws relnwm::Error when the world has no goal
 /// at the requested distance.
 EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEncoder& encoder,
-                          const engine::WorldModel& model, std::uint64_t world_seed, int index);
+                          const engine::WorldModel& model, std::uint64_t world_seed, int index,
+                          std::optional<Recognizer> recognizer = std::nullopt);
 
 /// Sets closest_distance_m, reached and reached_path_m from the episode's path and goal.
 void measure_approach(EpisodeResult& episode, double success_radius_m);

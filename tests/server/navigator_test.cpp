@@ -7,6 +7,7 @@
 #include <cmath>
 
 #include "engine/core/error.hpp"
+#include "engine/preprocess.hpp"
 #include "robot/image_io.hpp"
 #include "tests/server/small_nets.hpp"
 #include "tests/test_util.hpp"
@@ -208,6 +209,61 @@ TEST(Navigator, ArrivalCanNeedSeveralFramesInARow) {
   f.step(5);
   EXPECT_EQ(f.nav.status().mode, NavMode::arrived);
   EXPECT_NE(f.nav.status().reason.find("in 2 frames"), std::string::npos) << f.nav.status().reason;
+}
+
+// With a recognizer the goal energy (and so arrival) is the recognizer's, on its own input size and
+// pooling; the plans stay on the model's states.
+TEST(Navigator, ARecognizerDecidesTheGoalEnergyAndArrival) {
+  engine::VitConfig rc = small_vit();
+  rc.embed_dim = 48;  // not the model's width: its states cannot be the model's
+  rc.num_heads = 3;
+  const engine::VitEncoder recognition(rc, engine::init_vit_weights(rc, 9));
+  const Recognizer rec{&recognition, 64, 1};  // a 4 x 4 grid, unpooled
+  auto recognition_energy = [&](int frame, int goal) {
+    engine::VitWorkspace ws(recognition, {.max_batch = 1, .max_height = 64, .max_width = 64, .threads = 1});
+    std::vector<float> px(3 * 64 * 64), a(16 * 48), b(16 * 48);
+    for (auto [k, out] : {std::pair{frame, &a}, std::pair{goal, &b}}) {
+      const auto im = pattern_image(k);
+      engine::preprocess_rgb(im.data, im.height, im.width, px, 64, 64);
+      recognition.forward(px, 1, 64, 64, ws);
+      engine::pool_patch_grid(ws.patches(0), 4, 4, 48, 1, *out);
+    }
+    return Navigator::energy(a, b, 16, 48);
+  };
+  Fixture plain;  // the goal energy on the model's states
+  const engine::VitEncoder encoder{small_vit(), engine::init_vit_weights(small_vit(), 1)};
+  const engine::WorldModel model(small_model(), engine::init_world_model_weights(small_model(), 2, false));
+  NavigatorConfig c = small_nav();
+  const float far = recognition_energy(6, 5), near = recognition_energy(7, 5);
+  ASSERT_GT(std::abs(far - near), 1e-4f);
+  c.arrival_energy = 0.5 * (far + near);  // between the recognizer's energies of frames 6 and 7
+  Navigator nav(c, encoder, model, nullptr, rec);
+  plain.nav.set_goal(pattern_image(5));
+  nav.set_goal(pattern_image(5));
+  nav.start(0);
+  double now = 0;
+  const int lower = near < far ? 7 : 6, higher = near < far ? 6 : 7;
+  for (int k : {0, 1, 2, higher}) {
+    nav.on_frame(pattern_image(k), now);
+    nav.on_odometry({}, now);
+    nav.tick(now);
+    plain.step(k);
+    now += 0.25;
+  }
+  EXPECT_NEAR(*nav.status().goal_energy, recognition_energy(higher, 5), 1e-5f);
+  EXPECT_GT(std::abs(*nav.status().goal_energy - *plain.nav.status().goal_energy), 1e-3f);  // not the model's
+  EXPECT_EQ(nav.status().mode, NavMode::navigating);
+  EXPECT_EQ(nav.status().plans, 1);  // planning on the model's states as before
+  nav.on_frame(pattern_image(lower), now);
+  nav.on_odometry({}, now);
+  EXPECT_EQ(nav.tick(now).kind, MotionCommand::Kind::stop);
+  EXPECT_EQ(nav.status().mode, NavMode::arrived);
+  EXPECT_NEAR(*nav.status().goal_energy, recognition_energy(lower, 5), 1e-5f);
+  // a new goal is compared with the newest frame at once, on the recognizer's states
+  nav.set_goal(pattern_image(lower));
+  EXPECT_NEAR(*nav.status().goal_energy, 0.0f, 1e-6f);
+  // a recognizer whose grid its pooling does not divide is refused
+  EXPECT_THROW(Navigator(c, encoder, model, nullptr, Recognizer{&recognition, 64, 3}), Error);
 }
 
 TEST(Navigator, NonFiniteModelOutputIsAFaultWithoutWaypoints) {
