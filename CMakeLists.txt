@@ -97,6 +97,8 @@ if(RELNWM_WITH_TRAINER)
 endif()
 add_subdirectory(server)
 
+include(cmake/packaging.cmake)
+
 if(RELNWM_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)

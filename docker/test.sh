@@ -19,3 +19,6 @@ fi
 cmake --preset ci
 cmake --build --preset ci
 ctest --preset ci
+
+# aarch64 (the G1's Jetson): the engine and robot I/O cross built, their tests under qemu-user
+bash docker/test-arm64.sh --quick

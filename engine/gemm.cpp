@@ -140,6 +140,10 @@ void linear(int m, int n, int k, const float* x, int ldx, const float* w, const 
 #if defined(__AVX512F__) || (defined(__AVX2__) && defined(__FMA__))
 #include <immintrin.h>
 #define RELNWM_MICRO_KERNEL 1
+#elif defined(__aarch64__) && defined(__ARM_NEON)
+#include <arm_neon.h>
+#define RELNWM_MICRO_KERNEL 1
+#define RELNWM_NEON_KERNEL 1
 #endif
 
 namespace relnwm::engine {
@@ -149,6 +153,9 @@ namespace {
 constexpr int kKc = 256;
 #if defined(__AVX512F__)
 constexpr int kLanes = 16, kNr = 32, kMr = 12;
+#elif defined(RELNWM_NEON_KERNEL)
+// 32 128-bit registers: 8 x 3 = 24 accumulators, 3 weight vectors, the broadcasts (docs/design/arm64.md)
+constexpr int kLanes = 4, kNr = 12, kMr = 8;
 #elif defined(RELNWM_MICRO_KERNEL)
 constexpr int kLanes = 8, kNr = 16, kMr = 6;
 #else
@@ -165,6 +172,14 @@ inline Vec vloadu(const float* p) { return _mm512_loadu_ps(p); }
 inline void vstoreu(float* p, Vec v) { _mm512_storeu_ps(p, v); }
 inline Vec vbroadcast(const float* p) { return _mm512_set1_ps(*p); }
 inline Vec vfmadd(Vec a, Vec b, Vec c) { return _mm512_fmadd_ps(a, b, c); }
+#elif defined(RELNWM_NEON_KERNEL)
+using Vec = float32x4_t;
+inline Vec vzero() { return vdupq_n_f32(0.0f); }
+inline Vec vload(const float* p) { return vld1q_f32(p); }
+inline Vec vloadu(const float* p) { return vld1q_f32(p); }
+inline void vstoreu(float* p, Vec v) { vst1q_f32(p, v); }
+inline Vec vbroadcast(const float* p) { return vld1q_dup_f32(p); }
+inline Vec vfmadd(Vec a, Vec b, Vec c) { return vfmaq_f32(c, a, b); }
 #else
 using Vec = __m256;
 inline Vec vzero() { return _mm256_setzero_ps(); }
@@ -245,7 +260,7 @@ void micro_kernel_bf16(int pairs, const std::uint16_t* __restrict wp, const std:
 }
 #endif
 
-int round_up(int v, int to) { return (v + to - 1) / to * to; }
+[[maybe_unused]] int round_up(int v, int to) { return (v + to - 1) / to * to; }
 
 }  // namespace
 
@@ -254,6 +269,18 @@ bool PackedLinear::bf16_supported() {
   return true;
 #else
   return false;
+#endif
+}
+
+const char* PackedLinear::kernel() {
+#if defined(__AVX512F__)
+  return "avx512";
+#elif defined(RELNWM_NEON_KERNEL)
+  return "neon";
+#elif defined(RELNWM_MICRO_KERNEL)
+  return "avx2";
+#else
+  return "eigen";
 #endif
 }
 

@@ -52,6 +52,9 @@ class PackedLinear {
   PackedLinear(std::span<const float> weight, std::span<const float> bias, int n, int k, bool bf16 = false);
   /// Whether this build has the bf16 kernel (a native build on an AVX512-BF16 CPU).
   static bool bf16_supported();
+  /// The fp32 micro-kernel this build runs: "avx512", "avx2", "neon", or "eigen" (no micro-kernel:
+  /// the weight stays row-major and products go through gemm_nt).
+  static const char* kernel();
   bool bf16() const { return bf16_; }
 
   int n() const { return n_; }

@@ -1,6 +1,21 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
+# The product binaries the tests start (RELNWM_BINARY, the DDS probe). In a cross build they run
+# through the emulator: a wrapper script each, so that execv() and std::system() work unchanged.
+function(relnwm_test_binary out target)
+  if(CMAKE_CROSSCOMPILING AND CMAKE_CROSSCOMPILING_EMULATOR)
+    list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " _emu)
+    set(_wrapper ${CMAKE_CURRENT_BINARY_DIR}/emulated-${target})
+    file(GENERATE OUTPUT ${_wrapper} CONTENT "#!/bin/sh\nexec ${_emu} \"$<TARGET_FILE:${target}>\" \"$@\"\n"
+         FILE_PERMISSIONS OWNER_READ OWNER_WRITE OWNER_EXECUTE GROUP_READ GROUP_EXECUTE WORLD_READ WORLD_EXECUTE)
+    set(${out} ${_wrapper} PARENT_SCOPE)
+  else()
+    set(${out} "$<TARGET_FILE:${target}>" PARENT_SCOPE)
+  endif()
+endfunction()
+relnwm_test_binary(RELNWM_TEST_BINARY relnwm)
+
 # One executable per module keeps link time down on two cores; one test file per source file.
 # PREFIX names the tests "<prefix>Suite.Test" so that `ctest -R <prefix>` selects a whole executable.
 function(relnwm_gtest name)
@@ -8,7 +23,7 @@ function(relnwm_gtest name)
   add_executable(${name} ${T_SOURCES})
   target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest_main GTest::gmock)
   target_compile_definitions(${name} PRIVATE RELNWM_TEST_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures"
-                                             RELNWM_BINARY="$<TARGET_FILE:relnwm>"
+                                             RELNWM_BINARY="${RELNWM_TEST_BINARY}"
                                              RELNWM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   # ctest runs two tests at once on two cores: OpenMP workers that spin while they wait would
   # steal the other test's core (docs/design/encoder.md), so they sleep instead.
@@ -17,7 +32,7 @@ function(relnwm_gtest name)
     set(_serial TRUE)
   endif()
   gtest_discover_tests(${name} TEST_PREFIX "${T_PREFIX}" DISCOVERY_TIMEOUT 120
-                       PROPERTIES TIMEOUT 600 ENVIRONMENT OMP_WAIT_POLICY=passive RUN_SERIAL ${_serial})
+                       PROPERTIES TIMEOUT 600 ENVIRONMENT OMP_WAIT_POLICY=passive RUN_SERIAL ${_serial} LABELS ${name})
 endfunction()
 
 relnwm_gtest(engine_tests
@@ -65,7 +80,8 @@ if(TARGET relnwm_dds)
   relnwm_gtest(dds_tests PREFIX dds.
     SOURCES robot/dds/dds_test.cpp
     LIBS relnwm_dds relnwm_robot opencv_core opencv_imgproc opencv_videoio)
-  target_compile_definitions(dds_tests PRIVATE RELNWM_DDS_PROBE="$<TARGET_FILE:relnwm-dds-probe>")
+  relnwm_test_binary(_probe relnwm-dds-probe)
+  target_compile_definitions(dds_tests PRIVATE RELNWM_DDS_PROBE="${_probe}" RELNWM_WITH_SIM=$<BOOL:${RELNWM_WITH_SIM}>)
   add_dependencies(dds_tests relnwm-dds-probe relnwm)
   if(RELNWM_WITH_SIM)
     # `relnwm serve` with `relnwm sim serve-dds`, end to end. SERIAL: the sim and the planner run in

@@ -704,8 +704,10 @@ class Unpickler {
         op_name_ = "STACK_GLOBAL";
         Node* name = pop("the global's name");
         Node* module = pop("the module name");
-        push(lookup_global(expect_text(module, NodeKind::String, "the module name"),
-                           expect_text(name, NodeKind::String, "the global's name")));
+        // the top of the stack is checked first (sequenced: the order of a call's arguments is not)
+        const auto& global = expect_text(name, NodeKind::String, "the global's name");
+        const auto& from = expect_text(module, NodeKind::String, "the module name");
+        push(lookup_global(from, global));
         return false;
       }
       case 'R': {

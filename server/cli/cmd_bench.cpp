@@ -144,7 +144,8 @@ int bench_encoder(const ParsedArgs& a) {
   const auto enc = engine::VitEncoder::load(weights);
   const int size = a.has("size") ? static_cast<int>(a.get_int("size", 8, 4096)) : encoder_defaults_of(weights).image_size;
   const double flops = enc.flops(size, size);
-  std::printf("relnwm bench encoder: build %s, Eigen SIMD %s, %d cores\n", RELNWM_ARCH,
+  std::printf("relnwm bench encoder: build %s, micro-kernel %s, Eigen SIMD %s, %d cores\n", RELNWM_ARCH,
+              engine::PackedLinear::kernel(),
               Eigen::SimdInstructionSetsInUse(), default_threads());
   std::printf("weights %s (%s), input %dx%d, %.2f GFLOP per frame, median of %d runs after 3 warm-up runs\n",
               a.has("weights") ? weights.c_str() : "random ViT-S/16, seed 0", "fp32", size, size, flops / 1e9, runs);
@@ -274,7 +275,8 @@ int bench_planner(const ParsedArgs& a) {
   const engine::PlannerConfig pc = engine::fit_to_model({}, cfg);
   const int samples = pc.samples, iterations = pc.iterations, horizon = pc.horizon;
   const double plan_flops = iterations * rollout_flops(cfg, samples, horizon, pc.energy == engine::EnergyMode::all);
-  std::printf("relnwm bench planner: build %s, Eigen SIMD %s, %d cores, %d thread%s\n", RELNWM_ARCH,
+  std::printf("relnwm bench planner: build %s, micro-kernel %s, Eigen SIMD %s, %d cores, %d thread%s\n", RELNWM_ARCH,
+              engine::PackedLinear::kernel(),
               Eigen::SimdInstructionSetsInUse(), default_threads(), threads, threads > 1 ? "s" : "");
   std::printf("world model (%s): T %d, M %d, Ds %d, D %d, K %d, depth %d, heads %d, mlp_ratio %d, %s, %s\n",
               source.c_str(), t, m, ds, cfg.dim, cfg.tokens, cfg.depth, cfg.heads, cfg.mlp_ratio,

@@ -31,6 +31,7 @@
 
 namespace relnwm::cli {
 
+#if RELNWM_WITH_SIM
 namespace {
 
 // The share of (near, far) pairs of one goal with E_near < E_far (ties half), summed over goals.
@@ -48,6 +49,7 @@ void add_goal(Ordering& o, std::vector<float> near, std::vector<float> far) {
 }
 
 }  // namespace
+#endif
 
 int eval_arrival(std::span<const std::string> argv) {
   ArgParser p("eval arrival --json FILE [--seed S] [--goals N] [--views K] [--model M] [--weights E] [--config FILE]",

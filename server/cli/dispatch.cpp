@@ -32,7 +32,10 @@ std::string config_dir() {
   namespace fs = std::filesystem;
   if (const char* env = std::getenv("RELNWM_CONFIG_DIR"); env && *env) return env;
   const fs::path self = self_dir();
-  for (const fs::path& c : {self / "config", self.parent_path() / "config", self.parent_path() / "share" / "relnwm" / "config"}) {
+  // beside the binary, a build folder inside the source tree, an install (bin/../share/relnwm), and
+  // last the source tree the binary was built from (a build folder anywhere else)
+  for (const fs::path& c : {self / "config", self.parent_path() / "config", self.parent_path() / "share" / "relnwm" / "config",
+                            fs::path(RELNWM_SOURCE_CONFIG_DIR)}) {
     std::error_code ec;
     if (fs::is_directory(c, ec)) return c.string();
   }

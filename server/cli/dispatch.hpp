@@ -20,7 +20,8 @@ int dispatch(std::span<const Command> commands, int argc, char** argv, const cha
 std::string self_dir();
 
 /// The project's config/ directory: $RELNWM_CONFIG_DIR, else config/ beside or above the directory
-/// of the running executable (a build directory inside the checkout, or an install prefix's bin/).
+/// of the running executable (a build directory inside the checkout, or an install prefix's bin/: share/relnwm/config),
+/// else the source tree's config/ it was built from (a build directory anywhere else).
 /// Empty when none exists.
 std::string config_dir();
 

@@ -3,6 +3,8 @@
 
 #include <gtest/gtest.h>
 
+#include <string>
+
 #include "engine/core/error.hpp"
 #include "tests/test_util.hpp"
 
@@ -111,8 +113,8 @@ TEST_P(PackedLinearShapes, MatchesNaiveForEveryThreadCount) {
   }
 }
 
-// ragged tokens (not a multiple of the 6/12-row tile), ragged features (not a multiple of the
-// 16/32-wide panel), k across several 256-blocks, and more rows than one 192-row chunk
+// ragged tokens (not a multiple of the 6/8/12-row tile), ragged features (not a multiple of the
+// 12/16/32-wide panel), k across several 256-blocks, and more rows than one 192-row chunk
 INSTANTIATE_TEST_SUITE_P(Shapes, PackedLinearShapes,
                          ::testing::Values(Shape{1, 1, 1}, Shape{5, 7, 3}, Shape{201, 1152, 384}, Shape{13, 40, 600},
                                            Shape{400, 33, 257}, Shape{1608, 64, 1536}));
@@ -148,6 +150,21 @@ TEST_P(PackedLinearShapes, Bf16IsWithinBf16Rounding) {
     lin.forward(m, x.data(), ldx, y.data(), ldy, s, /*accumulate=*/true);  // y += x·wᵀ
     for (int j = 0; j < n; ++j) ASSERT_NEAR(y[j], 2 * ref[j] + bias[j], 4.0 * 0x1p-8 * bound[j] + 1e-5) << j;
   }
+}
+
+// The kernel the shapes above exercised is the one this architecture should have (a build that
+// silently fell back to Eigen would pass them too).
+TEST(PackedLinear, RunsTheMicroKernelOfTheTarget) {
+  const std::string k = PackedLinear::kernel();
+#if defined(__aarch64__)
+  EXPECT_EQ(k, "neon");
+#elif defined(__AVX512F__)
+  EXPECT_EQ(k, "avx512");
+#elif defined(__AVX2__) && defined(__FMA__)
+  EXPECT_EQ(k, "avx2");
+#else
+  EXPECT_EQ(k, "eigen");
+#endif
 }
 
 TEST(PackedLinear, NoBiasMeansZero) {

@@ -144,6 +144,7 @@ TEST(LocoClient, RequestsAreTheBytesUnitreeSdk2Writes) {
 }
 
 TEST(LocoClient, TalksToTheSimulatedG1) {
+  if (!RELNWM_WITH_SIM) GTEST_SKIP() << "this build has no simulator (relnwm sim serve-dds)";
   test::TempDir dir;
   const int domain = test_domain(1);
   SimPeer sim(dir, domain);
@@ -379,6 +380,7 @@ TEST(DdsLink, BadSamplesAreDroppedAndTheLinkGoesOn) {
 }
 
 TEST(DdsLink, DrivesTheSimulatedG1AndStopsItselfWhenThePeerDies) {
+  if (!RELNWM_WITH_SIM) GTEST_SKIP() << "this build has no simulator (relnwm sim serve-dds)";
   test::TempDir dir;
   const int domain = test_domain(4);
   SimPeer sim(dir, domain);
@@ -492,6 +494,7 @@ TEST(DdsLink, ReadsRosOdometryAndAnOpenCvCamera) {
 }
 
 TEST(DdsLink, EstopStopsAndDampsWhenConfiguredAndTheFsmIsChecked) {
+  if (!RELNWM_WITH_SIM) GTEST_SKIP() << "this build has no simulator (relnwm sim serve-dds)";
   test::TempDir dir;
   const int domain = test_domain(6);
   SimPeer sim(dir, domain);
@@ -538,6 +541,7 @@ TEST(DdsLink, EstopStopsAndDampsWhenConfiguredAndTheFsmIsChecked) {
 }
 
 TEST(SimPeer, PublishesOdometryAtAtLeast50Hz) {
+  if (!RELNWM_WITH_SIM) GTEST_SKIP() << "this build has no simulator (relnwm sim serve-dds)";
   test::TempDir dir;
   const int domain = test_domain(7);
   SimPeer sim(dir, domain);

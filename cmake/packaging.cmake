@@ -1,0 +1,37 @@
+# `cmake --install` and the Debian package (cpack -G DEB in the build folder): the relnwm binary, the
+# web UI and the configs with the demo model under share/relnwm (where the binary looks: ../share/relnwm
+# beside bin/), and a systemd unit. The trainer (relnwm-train, libtorch) is not packaged: the robot
+# only serves.
+include(GNUInstallDirs)
+install(TARGETS relnwm RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(DIRECTORY ${PROJECT_SOURCE_DIR}/config/ DESTINATION ${CMAKE_INSTALL_DATADIR}/relnwm/config USE_SOURCE_PERMISSIONS)
+install(DIRECTORY ${PROJECT_SOURCE_DIR}/web/ DESTINATION ${CMAKE_INSTALL_DATADIR}/relnwm/web)
+install(FILES ${PROJECT_SOURCE_DIR}/packaging/relnwm.service DESTINATION lib/systemd/system)
+
+set(CPACK_GENERATOR DEB)
+set(CPACK_PACKAGE_NAME relnwm)
+set(CPACK_PACKAGE_VERSION ${PROJECT_VERSION})
+set(CPACK_PACKAGE_CONTACT "relnwm maintainers <relnwm@localhost>")
+set(CPACK_PACKAGE_DESCRIPTION_SUMMARY "Image-goal navigation server for the Unitree G1 (ReL-NWM)")
+set(CPACK_PACKAGING_INSTALL_PREFIX /usr)
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "aarch64|arm64")
+  set(CPACK_DEBIAN_PACKAGE_ARCHITECTURE arm64)
+else()
+  set(CPACK_DEBIAN_PACKAGE_ARCHITECTURE amd64)
+endif()
+# Debian 12's runtime packages of what relnwm links (dpkg-shlibdeps cannot read a cross build's libraries)
+set(_deps libc6 libstdc++6 libgomp1 libopencv-core406 libopencv-imgproc406 libopencv-imgcodecs406 libopencv-videoio406
+          libopencv-features2d406 libopencv-calib3d406)
+if(RELNWM_WITH_TLS)
+  list(APPEND _deps libssl3)
+endif()
+if(RELNWM_WITH_DDS)
+  list(APPEND _deps libddsc0debian)
+endif()
+if(RELNWM_WITH_SIM)
+  list(APPEND _deps libmujoco2.2.2 libosmesa6)
+endif()
+list(JOIN _deps ", " CPACK_DEBIAN_PACKAGE_DEPENDS)
+set(CPACK_DEBIAN_PACKAGE_RECOMMENDS "gstreamer1.0-plugins-base, gstreamer1.0-plugins-good")
+set(CPACK_DEBIAN_FILE_NAME DEB-DEFAULT)
+include(CPack)

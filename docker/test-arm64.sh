@@ -1,0 +1,61 @@
+#!/usr/bin/env bash
+# Cross builds relnwm for aarch64 (the G1's Jetson Orin NX: Armv8.2-A, NEON) with Debian's cross
+# toolchain and runs the tests under qemu-user, with the same tolerances as on x86 (docs/design/arm64.md).
+#
+#   docker/test-arm64.sh           engine, robot I/O and server with every test they have
+#   docker/test-arm64.sh --quick   the engine and robot I/O tests only (what .ci/run runs)
+#
+# The arm64 libraries come from Debian 12's own arm64 packages, unpacked into a tree of their own
+# (RELNWM_ARM64_SYSROOT, default ~/.cache/relnwm/arm64-sysroot, ~1.3 GB, made once by mmdebstrap):
+# installing them through multiarch instead (dpkg --add-architecture arm64) is refused for this set,
+# since apt would remove the amd64 OpenCV and libtorch to make room for arm64 OpenCV's dependencies.
+# The simulator and the trainer are off (MuJoCo and libtorch are x86 build-time tools here).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+
+quick=0
+[ "${1:-}" = "--quick" ] && quick=1
+
+tools=(crossbuild-essential-arm64 qemu-user mmdebstrap cmake ninja-build cyclonedds-tools)
+missing=()
+for p in "${tools[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "test-arm64: installing ${missing[*]}"
+  sudo=""
+  [ "$(id -u)" -eq 0 ] || sudo="sudo"
+  export DEBIAN_FRONTEND=noninteractive
+  $sudo apt-get update -qq
+  $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+
+sysroot="${RELNWM_ARM64_SYSROOT:-$HOME/.cache/relnwm/arm64-sysroot}"
+packages=(libc6-dev libstdc++-12-dev libgomp1 libeigen3-dev nlohmann-json3-dev libopencv-dev libboost-dev libssl-dev
+          cyclonedds-dev libgtest-dev libgmock-dev gstreamer1.0-plugins-base)
+stamp="$sysroot/.relnwm-packages"
+if [ "$(cat "$stamp" 2>/dev/null)" != "${packages[*]}" ]; then
+  echo "test-arm64: unpacking Debian 12's arm64 packages into $sysroot"
+  rm -rf "$sysroot"
+  mkdir -p "$(dirname "$sysroot")"
+  packs="$(IFS=,; echo "${packages[*]}")"
+  mmdebstrap --quiet --arch=arm64 --variant=extract --include="$packs" bookworm "$sysroot" http://deb.debian.org/debian
+  # extract runs no maintainer scripts: make the links update-alternatives would (the reference
+  # BLAS and LAPACK that OpenCV's armadillo and arpack link against)
+  lib="$sysroot/usr/lib/aarch64-linux-gnu"
+  ln -sf blas/libblas.so.3 "$lib/libblas.so.3"
+  ln -sf lapack/liblapack.so.3 "$lib/liblapack.so.3"
+  echo "${packages[*]}" > "$stamp"
+fi
+
+cmake --preset arm64 -DRELNWM_ARM64_SYSROOT="$sysroot"
+# GStreamer scans its plugins in a helper process it execs; under qemu-user that exec fails (no
+# binfmt here), so it scans in-process
+export GST_REGISTRY_FORK=no
+if [ $quick = 1 ]; then
+  cmake --build --preset arm64 --target engine_tests robot_tests
+  ctest --preset arm64 -L '^(engine_tests|robot_tests)$'
+else
+  cmake --build --preset arm64
+  ctest --preset arm64
+fi
