@@ -57,5 +57,6 @@ if [ $quick = 1 ]; then
   ctest --preset arm64 -L '^(engine_tests|robot_tests)$'
 else
   cmake --build --preset arm64
-  ctest --preset arm64
+  # the benchmark commands' tests time real work (a GEMM ceiling, whole plans): minutes under emulation
+  ctest --preset arm64 -E '^cli\.Cli\.Bench'
 fi

@@ -41,11 +41,13 @@ add_library(relnwm_server
   image_planner.cpp
   cpus.cpp
   navigator.cpp
+  navigator_service.cpp
+  onboard_server.cpp
   plan_executor.cpp)
 target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot relnwm_http PRIVATE OpenMP::OpenMP_CXX Boost::boost)
 # Without the simulator, `relnwm sim` and `relnwm bench sim` say so.
 if(TARGET relnwm_sim)
-  target_sources(relnwm_server PRIVATE cli/bench_server.cpp eval/navigate_eval.cpp navigator_service.cpp onboard_server.cpp sim_robot.cpp)
+  target_sources(relnwm_server PRIVATE cli/bench_server.cpp eval/navigate_eval.cpp sim_robot.cpp)
   target_link_libraries(relnwm_server PUBLIC relnwm_sim)
   target_compile_definitions(relnwm_server PRIVATE RELNWM_WITH_SIM=1)
 endif()

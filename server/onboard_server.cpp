@@ -19,12 +19,19 @@
 #include "server/http/server.hpp"
 #include "server/image_planner.hpp"
 #include "server/navigator_service.hpp"
+#if RELNWM_WITH_SIM
 #include "server/sim_robot.hpp"
+#endif
 #if RELNWM_WITH_DDS
 #include "robot/dds/dds_link.hpp"
 #endif
 
 namespace relnwm::server {
+
+#if !RELNWM_WITH_SIM
+class SimRobot;  // a build without the simulator serves mode g1 (and sim-dds, without sampled goals)
+class SimViewRenderer;
+#endif
 
 using http::Access;
 using http::HttpError;
@@ -115,7 +122,7 @@ struct OnboardServer::Impl {
   SimRobot* sim_robot = nullptr;  // mode sim: the link (set by make_link: declared before `link`)
   std::unique_ptr<robot::RobotLink> link;
   robot::RobotLink& robot;
-  std::unique_ptr<SimViewRenderer> sim_views;  // mode sim-dds: goal views of the peer's world
+  std::shared_ptr<SimViewRenderer> sim_views;  // mode sim-dds: goal views of the peer's world (with the simulator)
   ComputeLane lane;  // the navigator's plans and POST /api/v1/plan take turns (server/plan_executor.hpp)
   NavigatorService nav;
   GoalStore goals;
@@ -190,7 +197,9 @@ struct OnboardServer::Impl {
                                             "1 while plans take longer than a plan's executed steps (the path is extended)")),
         thread_faults_metric(http.metrics().gauge("relnwm_thread_faults",
                                                   "exceptions caught by a thread's barrier since the start (each stopped the robot)")) {
-    if (cfg.mode == "sim-dds") sim_views = std::make_unique<SimViewRenderer>(cfg.sim.sim, cfg.sim.seed);
+#if RELNWM_WITH_SIM
+    if (cfg.mode == "sim-dds") sim_views = std::make_shared<SimViewRenderer>(cfg.sim.sim, cfg.sim.seed);
+#endif
     add_routes();
     http.on_ws_message([this](http::ClientId c, std::string_view m) { on_ws(c, m); });
     http.on_fault([this](const std::string& what) { nav.fault("internal error on an HTTP thread: " + what); });
@@ -202,10 +211,16 @@ struct OnboardServer::Impl {
 
   static std::unique_ptr<robot::RobotLink> make_link(const ServeConfig& c, Clock::time_point epoch, SimRobot*& sim) {
     if (c.mode == "sim") {
+#if RELNWM_WITH_SIM
       auto r = std::make_unique<SimRobot>(c.sim.sim, c.sim.seed,
                                           SimRobotOptions{.camera_hz = c.sim.camera_hz, .physics_hz = c.sim.physics_hz, .follower = c.sim.follower}, epoch);
       sim = r.get();
       return r;
+#else
+      (void)sim;
+      throw Error("mode sim: this build has no simulator (MuJoCo, OSMesa): use mode g1, or sim-dds against a `relnwm sim "
+                  "serve-dds` built with it");
+#endif
     }
 #if RELNWM_WITH_DDS
     return std::make_unique<robot::dds::DdsLink>(c.dds, epoch);
@@ -612,6 +627,7 @@ struct OnboardServer::Impl {
             if (!sim_robot && !sim_views)
               throw HttpError(409, "no simulator", "mode " + cfg.mode + ": sampled goals need the simulator (mode sim or sim-dds)");
             std::pair<engine::Pose2, robot::RgbImage> view;
+#if RELNWM_WITH_SIM
             try {
               if (sim_robot) {
                 view = sim_robot->sample_goal_view(lo, hi, ++sample_seed, ahead);
@@ -623,6 +639,7 @@ struct OnboardServer::Impl {
             } catch (const Error& e) {
               throw HttpError(409, "no such place", e.what());
             }
+#endif
             const auto g = goals.add_frame(view.second, now(), "sim",
                                            std::array<double, 3>{view.first.x, view.first.y, view.first.theta});
             activate(g);

@@ -91,6 +91,11 @@ if(TARGET relnwm_dds)
       LIBS relnwm_dds relnwm_robot Boost::boost)
     add_dependencies(serve_dds_tests relnwm)
   endif()
+  # `relnwm serve` in mode g1, in every build with DDS (the robot's build has no simulator)
+  relnwm_gtest(serve_g1_tests PREFIX dds.
+    SOURCES server/serve_g1_test.cpp
+    LIBS relnwm_core Boost::boost Threads::Threads)
+  add_dependencies(serve_g1_tests relnwm)
 endif()
 
 # The official weights' reference values; skipped unless the weights and image are provided.

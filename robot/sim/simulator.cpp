@@ -37,30 +37,6 @@ double wrap_angle(double a) {
 
 }  // namespace
 
-void RobotConfig::validate() const {
-  if (!(radius > 0.05 && radius < 2)) throw Error("radius: must be in (0.05, 2) m");
-  if (!(body_height > 2 * radius && body_height < 3)) throw Error("body_height: must be in (2 radius, 3) m");
-  if (!(mass > 0)) throw Error("mass: must be > 0");
-  for (double v : {max_forward_mps, max_backward_mps, max_lateral_mps, max_yaw_rate_rps})
-    if (!(v >= 0 && v <= 10)) throw Error("speed limits: must be in [0, 10]");
-  if (!(max_linear_accel > 0) || !(max_yaw_accel > 0)) throw Error("acceleration limits: must be > 0");
-}
-
-void CameraConfig::validate() const {
-  if (!(height > 0 && height < 3)) throw Error("height: must be in (0, 3) m");
-  if (!(pitch_deg > -80 && pitch_deg < 80)) throw Error("pitch_deg: must be in (-80, 80)");
-  if (!(hfov_deg > 10 && hfov_deg < 170)) throw Error("hfov_deg: must be in (10, 170)");
-  if (width < 8 || height_px < 8 || width > 4096 || height_px > 4096) throw Error("width, height_px: must be in [8, 4096]");
-  if (samples < 0 || samples > 16) throw Error("samples: must be in [0, 16]");
-}
-
-void SimConfig::validate() const {
-  world.validate();
-  robot.validate();
-  camera.validate();
-  if (!(timestep >= 0.001 && timestep <= 0.05)) throw Error("timestep: must be in [0.001, 0.05] s");
-  if (!(start_clearance >= robot.radius)) throw Error("start_clearance: must be >= robot.radius");
-}
 
 RgbImage to_rgb_image(const Frame& frame) {
   RgbImage img;

@@ -9,16 +9,6 @@
 
 namespace relnwm::robot::sim {
 
-void WorldConfig::validate() const {
-  if (!(wall_height >= 2.0 && wall_height <= 10.0)) throw Error("wall_height: must be in [2, 10] m");
-  if (!(wall_thickness >= 0.04 && wall_thickness <= 1.0)) throw Error("wall_thickness: must be in [0.04, 1] m");
-  if (!(min_door_width >= 0.6) || !(max_door_width >= min_door_width) || max_door_width > 2.0)
-    throw Error("min_door_width, max_door_width: need 0.6 <= min <= max <= 2 m");
-  if (max_furniture_per_room < 0 || max_furniture_per_room > 20) throw Error("max_furniture_per_room: must be in [0, 20]");
-  if (landmarks_per_room < 0 || landmarks_per_room > 20) throw Error("landmarks_per_room: must be in [0, 20]");
-  if (!(grid_resolution >= 0.01 && grid_resolution <= 0.5)) throw Error("grid_resolution: must be in [0.01, 0.5] m");
-  if (texture_size < 8 || texture_size > 1024) throw Error("texture_size: must be in [8, 1024]");
-}
 
 namespace {
 

@@ -20,15 +20,12 @@
 #include "server/http/auth.hpp"
 #include "server/http/token_file.hpp"
 
-#if RELNWM_WITH_SIM
 #include "server/onboard_server.hpp"
-#endif
 
 namespace relnwm::cli {
 
 namespace fs = std::filesystem;
 
-#if RELNWM_WITH_SIM
 namespace {
 
 std::string resolve(const std::string& path, const fs::path& base) {
@@ -66,7 +63,6 @@ std::string control_token(const ParsedArgs& a, const server::ServeConfig& cfg, c
 }
 
 }  // namespace
-#endif
 
 engine::VitEncoder server_encoder(const std::string& weights, const engine::WorldModelConfig& mc, const std::string& model_path) {
   return encoder_for_model(weights, mc, model_path, "set encoder_weights");
@@ -82,17 +78,12 @@ int cmd_serve(std::span<const std::string> argv) {
       .option("bind", "ADDR", "address to listen on (overrides http.bind_address; 0.0.0.0: every interface)")
       .option("token", "T", "control token (else RELNWM_TOKEN, http.token, or the token file)")
       .option("model", "M", "world model (overrides model)");
-#if RELNWM_WITH_SIM
   p.epilog("config fields (--config):\n" + config::describe<server::ServeConfig>(""));
-#endif
   const ParsedArgs a = p.parse(argv);
   if (a.help()) {
     std::fputs(p.help_text().c_str(), stdout);
     return 0;
   }
-#if !RELNWM_WITH_SIM
-  throw Error("this build has no simulator (install libmujoco-dev libosmesa6-dev and reconfigure)");
-#else
   std::string config_path;
   if (a.has("config")) {
     config_path = a.get("config");
@@ -158,7 +149,6 @@ int cmd_serve(std::span<const std::string> argv) {
   srv.stop();
   std::printf("serve: stopped\n");
   return 0;
-#endif
 }
 
 }  // namespace relnwm::cli
