@@ -6,7 +6,7 @@ FROM debian:12
 ENV DEBIAN_FRONTEND=noninteractive
 WORKDIR /src
 # the installer first, so the dependency layer is cached across source changes
-COPY docker/install-deps.sh docker/install-deps.sh
+COPY docker/install-deps.sh docker/apt-missing.sh docker/
 COPY tests/web/package.json tests/web/package-lock.json tests/web/
 RUN bash docker/install-deps.sh && rm -rf /var/lib/apt/lists/*
 COPY . .

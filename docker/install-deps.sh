@@ -32,21 +32,9 @@ packages=(
 # Node.js and npm for the browser tests: Debian's, unless the machine already has a Node.js with npm.
 command -v npm >/dev/null 2>&1 || packages+=(nodejs npm)
 
-missing=()
-for p in "${packages[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
-done
-
-if [ ${#missing[@]} -gt 0 ]; then
-  echo "install-deps: installing ${#missing[@]} Debian packages: ${missing[*]}"
-  sudo=""
-  [ "$(id -u)" -eq 0 ] || sudo="sudo"
-  export DEBIAN_FRONTEND=noninteractive
-  $sudo apt-get update -qq
-  $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}"
-else
-  echo "install-deps: all ${#packages[@]} Debian packages present"
-fi
+# shellcheck source=docker/apt-missing.sh
+source "$here/apt-missing.sh"
+apt_install_missing install-deps "${packages[@]}"
 
 # npm packages for the browser tests (playwright-core drives Debian's chromium; it never downloads a
 # browser). Installed into tests/web/node_modules from the committed lock file, again whenever the

@@ -2,7 +2,8 @@
 # Cross builds relnwm for aarch64 (the G1's Jetson Orin NX: Armv8.2-A, NEON) with Debian's cross
 # toolchain and runs the tests under qemu-user, with the same tolerances as on x86 (docs/design/arm64.md).
 #
-#   docker/test-arm64.sh           engine, robot I/O and server with every test they have
+#   docker/test-arm64.sh           engine, robot I/O and server with every test they have, and the
+#                                  Debian package (build-arm64/relnwm_<version>_arm64.deb)
 #   docker/test-arm64.sh --quick   the engine and robot I/O tests only (what .ci/run runs)
 #
 # The arm64 libraries come from Debian 12's own arm64 packages, unpacked into a tree of their own
@@ -16,19 +17,9 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 quick=0
 [ "${1:-}" = "--quick" ] && quick=1
 
-tools=(crossbuild-essential-arm64 qemu-user mmdebstrap cmake ninja-build cyclonedds-tools)
-missing=()
-for p in "${tools[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
-done
-if [ ${#missing[@]} -gt 0 ]; then
-  echo "test-arm64: installing ${missing[*]}"
-  sudo=""
-  [ "$(id -u)" -eq 0 ] || sudo="sudo"
-  export DEBIAN_FRONTEND=noninteractive
-  $sudo apt-get update -qq
-  $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}"
-fi
+# shellcheck source=docker/apt-missing.sh
+source docker/apt-missing.sh
+apt_install_missing test-arm64 crossbuild-essential-arm64 qemu-user mmdebstrap cmake ninja-build cyclonedds-tools
 
 sysroot="${RELNWM_ARM64_SYSROOT:-$HOME/.cache/relnwm/arm64-sysroot}"
 packages=(libc6-dev libstdc++-12-dev libgomp1 libeigen3-dev nlohmann-json3-dev libopencv-dev libboost-dev libssl-dev
@@ -59,4 +50,6 @@ else
   cmake --build --preset arm64
   # the benchmark commands' tests time real work (a GEMM ceiling, whole plans): minutes under emulation
   ctest --preset arm64 -E '^cli\.Cli\.Bench'
+  # the Debian package for the robot (docs/robot.md §Installing)
+  (cd build-arm64 && cpack -G DEB)
 fi

@@ -207,7 +207,7 @@ struct OnboardServer::Impl {
                             const std::vector<NavEvent>& events) { on_nav(s, p, events); });
   }
 
-  double now() const { return seconds_since(epoch); }
+  double now() const { return robot::seconds_since(epoch); }
 
   static std::unique_ptr<robot::RobotLink> make_link(const ServeConfig& c, Clock::time_point epoch, SimRobot*& sim) {
     if (c.mode == "sim") {

@@ -357,8 +357,9 @@ int bench_planner(const ParsedArgs& a) {
                 threads, threads > 1 ? "s" : "", iterations, samples, horizon, torch_ms, ratio,
                 j.at("peak_rss_mb").get<double>());
   }
-  std::printf("bench planner plan_ms=%.1f sample_steps_per_s=%.0f gflops=%.1f peak_rss_mb=%.0f ratio_vs_libtorch=%.2f\n",
-              plan_ms, sample_steps / (plan_ms / 1e3), gflops, rss_mb, ratio);
+  std::printf("bench planner plan_ms=%.1f sample_steps_per_s=%.0f gflops=%.1f ceiling_gflops=%.1f peak_rss_mb=%.0f "
+              "ratio_vs_libtorch=%.2f\n",
+              plan_ms, sample_steps / (plan_ms / 1e3), gflops, ceiling, rss_mb, ratio);
   return 0;
 }
 
