@@ -20,5 +20,15 @@ cmake --preset ci
 cmake --build --preset ci
 ctest --preset ci
 
+# the kernels the benchmarks run: on a CPU with AVX-512 the engine's tests again, built for it
+# (-march=native: the AVX-512 micro-kernel, and the bf16 one where the CPU has AVX512-BF16)
+if grep -qw avx512f /proc/cpuinfo; then
+  cmake --preset native-engine
+  cmake --build --preset native-engine
+  ctest --preset native-engine
+else
+  echo "test.sh: no AVX-512 on this CPU, the native engine build skipped"
+fi
+
 # aarch64 (the G1's Jetson): the engine and robot I/O cross built, their tests under qemu-user
 bash docker/test-arm64.sh --quick
