@@ -267,9 +267,15 @@ $('release-control').addEventListener('click', () => act(() => api.releaseContro
 
 // ---- goals ------------------------------------------------------------------------------------
 
-let goalsLoading = null, goalsFetchedAt = -Infinity;
+let goalsLoading = null, goalsAgain = null, goalsFetchedAt = -Infinity;
 function refreshGoals() {
-  if (goalsLoading) return goalsLoading;
+  // A load in flight may have been sent before the change the caller just made (a delete, an
+  // upload): one more load after it, shared by every caller meanwhile, so the gallery never keeps
+  // a deleted goal.
+  if (goalsLoading) {
+    goalsAgain ??= goalsLoading.then(() => { goalsAgain = null; return refreshGoals(); });
+    return goalsAgain;
+  }
   goalsFetchedAt = performance.now();
   goalsLoading = api.get('/api/v1/goals').then((g) => { goals = g; renderGallery(); scheduleDraw(); })
     .catch((e) => { if (e.status !== 401) say(errorText(e)); })
