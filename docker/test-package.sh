@@ -9,7 +9,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 build="${1:-build-ci}"
 # shellcheck source=docker/apt-missing.sh
 source docker/apt-missing.sh
-apt_install_missing test-package mmdebstrap curl
+apt_install_missing test-package mmdebstrap
 
 [ -x "$build/relnwm" ] || { echo "test-package: $build/relnwm is not built" >&2; exit 1; }
 (cd "$build" && cpack -G DEB >/dev/null)
@@ -31,8 +31,17 @@ mmdebstrap --quiet --variant=apt --include=ca-certificates \
   bookworm "$root" http://deb.debian.org/debian
 mount -t proc proc "$root/proc"  # the binary finds share/relnwm through /proc/self/exe
 chroot "$root" /bin/sh -c "HOME=/root timeout 60 /usr/bin/relnwm serve --port $port" > "$root/serve.out" 2>&1 &
+# the server's own page over loopback, with bash's /dev/tcp: HTTP 200 on the first line
+answers() {
+  exec 3<>"/dev/tcp/127.0.0.1/$port" 2>/dev/null || return 1
+  printf 'GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n' >&3
+  local status
+  read -r status <&3 || true
+  exec 3<&-
+  [[ "$status" == "HTTP/1.1 200"* ]]
+}
 for _ in $(seq 60); do
-  if curl -sf -o /dev/null "http://127.0.0.1:$port/"; then
+  if answers; then
     grep '^serve:' "$root/serve.out"
     echo "test-package: relnwm serve runs from the installed package"
     exit 0

@@ -244,14 +244,7 @@ void Navigator::set_goal(const robot::RgbImage& image) {
   frames_below_ = 0;
   fresh_goal_ = true;  // a warm start toward the old goal means nothing for the new one
   ++generation_;       // nor does a plan in progress
-  goal_energy_.reset();
-  // the newest history frame's energy toward the new goal (the recognizer keeps that frame's state)
-  if (history_->count > 0) {
-    if (!recognition_)
-      goal_energy_ = energy(history_->newest_state(), goal_, model_.config().state_tokens(), model_.config().state_dim);
-    else if (recognition_has_newest_)
-      goal_energy_ = energy(recognition_->state, recognition_->goal, recognition_->tokens, recognition_->dim);
-  }
+  goal_energy_ = newest_energy();
   if (phase_ != NavPhase::plan) begin_scan();  // what the scan saw was compared with the old goal
 }
 
@@ -378,7 +371,6 @@ bool Navigator::encode_due(double) const {
 }
 
 void Navigator::encode_latest() {
-  const auto& mc = model_.config();
   const double period = config_.planner.step_seconds;
   // the model assumes frames one period apart: after a gap the ring starts over
   if (history_->count > 0 && frame_stamp_ > history_->stamps[history_->newest()] + 2.5 * period) history_->clear();
@@ -393,23 +385,26 @@ void Navigator::encode_latest() {
   }
   history_->push(state, frame_stamp_, pose_at(frame_stamp_));
   recognition_has_newest_ = false;
-  if (has_goal_) {
+  if (!has_goal_) return;
+  if (recognition_) {
     const auto t1 = Clock::now();
-    std::optional<float> e;
-    if (recognition_) {
-      recognition_has_newest_ = recognition_->encode(*frame_, recognition_->state);
-      if (recognition_has_newest_) e = energy(recognition_->state, recognition_->goal, recognition_->tokens, recognition_->dim);
-    } else {
-      e = energy(state, goal_, mc.state_tokens(), mc.state_dim);
-    }
+    recognition_has_newest_ = recognition_->encode(*frame_, recognition_->state);
     last_encode_ms_ += ms_since(t1);
-    if (!e) {
+    if (!recognition_has_newest_) {
       enter(NavMode::fault, "camera frame at t=" + seconds(frame_stamp_) + " gave non-finite recognition features");
       return;
     }
-    goal_energy_ = *e;
-    frames_below_ = *goal_energy_ <= config_.arrival_energy ? frames_below_ + 1 : 0;
   }
+  goal_energy_ = newest_energy();
+  frames_below_ = *goal_energy_ <= config_.arrival_energy ? frames_below_ + 1 : 0;
+}
+
+std::optional<float> Navigator::newest_energy() const {
+  if (history_->count == 0) return std::nullopt;
+  if (!recognition_)
+    return energy(history_->newest_state(), goal_, model_.config().state_tokens(), model_.config().state_dim);
+  if (!recognition_has_newest_) return std::nullopt;
+  return energy(recognition_->state, recognition_->goal, recognition_->tokens, recognition_->dim);
 }
 
 MotionCommand Navigator::tick(double now) {

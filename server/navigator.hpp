@@ -234,6 +234,9 @@ class Navigator {
   /// The image's state [M, Ds] (preprocess, encode, pool); false if any value is not finite.
   bool encode(const robot::RgbImage& image, std::span<float> state);
   struct Recognition;
+  /// The goal energy of the newest history frame: on its recognizer state with a recognizer, else on
+  /// its model state; nullopt without one.
+  std::optional<float> newest_energy() const;
   struct Pending;
   /// Starts a plan from the newest context; may return the followed path extended (planner behind).
   MotionCommand begin_plan(double now);

@@ -46,9 +46,11 @@ engine::VitEncoder encoder_for_model(const std::string& weights, const engine::W
                       : engine::VitEncoder::load(path);
 }
 
-server::Recognizer recognizer_of(const engine::VitEncoder& encoder, const std::string& weights) {
+std::optional<server::Recognizer> load_recognizer(const std::string& weights, std::optional<engine::VitEncoder>& storage) {
+  if (weights.empty()) return std::nullopt;
+  storage.emplace(engine::VitEncoder::load(weights));
   const EncoderDefaults d = encoder_defaults_of(weights);
-  return {&encoder, d.image_size, d.state_pool};
+  return server::Recognizer{&*storage, d.image_size, d.state_pool};
 }
 
 engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path) {
@@ -111,10 +113,8 @@ int eval_navigate(std::span<const std::string> argv) {
   const engine::VitEncoder encoder = eval_encoder(a, mc, model_path);
   const std::string recognition_path = a.has("recognition-weights") ? a.get("recognition-weights") : std::string();
   std::optional<engine::VitEncoder> recognition_encoder;
-  std::optional<server::Recognizer> recognizer;
-  if (!recognition_path.empty()) {
-    recognition_encoder.emplace(engine::VitEncoder::load(recognition_path));
-    recognizer = recognizer_of(*recognition_encoder, recognition_path);
+  const auto recognizer = load_recognizer(recognition_path, recognition_encoder);
+  if (recognizer) {
     std::printf("eval navigate: recognition by %s (%d px, pool %d): arrival_* thresholds on its energy\n",
                 recognition_path.c_str(), recognizer->image_size, recognizer->state_pool);
   }

@@ -112,11 +112,7 @@ int cmd_serve(std::span<const std::string> argv) {
   const engine::WorldModel model(mc, mw);
   const engine::VitEncoder encoder = server_encoder(cfg.encoder_weights, mc, cfg.model);
   std::optional<engine::VitEncoder> recognition_encoder;
-  std::optional<server::Recognizer> recognizer;
-  if (!cfg.recognition_weights.empty()) {
-    recognition_encoder.emplace(engine::VitEncoder::load(cfg.recognition_weights));
-    recognizer = recognizer_of(*recognition_encoder, cfg.recognition_weights);
-  }
+  const auto recognizer = load_recognizer(cfg.recognition_weights, recognition_encoder);
 
   StopSignals signals;  // before any thread of ours starts: SIGINT/SIGTERM go to signals.wait() below
 

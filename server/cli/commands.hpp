@@ -2,6 +2,7 @@
 // as cli::UsageError (exit 2) and failures as relnwm::Error (exit 1), both caught in main().
 #pragma once
 
+#include <optional>
 #include <span>
 #include <string>
 
@@ -49,9 +50,9 @@ int cmd_bench_rollouts(std::span<const std::string> args);
 /// Threads to use by default: the CPUs this process may use (affinity, cgroup quota).
 int default_threads();
 
-/// The navigator's recognizer around `encoder`, loaded from `weights`: its input size and pooling from
-/// the file's metadata (encoder_defaults_of).
-server::Recognizer recognizer_of(const engine::VitEncoder& encoder, const std::string& weights);
+/// The navigator's recognizer of a weights file (empty: none): the encoder loaded into `storage`,
+/// its input size and pooling from the file's metadata (encoder_defaults_of).
+std::optional<server::Recognizer> load_recognizer(const std::string& weights, std::optional<engine::VitEncoder>& storage);
 
 /// The encoder identifier a weights file carries (`relnwm.encoder_id`, as `encoder init` writes it),
 /// else "dinov3_vits16" (the official files carry no relnwm metadata). Caches and models record it.
