@@ -233,10 +233,11 @@ inline std::uint16_t to_bf16(float f) {
   return static_cast<std::uint16_t>(u >> 16);
 }
 
-// The same tile with vdpbf16ps: each step consumes a pair of k. Wp holds [pairs][kNr][2] bf16,
-// Xp [pairs][kMr] pairs of bf16 (the even k in the low half); products are exact in fp32 and
-// accumulate in fp32.
-void micro_kernel_bf16(int pairs, const std::uint16_t* __restrict wp, const std::uint32_t* __restrict xp,
+// The same tile with vdpbf16ps: each step consumes a pair of k. Wp holds [pairs][kNr][2] bf16;
+// Xp the tile's rows one after another, `stride` pairs of bf16 each (the even k in the low half),
+// broadcast from memory as the kernel walks along k, so packing X is a row-wise conversion with no
+// transpose. Products are exact in fp32 and accumulate in fp32.
+void micro_kernel_bf16(int pairs, const std::uint16_t* __restrict wp, const std::uint32_t* __restrict xp, int stride,
                        float* __restrict c, int ldc, int rows, const float* __restrict init) {
   __m512 acc[kMr][2];
 #pragma GCC unroll 16
@@ -245,18 +246,35 @@ void micro_kernel_bf16(int pairs, const std::uint16_t* __restrict wp, const std:
     const __m512bh w0 = (__m512bh)_mm512_load_si512(wp), w1 = (__m512bh)_mm512_load_si512(wp + 32);
 #pragma GCC unroll 16
     for (int i = 0; i < kMr; ++i) {
-      const __m512bh b = (__m512bh)_mm512_set1_epi32(static_cast<int>(xp[i]));
+      const __m512bh b = (__m512bh)_mm512_set1_epi32(static_cast<int>(xp[static_cast<std::ptrdiff_t>(i) * stride + p]));
       acc[i][0] = _mm512_dpbf16_ps(acc[i][0], w0, b);
       acc[i][1] = _mm512_dpbf16_ps(acc[i][1], w1, b);
     }
     wp += 2 * kNr;
-    xp += kMr;
   }
   for (int i = 0; i < rows; ++i)
     for (int v = 0; v < 2; ++v) {
       float* dst = c + static_cast<std::ptrdiff_t>(i) * ldc + v * kLanes;
       vstoreu(dst, acc[i][v] + (init ? vloadu(init + v * kLanes) : vloadu(dst)));
     }
+}
+
+// One row of X as bf16 pairs: kc floats -> (kc + 1) / 2 words, vcvtne2ps2bf16 (nearest even) on
+// 32 floats at a time, the ragged end through masked loads (zeros beyond kc).
+void pack_row_bf16(const float* src, int kc, std::uint32_t* dst) {
+  int q = 0;
+  for (; q + 32 <= kc; q += 32) {
+    const __m512bh h = _mm512_cvtne2ps_pbh(_mm512_loadu_ps(src + q + 16), _mm512_loadu_ps(src + q));
+    _mm512_storeu_si512(dst + q / 2, (__m512i)h);
+  }
+  if (q < kc) {
+    const int left = kc - q;
+    const __mmask16 lo = static_cast<__mmask16>(left >= 16 ? 0xFFFF : (1u << left) - 1);
+    const __mmask16 hi = static_cast<__mmask16>(left <= 16 ? 0 : (1u << (left - 16)) - 1);
+    const __m512bh h = _mm512_cvtne2ps_pbh(_mm512_maskz_loadu_ps(hi, src + q + 16), _mm512_maskz_loadu_ps(lo, src + q));
+    const int words = (left + 1) / 2;
+    _mm512_mask_storeu_epi32(dst + q / 2, static_cast<__mmask16>(words >= 16 ? 0xFFFF : (1u << words) - 1), (__m512i)h);
+  }
 }
 #endif
 
@@ -347,19 +365,16 @@ void PackedLinear::reserve(int m, int n, int k, std::span<GemmScratch> scratch) 
 void PackedLinear::run_bf16_block(int m, int m0, int mc, int k0, int kc, const float* x, int ldx, float* y, int ldy,
                                   int p0, int p1, bool accumulate, float* scratch) const {
   const int tiles = (mc + kMr - 1) / kMr, pairs = (kc + 1) / 2, all_pairs = (k_ + 1) / 2;
-  auto* xp = reinterpret_cast<std::uint32_t*>(scratch);  // [tiles][pairs][kMr]: half the fp32 tile's bytes
-  for (int tile = 0; tile < tiles; ++tile) {
-    std::uint32_t* dst = xp + static_cast<std::size_t>(tile) * pairs * kMr;
+  auto* xp = reinterpret_cast<std::uint32_t*>(scratch);  // [tiles][kMr][pairs]: half the fp32 tile's bytes
+  for (int tile = 0; tile < tiles; ++tile)
     for (int i = 0; i < kMr; ++i) {
       const int r = m0 + tile * kMr + i;
-      const float* src = r < m0 + mc ? x + static_cast<std::ptrdiff_t>(r) * ldx + k0 : nullptr;
-      for (int q = 0; q < pairs; ++q) {
-        const std::uint32_t lo = src ? to_bf16(src[2 * q]) : 0;
-        const std::uint32_t hi = src && 2 * q + 1 < kc ? to_bf16(src[2 * q + 1]) : 0;
-        dst[q * kMr + i] = lo | (hi << 16);
-      }
+      std::uint32_t* dst = xp + (static_cast<std::size_t>(tile) * kMr + i) * pairs;
+      if (r < m0 + mc)
+        pack_row_bf16(x + static_cast<std::ptrdiff_t>(r) * ldx + k0, kc, dst);
+      else
+        std::fill_n(dst, pairs, 0u);
     }
-  }
   const bool first = k0 == 0 && !accumulate;
   for (int j = p0; j < p1; ++j) {
     const std::uint16_t* wp = wb_.data() + (static_cast<std::size_t>(j) * all_pairs + k0 / 2) * kNr * 2;
@@ -370,10 +385,10 @@ void PackedLinear::run_bf16_block(int m, int m0, int mc, int k0, int kc, const f
       float* c = y + static_cast<std::ptrdiff_t>(r0) * ldy + j * kNr;
       const std::uint32_t* xt = xp + static_cast<std::size_t>(tile) * pairs * kMr;
       if (full) {
-        micro_kernel_bf16(pairs, wp, xt, c, ldy, rows, init);
+        micro_kernel_bf16(pairs, wp, xt, pairs, c, ldy, rows, init);
       } else {
         alignas(64) float tmp[kMr * kNr] = {};
-        micro_kernel_bf16(pairs, wp, xt, tmp, kNr, rows, init);
+        micro_kernel_bf16(pairs, wp, xt, pairs, tmp, kNr, rows, init);
         for (int i = 0; i < rows; ++i)
           for (int f = 0; f < n_ - j * kNr; ++f) {
             float& d = c[static_cast<std::ptrdiff_t>(i) * ldy + f];

@@ -154,11 +154,15 @@ class VitWorkspace {
 
 class VitEncoder {
  public:
-  VitEncoder(VitConfig config, VitWeights weights);
+  /// With `bf16` the blocks' Linear layers (qkv, proj, fc1, fc2) run PackedLinear's bf16 kernel
+  /// (bfloat16 weights and inputs, fp32 accumulation; the patch embedding, attention and norms stay
+  /// fp32); throws relnwm::Error where the build has no such kernel (PackedLinear::bf16_supported).
+  VitEncoder(VitConfig config, VitWeights weights, bool bf16 = false);
   /// Loads a safetensors file (HF or .pth layout). `rope_periods` overrides the file's choice.
-  static VitEncoder load(const std::string& path, std::optional<RopePeriods> rope_periods = {});
+  static VitEncoder load(const std::string& path, std::optional<RopePeriods> rope_periods = {}, bool bf16 = false);
 
   const VitConfig& config() const { return config_; }
+  bool bf16() const { return bf16_; }
   /// The RoPE period table in use (head_dim / 4 values).
   const std::vector<float>& periods() const { return periods_; }
 
@@ -179,6 +183,7 @@ class VitEncoder {
   PackedLinear patch_;
   std::vector<Linears> linears_;
   std::vector<float> periods_;
+  bool bf16_ = false;
 };
 
 /// Average-pools a patch grid [grid_h·grid_w, dim] over pool x pool cells -> [(grid_h/pool)·(grid_w/pool), dim]

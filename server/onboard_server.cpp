@@ -217,7 +217,7 @@ struct OnboardServer::Impl {
       sim = r.get();
       return r;
 #else
-      (void)sim;
+      (void)sim, (void)epoch;
       throw Error("mode sim: this build has no simulator (MuJoCo, OSMesa): use mode g1, or sim-dds against a `relnwm sim "
                   "serve-dds` built with it");
 #endif

@@ -69,12 +69,12 @@ std::vector<float> random_values(std::size_t n, std::uint64_t seed) {
 
 // GFLOPS of the encoder's Linear layers (PackedLinear) on a large product: what the kernels reach
 // on this machine and build.
-double gemm_gflops(int m, int n, int k, int threads, int runs) {
+double gemm_gflops(int m, int n, int k, int threads, int runs, bool bf16 = false) {
   const auto x = random_values(static_cast<std::size_t>(m) * k, 1), w = random_values(static_cast<std::size_t>(n) * k, 2);
   std::vector<float> y(static_cast<std::size_t>(m) * n);
   std::vector<engine::GemmScratch> s(threads);
   engine::PackedLinear::reserve(m, n, k, s);
-  const engine::PackedLinear lin(w, {}, n, k);
+  const engine::PackedLinear lin(w, {}, n, k, bf16);
   const double ms = median_ms(3, runs, [&] { lin.forward(m, x.data(), k, y.data(), n, s); });
   return 2.0 * m * n * k / (ms * 1e6);
 }
@@ -141,23 +141,29 @@ int bench_encoder(const ParsedArgs& a) {
     const engine::VitConfig cfg;
     engine::write_vit_weights(weights, cfg, engine::init_vit_weights(cfg, 0), engine::WeightsLayout::hf);
   }
-  const auto enc = engine::VitEncoder::load(weights);
+  const bool bf16 = a.has("bf16");
+  const auto enc = engine::VitEncoder::load(weights, {}, bf16);
   const int size = a.has("size") ? static_cast<int>(a.get_int("size", 8, 4096)) : encoder_defaults_of(weights).image_size;
   const double flops = enc.flops(size, size);
   std::printf("relnwm bench encoder: build %s, micro-kernel %s, Eigen SIMD %s, %d cores\n", RELNWM_ARCH,
               engine::PackedLinear::kernel(),
               Eigen::SimdInstructionSetsInUse(), default_threads());
   std::printf("weights %s (%s), input %dx%d, %.2f GFLOP per frame, median of %d runs after 3 warm-up runs\n",
-              a.has("weights") ? weights.c_str() : "random ViT-S/16, seed 0", "fp32", size, size, flops / 1e9, runs);
+              a.has("weights") ? weights.c_str() : "random ViT-S/16, seed 0", bf16 ? "bf16 products" : "fp32", size,
+              size, flops / 1e9, runs);
 
-  // the GEMM ceiling: the encoder's largest product shape at batch 8, same kernels, same build
+  // the GEMM ceiling: the encoder's largest product shape at batch 8, same kernels, same build, in
+  // fp32 (the figure the targets are relative to) and, with --bf16, in bf16 too
   const int g = size / enc.config().patch_size, m = 8 * (enc.config().num_prefix() + g * g);
   double ceiling[3] = {0, 0, 0};
   for (int t = 1; t <= 2; ++t) {
     ceiling[t] = gemm_gflops(m, enc.config().ffn_dim, enc.config().embed_dim, t, runs);
-    std::printf("gemm ceiling %dx%dx%d, %d thread%s: %.1f GFLOPS\n", m, enc.config().ffn_dim, enc.config().embed_dim,
-                t, t > 1 ? "s" : "", ceiling[t]);
+    std::printf("gemm ceiling %dx%dx%d, %d thread%s, fp32: %.1f GFLOPS\n", m, enc.config().ffn_dim,
+                enc.config().embed_dim, t, t > 1 ? "s" : "", ceiling[t]);
   }
+  if (bf16)
+    std::printf("gemm ceiling %dx%dx%d, 2 threads, bf16: %.1f GFLOPS\n", m, enc.config().ffn_dim, enc.config().embed_dim,
+                gemm_gflops(m, enc.config().ffn_dim, enc.config().embed_dim, 2, runs, true));
 
   double ms_b1_t2 = 0;
   const std::size_t frame = static_cast<std::size_t>(3) * size * size;
@@ -167,8 +173,8 @@ int bench_encoder(const ParsedArgs& a) {
       engine::VitWorkspace ws(enc, {.max_batch = batch, .max_height = size, .max_width = size, .threads = t});
       const double ms = median_ms(3, runs, [&] { enc.forward(pixels, batch, size, size, ws); }) / batch;
       const double gf = flops / (ms * 1e6);
-      std::printf("encoder batch %d, %d thread%s: %.1f ms/frame, %.1f GFLOPS (%.0f%% of the ceiling)\n", batch, t,
-                  t > 1 ? "s" : "", ms, gf, 100 * gf / ceiling[t]);
+      std::printf("encoder batch %d, %d thread%s: %.1f ms/frame, %.1f GFLOPS (%.2fx the fp32 ceiling)\n", batch, t,
+                  t > 1 ? "s" : "", ms, gf, gf / ceiling[t]);
       if (batch == 1 && t == 2) ms_b1_t2 = ms;
     }
   }
@@ -191,8 +197,10 @@ int bench_encoder(const ParsedArgs& a) {
     ratio = ms / ms_b1_t2;
     std::printf("libtorch reference batch 1, 2 threads: %.1f ms/frame (relnwm is %.2fx faster)\n", ms, ratio);
   }
-  std::printf("bench encoder ms_per_frame=%.2f gflops=%.1f ceiling_gflops=%.1f ratio_vs_libtorch=%.2f\n", ms_b1_t2,
-              flops / (ms_b1_t2 * 1e6), ceiling[2], ratio);
+  std::printf("bench encoder ms_per_frame=%.2f gflops=%.1f ceiling_gflops=%.1f ratio_to_ceiling=%.2f precision=%s "
+              "ratio_vs_libtorch=%.2f\n",
+              ms_b1_t2, flops / (ms_b1_t2 * 1e6), ceiling[2], flops / (ms_b1_t2 * 1e6) / ceiling[2], bf16 ? "bf16" : "fp32",
+              ratio);
   return 0;
 }
 
@@ -291,9 +299,12 @@ int bench_planner(const ParsedArgs& a) {
   const bool bf16 = a.has("bf16");
   const engine::RolloutOptions ro{.max_candidates = samples, .horizon = horizon, .threads = threads, .bf16 = bf16};
   const int gm = std::min(ro.chunk, samples) * m;
-  const double ceiling = gemm_gflops_per_chunk(gm, cfg.hidden(), cfg.dim, threads, std::max(runs, 5), bf16);
-  std::printf("gemm ceiling %dx%dx%d per thread, %d thread%s, %s: %.1f GFLOPS\n", gm, cfg.hidden(), cfg.dim, threads,
-              threads > 1 ? "s" : "", bf16 ? "bf16" : "fp32", ceiling);
+  const double ceiling = gemm_gflops_per_chunk(gm, cfg.hidden(), cfg.dim, threads, std::max(runs, 5), false);
+  std::printf("gemm ceiling %dx%dx%d per thread, %d thread%s, fp32: %.1f GFLOPS\n", gm, cfg.hidden(), cfg.dim, threads,
+              threads > 1 ? "s" : "", ceiling);
+  if (bf16)
+    std::printf("gemm ceiling %dx%dx%d per thread, %d thread%s, bf16: %.1f GFLOPS\n", gm, cfg.hidden(), cfg.dim,
+                threads, threads > 1 ? "s" : "", gemm_gflops_per_chunk(gm, cfg.hidden(), cfg.dim, threads, std::max(runs, 5), true));
 
   const auto history = random_values(static_cast<std::size_t>(t) * m * ds, 11);
   const auto goal = random_values(static_cast<std::size_t>(m) * ds, 12);
@@ -310,9 +321,9 @@ int bench_planner(const ParsedArgs& a) {
   const double sample_steps = static_cast<double>(samples) * iterations * horizon;
   const double gflops = plan_flops / (plan_ms * 1e6);
   std::printf("plan: %.1f ms (last: rollouts %.1f ms, sampling %.2f ms, refit %.2f ms), %.0f sample-steps/s, "
-              "%.1f GFLOPS (%.0f%% of the ceiling), best energy %.4f\n",
+              "%.1f GFLOPS (%.2fx the fp32 ceiling), best energy %.4f\n",
               plan_ms, plan.timings.energy_ms, plan.timings.sampling_ms, plan.timings.refit_ms,
-              sample_steps / (plan_ms / 1e3), gflops, 100 * gflops / ceiling, plan.best_energy);
+              sample_steps / (plan_ms / 1e3), gflops, gflops / ceiling, plan.best_energy);
 
   // the same rollouts alone: one plan's worth of candidates (iterations x samples), as the planner calls them
   engine::Rng rng(13);
@@ -357,9 +368,10 @@ int bench_planner(const ParsedArgs& a) {
                 threads, threads > 1 ? "s" : "", iterations, samples, horizon, torch_ms, ratio,
                 j.at("peak_rss_mb").get<double>());
   }
-  std::printf("bench planner plan_ms=%.1f sample_steps_per_s=%.0f gflops=%.1f ceiling_gflops=%.1f peak_rss_mb=%.0f "
-              "ratio_vs_libtorch=%.2f\n",
-              plan_ms, sample_steps / (plan_ms / 1e3), gflops, ceiling, rss_mb, ratio);
+  std::printf("bench planner plan_ms=%.1f sample_steps_per_s=%.0f gflops=%.1f ceiling_gflops=%.1f ratio_to_ceiling=%.2f "
+              "precision=%s peak_rss_mb=%.0f ratio_vs_libtorch=%.2f\n",
+              plan_ms, sample_steps / (plan_ms / 1e3), gflops, ceiling, gflops / ceiling, bf16 ? "bf16" : "fp32", rss_mb,
+              ratio);
   return 0;
 }
 
@@ -450,7 +462,7 @@ int cmd_bench(std::span<const std::string> argv) {
       .option("dim", "D", "planner: model width of the random model")
       .option("depth", "N", "planner: token blocks of the random model")
       .option("heads", "N", "planner: attention heads of the random model")
-      .flag("bf16", "planner: rollout products in bfloat16 (AVX512-BF16, native build)")
+      .flag("bf16", "encoder, planner: the products in bfloat16 with fp32 accumulation (AVX512-BF16, native build)")
       .option("mlp-ratio", "R", "planner: MLP width / D of the random model")
       .option("state-pool", "P", "planner: state_pool of the random model (1 or 2)")
       .option("torch-reference", "PATH", "encoder: the relnwm-torch-reference executable (default: next to relnwm)")

@@ -248,7 +248,7 @@ TEST(Cli, BenchPlannerPrintsTheSummaryLine) {
   const auto at = r.out.find("bench planner plan_ms=");
   ASSERT_NE(at, std::string::npos) << r.out;
   const std::string line = r.out.substr(at);
-  for (const char* key : {"sample_steps_per_s=", "gflops=", "ceiling_gflops=", "peak_rss_mb=", "ratio_vs_libtorch="})
+  for (const char* key : {"sample_steps_per_s=", "gflops=", "ceiling_gflops=", "ratio_to_ceiling=", "precision=fp32", "peak_rss_mb=", "ratio_vs_libtorch="})
     EXPECT_NE(line.find(key), std::string::npos) << line;
   EXPECT_EQ(std::count(line.begin(), line.end(), '\n'), 1) << line;  // the last line
 }
