@@ -4,12 +4,22 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <array>
 #include <cstddef>
 #include <cstdint>
 #include <span>
+#include <string_view>
+#include <utility>
 #include <vector>
 
 namespace relnwm::engine {
+
+/// The arithmetic of the matrix products: fp32, or bfloat16 inputs and weights with fp32
+/// accumulation (PackedLinear's bf16 kernel; AVX512-BF16 only). Everything else stays fp32.
+enum class Precision { fp32, bf16 };
+constexpr std::array<std::pair<Precision, std::string_view>, 2> enum_table(Precision) {
+  return {{{Precision::fp32, "fp32"}, {Precision::bf16, "bf16"}}};
+}
 
 /// Float storage aligned for the widest SIMD loads of the build. Activations live in these so that
 /// Eigen's vectorised reductions (LayerNorm means, softmax sums) take the same path, and give the

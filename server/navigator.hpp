@@ -70,6 +70,7 @@ struct NavigatorConfig {
   int image_size = 0;               // encoder input side; 0: the model's grid x the encoder's patch size
   int threads = 0;                  // rollouts; 0 = every CPU this process may use
   int encoder_threads = 1;          // perception's encoder (0 = as threads)
+  engine::Precision precision = engine::Precision::fp32;  // the products of the encoder and the rollouts
 
   template <class V>
   void visit(V& v) {
@@ -112,6 +113,9 @@ struct NavigatorConfig {
     v("encoder_threads", encoder_threads,
       "threads of the perception encoder, which runs beside the rollouts (0: as threads; 1 keeps it off OpenMP barriers "
       "that the rollouts' threads would stall)");
+    v("precision", precision,
+      "matrix products of the encoder and the rollouts: fp32, or bf16 (bfloat16 inputs and weights, fp32 accumulation: "
+      "native builds on AVX512-BF16 CPUs; plans end within 5 cm of fp32's, docs/design/world-model.md)");
   }
   void validate() const;
 };

@@ -37,7 +37,7 @@ BenchServer::BenchServer(server::ServeConfig config) : cfg(std::move(config)) {
   auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(cfg.model));
   model_config = mc;
   model = std::make_unique<engine::WorldModel>(mc, std::move(mw));
-  encoder = std::make_unique<engine::VitEncoder>(server_encoder(cfg.encoder_weights, mc, cfg.model));
+  encoder = std::make_unique<engine::VitEncoder>(server_encoder(cfg.encoder_weights, mc, cfg.model, cfg.navigator.precision));
   server = std::make_unique<server::OnboardServer>(cfg, *encoder, *model);
   server->start();
   port = server->port();

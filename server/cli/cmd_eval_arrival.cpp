@@ -112,7 +112,7 @@ int eval_arrival(std::span<const std::string> argv) {
   } else {
     model_path = eval_model_path(a);
     const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(model_path));
-    encoder.emplace(eval_encoder(a, mc, model_path));  // refuses a model made for another encoder
+    encoder.emplace(eval_encoder(a, mc, model_path, engine::Precision::fp32));  // refuses a model made for another encoder
     size = engine::image_size_for(mc, encoder->config(), cfg.navigator.image_size);
     pool = mc.state_pool;
   }

@@ -31,7 +31,8 @@ std::string eval_model_path(const ParsedArgs& a) {
 }
 
 engine::VitEncoder encoder_for_model(const std::string& weights, const engine::WorldModelConfig& mc,
-                                     const std::string& model_path, const std::string& how_to_set) {
+                                     const std::string& model_path, const std::string& how_to_set,
+                                     engine::Precision precision) {
   constexpr const char* kRandom = "dinov3_vits16_random_seed0";
   std::string path = weights;
   if (path.empty() && mc.encoder_id != kRandom) {
@@ -42,8 +43,9 @@ engine::VitEncoder encoder_for_model(const std::string& weights, const engine::W
   if (encoder_id != mc.encoder_id)
     throw Error(model_path + ": the model was made for encoder '" + mc.encoder_id + "' but the encoder is '" + encoder_id +
                 "'" + (weights.empty() ? " (neither the shipped demo encoder nor the random ViT-S/16: " + how_to_set + ")" : ""));
-  return path.empty() ? engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0))
-                      : engine::VitEncoder::load(path);
+  const bool bf16 = precision == engine::Precision::bf16;
+  return path.empty() ? engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0), bf16)
+                      : engine::VitEncoder::load(path, {}, bf16);
 }
 
 std::optional<server::Recognizer> load_recognizer(const std::string& weights, std::optional<engine::VitEncoder>& storage) {
@@ -53,8 +55,9 @@ std::optional<server::Recognizer> load_recognizer(const std::string& weights, st
   return server::Recognizer{&*storage, d.image_size, d.state_pool};
 }
 
-engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path) {
-  return encoder_for_model(a.has("weights") ? a.get("weights") : "", mc, model_path, "pass --weights");
+engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path,
+                                engine::Precision precision) {
+  return encoder_for_model(a.has("weights") ? a.get("weights") : "", mc, model_path, "pass --weights", precision);
 }
 
 int eval_navigate(std::span<const std::string> argv) {
@@ -110,7 +113,7 @@ int eval_navigate(std::span<const std::string> argv) {
   cfg.validate();
   const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(model_path));
   const engine::WorldModel model(mc, mw);
-  const engine::VitEncoder encoder = eval_encoder(a, mc, model_path);
+  const engine::VitEncoder encoder = eval_encoder(a, mc, model_path, cfg.navigator.precision);
   const std::string recognition_path = a.has("recognition-weights") ? a.get("recognition-weights") : std::string();
   std::optional<engine::VitEncoder> recognition_encoder;
   const auto recognizer = load_recognizer(recognition_path, recognition_encoder);

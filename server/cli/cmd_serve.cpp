@@ -64,8 +64,9 @@ std::string control_token(const ParsedArgs& a, const server::ServeConfig& cfg, c
 
 }  // namespace
 
-engine::VitEncoder server_encoder(const std::string& weights, const engine::WorldModelConfig& mc, const std::string& model_path) {
-  return encoder_for_model(weights, mc, model_path, "set encoder_weights");
+engine::VitEncoder server_encoder(const std::string& weights, const engine::WorldModelConfig& mc, const std::string& model_path,
+                                  engine::Precision precision) {
+  return encoder_for_model(weights, mc, model_path, "set encoder_weights", precision);
 }
 
 int cmd_serve(std::span<const std::string> argv) {
@@ -110,7 +111,7 @@ int cmd_serve(std::span<const std::string> argv) {
 
   const auto [mc, mw] = engine::read_world_model(engine::SafetensorsFile::open(cfg.model));
   const engine::WorldModel model(mc, mw);
-  const engine::VitEncoder encoder = server_encoder(cfg.encoder_weights, mc, cfg.model);
+  const engine::VitEncoder encoder = server_encoder(cfg.encoder_weights, mc, cfg.model, cfg.navigator.precision);
   std::optional<engine::VitEncoder> recognition_encoder;
   const auto recognizer = load_recognizer(cfg.recognition_weights, recognition_encoder);
 

@@ -9,6 +9,7 @@
 namespace relnwm::engine {
 class VitEncoder;
 struct WorldModelConfig;
+enum class Precision;
 }  // namespace relnwm::engine
 namespace relnwm::server {
 struct Recognizer;
@@ -36,12 +37,15 @@ int eval_arrival(std::span<const std::string> args);
 /// The evaluations' --model (default: the shipped demo model; a UsageError when there is none) and
 /// --weights (default: the random ViT-S/16 of seed 0), refused when the model was made for another encoder.
 std::string eval_model_path(const ParsedArgs& a);
-engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path);
+engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path,
+                                engine::Precision precision);
 /// The encoder a model runs with: `weights` when given (its encoder_id must be the model's), else the
 /// one the model names among those the project has: the shipped demo encoder
-/// (config/demo/encoder.safetensors) or the deterministic random ViT-S/16 of seed 0.
+/// (config/demo/encoder.safetensors) or the deterministic random ViT-S/16 of seed 0; its products
+/// in `precision`.
 engine::VitEncoder encoder_for_model(const std::string& weights, const engine::WorldModelConfig& mc,
-                                     const std::string& model_path, const std::string& how_to_set);
+                                     const std::string& model_path, const std::string& how_to_set,
+                                     engine::Precision precision);
 // relnwm-train only (libtorch):
 int cmd_train(std::span<const std::string> args);
 int cmd_encoder_train(std::span<const std::string> args);  // relnwm-train encoder-train
@@ -66,6 +70,7 @@ struct EncoderDefaults {
 EncoderDefaults encoder_defaults_of(const std::string& weights);
 /// The encoder of a server config (`weights` empty: the deterministic random ViT-S/16 of seed 0, the
 /// demo's), refused with an Error naming both when the model `mc` (from `model_path`) was made for another.
-engine::VitEncoder server_encoder(const std::string& weights, const engine::WorldModelConfig& mc, const std::string& model_path);
+engine::VitEncoder server_encoder(const std::string& weights, const engine::WorldModelConfig& mc, const std::string& model_path,
+                                  engine::Precision precision);
 
 }  // namespace relnwm::cli

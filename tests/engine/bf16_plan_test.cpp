@@ -1,0 +1,100 @@
+// A bf16 plan is accepted by what the planner does with it (issue 17): on fixed inputs — the
+// shipped demo model and the features of four frames of a test-world walk and of the view 8 steps
+// (1.3 m) further on (tests/fixtures/plan) — the bf16 rollouts must rank a fixed candidate set
+// like fp32 (elites overlapping >= 10 of 12) and the whole CEM plan must end where fp32's does
+// (end point within 5 cm, heading within 0.02 rad).
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+
+#include "engine/cem_planner.hpp"
+#include "engine/safetensors.hpp"
+#include "engine/world_model_rollout.hpp"
+#include "tests/test_util.hpp"
+
+namespace relnwm::engine {
+namespace {
+
+struct Inputs {
+  WorldModelConfig config;
+  WorldModelWeights weights;
+  std::vector<float> history, goal;
+};
+
+Inputs demo_inputs() {
+  auto [c, w] = read_world_model(SafetensorsFile::open(RELNWM_SOURCE_DIR "/config/demo/model.safetensors"));
+  const auto f = SafetensorsFile::open(RELNWM_TEST_DATA_DIR "/plan/features.safetensors").read_f32("patches");
+  const std::size_t state = static_cast<std::size_t>(c.state_tokens()) * c.state_dim;
+  EXPECT_EQ(f.size(), (c.history + 1) * state) << "fixture: T + 1 frames of [M, Ds] for the demo model";
+  return {c, w, {f.begin(), f.begin() + c.history * state}, {f.begin() + c.history * state, f.end()}};
+}
+
+std::vector<int> lowest(std::span<const float> e, int n) {
+  std::vector<int> idx(e.size());
+  std::iota(idx.begin(), idx.end(), 0);
+  std::partial_sort(idx.begin(), idx.begin() + n, idx.end(), [&](int a, int b) { return e[a] < e[b]; });
+  idx.resize(n);
+  std::sort(idx.begin(), idx.end());
+  return idx;
+}
+
+class Bf16Plan : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    if (!PackedLinear::bf16_supported()) GTEST_SKIP() << "this build has no AVX512-BF16 kernel";
+  }
+};
+
+TEST_F(Bf16Plan, RanksAFixedCandidateSetLikeFp32) {
+  const Inputs in = demo_inputs();
+  const WorldModel model(in.config, in.weights);
+  const PlannerConfig pc = fit_to_model({}, in.config);
+  // the candidates of an fp32 plan's final iteration: the region CEM actually ranks
+  WorldModelRollout fp32(model, {.max_candidates = pc.samples, .horizon = pc.horizon, .threads = 2});
+  WorldModelRollout bf16(model, {.max_candidates = pc.samples, .horizon = pc.horizon, .threads = 2, .bf16 = true});
+  fp32.observe(in.history), bf16.observe(in.history);
+  CemPlanner planner(pc);
+  const Plan plan = planner.plan([&](std::span<const float> a, int s, std::span<float> e) {
+    fp32.rollout(a, s, pc.horizon, in.goal, e, pc.energy == EnergyMode::all);
+  });
+  std::vector<float> e32(static_cast<std::size_t>(pc.samples) * pc.horizon), e16(e32.size());
+  fp32.rollout(plan.candidate_actions, pc.samples, pc.horizon, in.goal, e32);
+  bf16.rollout(plan.candidate_actions, pc.samples, pc.horizon, in.goal, e16);
+  std::vector<float> last32(pc.samples), last16(pc.samples);
+  double worst = 0;
+  for (int s = 0; s < pc.samples; ++s) {
+    last32[s] = e32[static_cast<std::size_t>(s) * pc.horizon + pc.horizon - 1];
+    last16[s] = e16[static_cast<std::size_t>(s) * pc.horizon + pc.horizon - 1];
+    worst = std::max(worst, static_cast<double>(std::abs(last32[s] - last16[s])));
+  }
+  EXPECT_GT(worst, 0.0) << "really bf16";
+  const auto a = lowest(last32, pc.elites), b = lowest(last16, pc.elites);
+  std::vector<int> both;
+  std::set_intersection(a.begin(), a.end(), b.begin(), b.end(), std::back_inserter(both));
+  EXPECT_GE(static_cast<int>(both.size()), 10) << "elites shared of " << pc.elites << "; worst energy change " << worst;
+}
+
+TEST_F(Bf16Plan, EndsWhereTheFp32PlanEnds) {
+  const Inputs in = demo_inputs();
+  const WorldModel model(in.config, in.weights);
+  const PlannerConfig pc = fit_to_model({}, in.config);
+  Pose2 end[2];
+  for (int bf = 0; bf < 2; ++bf) {
+    WorldModelRollout r(model, {.max_candidates = pc.samples, .horizon = pc.horizon, .threads = 2, .bf16 = bf == 1});
+    r.observe(in.history);
+    CemPlanner planner(pc);
+    const Plan plan = planner.plan([&](std::span<const float> a, int s, std::span<float> e) {
+      r.rollout(a, s, pc.horizon, in.goal, e, pc.energy == EnergyMode::all);
+    });
+    end[bf] = plan.best_trajectory.back();
+  }
+  EXPECT_LE(std::hypot(end[1].x - end[0].x, end[1].y - end[0].y), 0.05)
+      << "fp32 (" << end[0].x << ", " << end[0].y << ") bf16 (" << end[1].x << ", " << end[1].y << ")";
+  EXPECT_LE(std::abs(wrap_angle(end[1].theta - end[0].theta)), 0.02) << end[0].theta << " vs " << end[1].theta;
+  EXPECT_GT(end[0].x, 0.3) << "the goal is ahead: a plan that goes nowhere would pass trivially";
+}
+
+}  // namespace
+}  // namespace relnwm::engine
