@@ -191,10 +191,24 @@ inline Vec vfmadd(Vec a, Vec b, Vec c) { return _mm256_fmadd_ps(a, b, c); }
 #endif
 constexpr int kVecs = kNr / kLanes;
 
-// C[rows, kNr] (stride ldc) += Xp[kc][kMr]ᵀ · Wp[kc][kNr]; rows <= kMr, Xp zero-padded. With
-// `init` (kNr values) C is not read: C = init + the product (the first k block writes the bias).
+// The epilogue of a tile: C = acc (+ init) (+ C).
+template <int V>
+inline void store_tile(Vec (&acc)[kMr][V], float* __restrict c, int ldc, int rows, const float* __restrict init, bool add) {
+  for (int i = 0; i < rows; ++i)
+#pragma GCC unroll 4
+    for (int v = 0; v < V; ++v) {
+      float* dst = c + static_cast<std::ptrdiff_t>(i) * ldc + v * kLanes;
+      Vec r = acc[i][v];
+      if (init) r = r + vloadu(init + v * kLanes);
+      if (add) r = r + vloadu(dst);
+      vstoreu(dst, r);
+    }
+}
+
+// C[rows, kNr] (stride ldc) = Xp[kc][kMr]ᵀ · Wp[kc][kNr] + init (kNr values, if any: the bias in
+// the first k block) + C (if `add`: later k blocks, or accumulating); rows <= kMr, Xp zero-padded.
 void micro_kernel(int kc, const float* __restrict wp, const float* __restrict xp, float* __restrict c, int ldc,
-                  int rows, const float* __restrict init = nullptr) {
+                  int rows, const float* __restrict init, bool add) {
   Vec acc[kMr][kVecs];
 #pragma GCC unroll 16
   for (int i = 0; i < kMr; ++i)
@@ -213,12 +227,7 @@ void micro_kernel(int kc, const float* __restrict wp, const float* __restrict xp
     wp += kNr;
     xp += kMr;
   }
-  for (int i = 0; i < rows; ++i)
-#pragma GCC unroll 4
-    for (int v = 0; v < kVecs; ++v) {
-      float* dst = c + static_cast<std::ptrdiff_t>(i) * ldc + v * kLanes;
-      vstoreu(dst, acc[i][v] + (init ? vloadu(init + v * kLanes) : vloadu(dst)));
-    }
+  store_tile<kVecs>(acc, c, ldc, rows, init, add);
 }
 #endif
 
@@ -238,7 +247,7 @@ inline std::uint16_t to_bf16(float f) {
 // broadcast from memory as the kernel walks along k, so packing X is a row-wise conversion with no
 // transpose. Products are exact in fp32 and accumulate in fp32.
 void micro_kernel_bf16(int pairs, const std::uint16_t* __restrict wp, const std::uint32_t* __restrict xp, int stride,
-                       float* __restrict c, int ldc, int rows, const float* __restrict init) {
+                       float* __restrict c, int ldc, int rows, const float* __restrict init, bool add) {
   __m512 acc[kMr][2];
 #pragma GCC unroll 16
   for (int i = 0; i < kMr; ++i) acc[i][0] = acc[i][1] = _mm512_setzero_ps();
@@ -252,11 +261,7 @@ void micro_kernel_bf16(int pairs, const std::uint16_t* __restrict wp, const std:
     }
     wp += 2 * kNr;
   }
-  for (int i = 0; i < rows; ++i)
-    for (int v = 0; v < 2; ++v) {
-      float* dst = c + static_cast<std::ptrdiff_t>(i) * ldc + v * kLanes;
-      vstoreu(dst, acc[i][v] + (init ? vloadu(init + v * kLanes) : vloadu(dst)));
-    }
+  store_tile<2>(acc, c, ldc, rows, init, add);
 }
 
 // One row of X as bf16 pairs: kc floats -> (kc + 1) / 2 words, vcvtne2ps2bf16 (nearest even) on
@@ -375,24 +380,25 @@ void PackedLinear::run_bf16_block(int m, int m0, int mc, int k0, int kc, const f
       else
         std::fill_n(dst, pairs, 0u);
     }
-  const bool first = k0 == 0 && !accumulate;
+  // the first k block adds the bias (if any); later ones, or accumulating, add to C
+  const bool add = k0 > 0 || accumulate;
   for (int j = p0; j < p1; ++j) {
     const std::uint16_t* wp = wb_.data() + (static_cast<std::size_t>(j) * all_pairs + k0 / 2) * kNr * 2;
-    const float* init = first ? bias_panels_.data() + static_cast<std::size_t>(j) * kNr : nullptr;
+    const float* init = k0 == 0 && !bias_.empty() ? bias_panels_.data() + static_cast<std::size_t>(j) * kNr : nullptr;
     const bool full = (j + 1) * kNr <= n_;
     for (int tile = 0; tile < tiles; ++tile) {
       const int r0 = m0 + tile * kMr, rows = std::min(kMr, m - r0);
       float* c = y + static_cast<std::ptrdiff_t>(r0) * ldy + j * kNr;
       const std::uint32_t* xt = xp + static_cast<std::size_t>(tile) * pairs * kMr;
       if (full) {
-        micro_kernel_bf16(pairs, wp, xt, pairs, c, ldy, rows, init);
+        micro_kernel_bf16(pairs, wp, xt, pairs, c, ldy, rows, init, add);
       } else {
         alignas(64) float tmp[kMr * kNr] = {};
-        micro_kernel_bf16(pairs, wp, xt, pairs, tmp, kNr, rows, init);
+        micro_kernel_bf16(pairs, wp, xt, pairs, tmp, kNr, rows, init, false);
         for (int i = 0; i < rows; ++i)
           for (int f = 0; f < n_ - j * kNr; ++f) {
             float& d = c[static_cast<std::ptrdiff_t>(i) * ldy + f];
-            d = first ? tmp[i * kNr + f] : d + tmp[i * kNr + f];
+            d = add ? d + tmp[i * kNr + f] : tmp[i * kNr + f];
           }
       }
     }
@@ -436,25 +442,25 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
             }
           }
         }
-        // the first k block starts C from the bias (zero without one) unless accumulating
-        const bool first = k0 == 0 && !accumulate;
+        // the first k block adds the bias (if any); later ones, or accumulating, add to C
+        const bool add = k0 > 0 || accumulate;
         for (int j = p0; j < p1; ++j) {
           const float* wp = w_.data() + (static_cast<std::size_t>(j) * k_ + k0) * kNr;
-          const float* init = first ? bias_panels_.data() + static_cast<std::size_t>(j) * kNr : nullptr;
+          const float* init = k0 == 0 && !bias_.empty() ? bias_panels_.data() + static_cast<std::size_t>(j) * kNr : nullptr;
           const bool full = (j + 1) * kNr <= n_;
           for (int tile = 0; tile < tiles; ++tile) {
             const int r0 = m0 + tile * kMr, rows = std::min(kMr, m - r0);
             float* c = y + static_cast<std::ptrdiff_t>(r0) * ldy + j * kNr;
             if (full) {
-              micro_kernel(kc, wp, xp + static_cast<std::size_t>(tile) * kc * kMr, c, ldy, rows, init);
+              micro_kernel(kc, wp, xp + static_cast<std::size_t>(tile) * kc * kMr, c, ldy, rows, init, add);
             } else {
               // a ragged last panel: compute into a full tile, write or add the valid columns
               alignas(64) float tmp[kMr * kNr] = {};
-              micro_kernel(kc, wp, xp + static_cast<std::size_t>(tile) * kc * kMr, tmp, kNr, rows, init);
+              micro_kernel(kc, wp, xp + static_cast<std::size_t>(tile) * kc * kMr, tmp, kNr, rows, init, false);
               for (int i = 0; i < rows; ++i)
                 for (int f = 0; f < n_ - j * kNr; ++f) {
                   float& dst = c[static_cast<std::ptrdiff_t>(i) * ldy + f];
-                  dst = first ? tmp[i * kNr + f] : dst + tmp[i * kNr + f];
+                  dst = add ? dst + tmp[i * kNr + f] : tmp[i * kNr + f];
                 }
             }
           }
@@ -469,9 +475,12 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
 #pragma omp parallel for num_threads(n_threads) schedule(static, 1)
   for (int t = 0; t < n_threads; ++t) run(t);
 #else
-  if (accumulate)
+  if (accumulate) {
     gemm_nt(m, n_, k_, x, ldx, w_.data(), k_, y, ldy, scratch[0], 1.0f, 1.0f);
-  else
+    if (!bias_.empty())
+      for (int i = 0; i < m; ++i)
+        for (int j = 0; j < n_; ++j) y[static_cast<std::ptrdiff_t>(i) * ldy + j] += bias_[j];
+  } else
     linear(m, n_, k_, x, ldx, w_.data(), bias_.empty() ? nullptr : bias_.data(), y, ldy, scratch);
 #endif
 }

@@ -74,8 +74,8 @@ class PackedLinear {
 
   /// Makes `scratch` (one per thread) large enough for forward() with up to m rows.
   static void reserve(int m, int n, int k, std::span<GemmScratch> scratch);
-  /// Y[m, n] = X[m, k] · Wᵀ + bias, or with `accumulate` Y += X · Wᵀ (no bias); output features are
-  /// split between scratch.size() threads.
+  /// Y[m, n] = X[m, k] · Wᵀ + bias, or with `accumulate` Y += X · Wᵀ + bias (a residual added in the
+  /// epilogue); output features are split between scratch.size() threads.
   void forward(int m, const float* x, int ldx, float* y, int ldy, std::span<GemmScratch> scratch,
                bool accumulate = false) const;
 

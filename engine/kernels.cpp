@@ -18,7 +18,6 @@ using ConstRowArray = Eigen::Map<const Eigen::ArrayXf>;
 
 void layer_norm(int rows, int dim, const float* x, int ldx, const float* w, const float* b, float eps, float* y,
                 int ldy) {
-  const ConstRowArray gamma(w, dim), beta(b, dim);
   for (int r = 0; r < rows; ++r) {
     const ConstRowArray in(x + static_cast<std::ptrdiff_t>(r) * ldx, dim);
     RowArray out(y + static_cast<std::ptrdiff_t>(r) * ldy, dim);
@@ -26,7 +25,10 @@ void layer_norm(int rows, int dim, const float* x, int ldx, const float* w, cons
     const float mean = in.mean();
     const float var = (in - mean).square().mean();
     const float inv = 1.0f / std::sqrt(var + eps);
-    out = (in - mean) * inv * gamma + beta;
+    if (w)
+      out = (in - mean) * inv * ConstRowArray(w, dim) + ConstRowArray(b, dim);
+    else
+      out = (in - mean) * inv;
   }
 }
 

@@ -9,7 +9,8 @@
 
 namespace relnwm::engine {
 
-/// y = (x - mean) / sqrt(var + eps) * w + b over each row of `dim` values (biased variance).
+/// y = (x - mean) / sqrt(var + eps) * w + b over each row of `dim` values (biased variance);
+/// w and b both null: no affine (it was folded into the next layer).
 void layer_norm(int rows, int dim, const float* x, int ldx, const float* w, const float* b, float eps, float* y,
                 int ldy);
 

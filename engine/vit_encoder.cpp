@@ -156,10 +156,35 @@ VitEncoder::VitEncoder(VitConfig config, VitWeights weights, bool bf16)
     std::vector<float>().swap(w);
     return l;
   };
+  // A LayerNorm's affine folded into the Linear after it: W·(g ⊙ x̂ + β) + b = (W·diag g)·x̂ + (b + W·β).
+  auto fold_norm = [](std::vector<float>& w, std::vector<float>& b, const std::vector<float>& g,
+                      const std::vector<float>& beta, int n, int k) {
+    for (int o = 0; o < n; ++o) {
+      float* row = w.data() + static_cast<std::size_t>(o) * k;
+      double s = b[o];
+      for (int i = 0; i < k; ++i) {
+        s += static_cast<double>(row[i]) * beta[i];
+        row[i] *= g[i];
+      }
+      b[o] = static_cast<float>(s);
+    }
+  };
+  // A LayerScale folded into the Linear before it: γ ⊙ (W·x + b) = (diag γ·W)·x + γ ⊙ b.
+  auto fold_scale = [](std::vector<float>& w, std::vector<float>& b, const std::vector<float>& gamma, int n, int k) {
+    for (int o = 0; o < n; ++o) {
+      for (int i = 0; i < k; ++i) w[static_cast<std::size_t>(o) * k + i] *= gamma[o];
+      b[o] *= gamma[o];
+    }
+  };
   patch_ = pack(weights_.patch_w, weights_.patch_b, d, 3 * p * p);
-  for (auto& b : weights_.blocks)
+  for (auto& b : weights_.blocks) {
+    fold_norm(b.qkv_w, b.qkv_b, b.norm1_w, b.norm1_b, 3 * d, d);
+    fold_scale(b.proj_w, b.proj_b, b.ls1, d, d);
+    fold_norm(b.fc1_w, b.fc1_b, b.norm2_w, b.norm2_b, f, d);
+    fold_scale(b.fc2_w, b.fc2_b, b.ls2, d, f);
     linears_.push_back({pack(b.qkv_w, b.qkv_b, 3 * d, d, bf16), pack(b.proj_w, b.proj_b, d, d, bf16),
                         pack(b.fc1_w, b.fc1_b, f, d, bf16), pack(b.fc2_w, b.fc2_b, d, f, bf16)});
+  }
   periods_ = rope_periods(config_.head_dim(), config_.rope_base, config_.rope_periods == RopePeriods::bf16);
 }
 
@@ -245,7 +270,6 @@ void VitEncoder::forward(std::span<const float> pixels, int batch, int height, i
 
 void VitEncoder::block(int i, VitWorkspace& ws, int rows) const {
   const VitConfig& c = config_;
-  const VitWeights::Block& w = weights_.blocks[i];
   const int d = c.embed_dim, f = c.ffn_dim, hd = c.head_dim(), heads = c.num_heads;
   const int n = ws.n_tok_, batch = ws.batch_, prefix = c.num_prefix(), n_patch = n - prefix;
   const int threads = ws.options_.threads;
@@ -255,24 +279,17 @@ void VitEncoder::block(int i, VitWorkspace& ws, int rows) const {
   float* attn = ws.attn_.data();
   float* mlp = ws.mlp_.data();
 
-  auto norm = [&](const std::vector<float>& g, const std::vector<float>& b) {
+  // the norms' affines are folded into qkv and fc1, the LayerScales into proj and fc2, whose
+  // epilogues add the residual (constructor)
+  auto norm = [&] {
     parallel_rows(rows, threads, [&](int begin, int end, int) {
-      layer_norm(end - begin, d, x + static_cast<Idx>(begin) * d, d, g.data(), b.data(), c.layer_norm_eps,
+      layer_norm(end - begin, d, x + static_cast<Idx>(begin) * d, d, nullptr, nullptr, c.layer_norm_eps,
                  xn + static_cast<Idx>(begin) * d, d);
-    });
-  };
-  auto residual = [&](const float* delta, const std::vector<float>& gamma) {
-    parallel_rows(rows, threads, [&](int begin, int end, int) {
-      const Eigen::Map<const Eigen::ArrayXf> g(gamma.data(), d);
-      for (int r = begin; r < end; ++r) {
-        Eigen::Map<Eigen::ArrayXf> xr(x + static_cast<Idx>(r) * d, d);
-        xr += g * Eigen::Map<const Eigen::ArrayXf>(delta + static_cast<Idx>(r) * d, d);
-      }
     });
   };
 
   // attention
-  norm(w.norm1_w, w.norm1_b);
+  norm();
   const Linears& lin = linears_[i];
   lin.qkv.forward(rows, xn, d, qkv, 3 * d, ws.gemm_);
   // RoPE on the q and k of patch tokens only: jobs are (image, q|k, head)
@@ -294,17 +311,15 @@ void VitEncoder::block(int i, VitWorkspace& ws, int rows) const {
                      g);
     }
   });
-  lin.proj.forward(rows, attn, d, xn, d, ws.gemm_);
-  residual(xn, w.ls1);
+  lin.proj.forward(rows, attn, d, x, d, ws.gemm_, /*accumulate=*/true);  // x += γ1 ⊙ proj(attn)
 
   // MLP
-  norm(w.norm2_w, w.norm2_b);
+  norm();
   lin.fc1.forward(rows, xn, d, mlp, f, ws.gemm_);
   parallel_rows(rows, threads, [&](int begin, int end, int) {
     gelu_erf(mlp + static_cast<Idx>(begin) * f, (end - begin) * f);
   });
-  lin.fc2.forward(rows, mlp, f, attn, d, ws.gemm_);
-  residual(attn, w.ls2);
+  lin.fc2.forward(rows, mlp, f, x, d, ws.gemm_, /*accumulate=*/true);  // x += γ2 ⊙ fc2(mlp)
 }
 
 void pool_patch_grid(std::span<const float> patches, int grid_h, int grid_w, int dim, int pool, std::span<float> out) {

@@ -145,8 +145,7 @@ WorldModelRollout::WorldModelRollout(const WorldModel& model, const RolloutOptio
     for (double v : cd) mean += v;
     mean /= d;
     for (int o = 0; o < d; ++o) cc[o] = static_cast<float>(cd[o] - mean);
-    x_next_ = PackedLinear(wc, {}, d, d, bf);
-    x_next_bias_ = cc;
+    x_next_ = PackedLinear(wc, cc, d, d, bf);
   }
 
   // The LN_pos factorisation (header comment): W·diag(g_pos) for K and V, W·diag(g_pos ⊙ g_ln)
@@ -616,11 +615,7 @@ void WorldModelRollout::step(Workspace& ws, int k, int bc, std::span<const float
   if (k + 1 < horizon) {
     const Frame next = pred_frame(k + 1);
     for (int b = 0; b < bc; ++b) std::copy_n(frame_at(t - 1, b).xc, static_cast<Idx>(m) * d, next.xc + static_cast<Idx>(b) * m * d);
-    // x_next_ adds its bias only without accumulate: add h·Wᵀ, then the bias
-    x_next_.forward(rows, h, d, next.xc, d, ws.gemm, /*accumulate=*/true);
-    const auto& c_next = x_next_bias_;
-    for (std::size_t row = 0; row < bm_rows; ++row)
-      for (int j = 0; j < d; ++j) next.xc[row * d + j] += c_next[j];
+    x_next_.forward(rows, h, d, next.xc, d, ws.gemm, /*accumulate=*/true);  // += h·Wᵀ + c
     u_proj_.forward(rows, next.xc, d, next.u, u_cols_, ws.gemm);
   }
 }

@@ -83,8 +83,7 @@ class WorldModelRollout {
     Mlp mlp;
   };
   PackedLinear in_proj_, film_, concat_, q_proj_, k_nobias_, v_nobias_, o_proj_, head_out_;  // head_out_: no bias
-  PackedLinear x_next_;              // centring · W_in · W_out [D, D]
-  std::vector<float> x_next_bias_;   // centring · W_in · b_out [D]
+  PackedLinear x_next_;              // centring · W_in · W_out [D, D], bias centring · W_in · b_out
   Mlp act_[3], head_;
   PackedLinear tl_fc2_, tf_fc2_;
   std::vector<Block> blocks_;

@@ -110,6 +110,13 @@ TEST_P(PackedLinearShapes, MatchesNaiveForEveryThreadCount) {
         ASSERT_NEAR(y[i * ldy + j], ref[i * n + j] + bias[j], 1e-4 * std::sqrt(k)) << i << "," << j << ", " << threads;
       for (int j = n; j < ldy; ++j) ASSERT_EQ(y[i * ldy + j], 7.0f);  // the padding between rows is untouched
     }
+    // accumulate: the residual epilogue, y += x·wᵀ + bias (the layers with a folded LayerScale)
+    lin.forward(m, x.data(), ldx, y.data(), ldy, s, /*accumulate=*/true);
+    for (int i = 0; i < m; ++i) {
+      for (int j = 0; j < n; ++j)
+        ASSERT_NEAR(y[i * ldy + j], 2 * (ref[i * n + j] + bias[j]), 2e-4 * std::sqrt(k)) << i << "," << j << ", " << threads;
+      for (int j = n; j < ldy; ++j) ASSERT_EQ(y[i * ldy + j], 7.0f);
+    }
   }
 }
 
@@ -147,8 +154,8 @@ TEST_P(PackedLinearShapes, Bf16IsWithinBf16Rounding) {
         ASSERT_NEAR(y[i * ldy + j], ref[i * n + j] + bias[j], 2.0 * 0x1p-8 * bound[i * n + j] + 1e-5) << i << "," << j;
       for (int j = n; j < ldy; ++j) ASSERT_EQ(y[i * ldy + j], 7.0f);
     }
-    lin.forward(m, x.data(), ldx, y.data(), ldy, s, /*accumulate=*/true);  // y += x·wᵀ
-    for (int j = 0; j < n; ++j) ASSERT_NEAR(y[j], 2 * ref[j] + bias[j], 4.0 * 0x1p-8 * bound[j] + 1e-5) << j;
+    lin.forward(m, x.data(), ldx, y.data(), ldy, s, /*accumulate=*/true);  // y += x·wᵀ + bias
+    for (int j = 0; j < n; ++j) ASSERT_NEAR(y[j], 2 * (ref[j] + bias[j]), 4.0 * 0x1p-8 * bound[j] + 1e-5) << j;
   }
 }
 
