@@ -45,7 +45,9 @@ cmake --preset arm64 -DRELNWM_ARM64_SYSROOT="$sysroot"
 export GST_REGISTRY_FORK=no
 if [ $quick = 1 ]; then
   cmake --build --preset arm64 --target engine_tests robot_tests
-  ctest --preset arm64 -L '^(engine_tests|robot_tests)$'
+  # the reduced-precision plan acceptance plans 17 times with the demo model: ~10 min under
+  # emulation, so only the full mode runs it (the fp16 kernel's own tests run here)
+  ctest --preset arm64 -L '^(engine_tests|robot_tests)$' -E 'ReducedPrecisionPlan'
 else
   cmake --build --preset arm64
   # the benchmark commands' tests time real work (a GEMM ceiling, whole plans): minutes under emulation

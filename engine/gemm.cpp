@@ -142,6 +142,8 @@ void linear(int m, int n, int k, const float* x, int ldx, const float* w, const 
 #define RELNWM_MICRO_KERNEL 1
 #elif defined(__aarch64__) && defined(__ARM_NEON)
 #include <arm_neon.h>
+#include <asm/hwcap.h>
+#include <sys/auxv.h>
 #define RELNWM_MICRO_KERNEL 1
 #define RELNWM_NEON_KERNEL 1
 #endif
@@ -283,15 +285,101 @@ void pack_row_bf16(const float* src, int kc, std::uint32_t* dst) {
 }
 #endif
 
+#if defined(RELNWM_NEON_KERNEL)
+#define RELNWM_FP16_KERNEL 1
+// Armv8.2-A FP16 arithmetic, compiled for that architecture function by function and used only
+// where the CPU says it has it (HWCAP_ASIMDHP), so one aarch64 build runs on every Armv8-A.
+// Tile: 8 tokens x 24 features = 24 half-precision accumulators (8 lanes each), 3 weight vectors
+// and the 8 tokens' values of one k in one register, multiplied by lane (FMLA by element). The
+// half sums of every kSub16 steps are converted and added into an fp32 tile: a block's rounding
+// grows with its length, the fp32 tile keeps it from growing with k.
+constexpr int kMr16 = 8, kNr16 = 24, kVecs16 = kNr16 / 8, kSub16 = 32, kMc16 = 16 * kMr16;
+static_assert(kNr16 % kNr == 0, "the fp16 panels pad the bias to a multiple of the fp32 panels");
+
+bool cpu_has_fp16() {
+  static const bool has = (getauxval(AT_HWCAP) & HWCAP_ASIMDHP) && (getauxval(AT_HWCAP) & HWCAP_FPHP);
+  return has;
+}
+
+#define RELNWM_FP16_TARGET __attribute__((target("arch=armv8.2-a+fp16")))
+
+template <int I>
+RELNWM_FP16_TARGET inline void fma_row16(float16x8_t (&acc)[kMr16][kVecs16], const float16x8_t (&w)[kVecs16], float16x8_t x) {
+#pragma GCC unroll 4
+  for (int v = 0; v < kVecs16; ++v) acc[I][v] = vfmaq_laneq_f16(acc[I][v], w[v], x, I);
+}
+
+// C[rows, kNr16] (stride ldc) = Xp[kc][kMr16]ᵀ · Wp[kc][kNr16] (+ init) (+ C if `add`).
+RELNWM_FP16_TARGET void micro_kernel_fp16(int kc, const __fp16* __restrict wp, const __fp16* __restrict xp,
+                                          float* __restrict c, int ldc, int rows, const float* __restrict init,
+                                          bool add) {
+  alignas(16) float tile[kMr16 * kNr16] = {};
+  for (int p0 = 0; p0 < kc; p0 += kSub16) {
+    const int pe = std::min(kc, p0 + kSub16);
+    float16x8_t acc[kMr16][kVecs16];
+#pragma GCC unroll 8
+    for (int i = 0; i < kMr16; ++i)
+#pragma GCC unroll 4
+      for (int v = 0; v < kVecs16; ++v) acc[i][v] = vdupq_n_f16(0);
+    for (int p = p0; p < pe; ++p) {
+      const float16x8_t x = vld1q_f16(xp + static_cast<std::ptrdiff_t>(p) * kMr16);
+      float16x8_t w[kVecs16];
+#pragma GCC unroll 4
+      for (int v = 0; v < kVecs16; ++v) w[v] = vld1q_f16(wp + static_cast<std::ptrdiff_t>(p) * kNr16 + v * 8);
+      fma_row16<0>(acc, w, x), fma_row16<1>(acc, w, x), fma_row16<2>(acc, w, x), fma_row16<3>(acc, w, x);
+      fma_row16<4>(acc, w, x), fma_row16<5>(acc, w, x), fma_row16<6>(acc, w, x), fma_row16<7>(acc, w, x);
+    }
+#pragma GCC unroll 8
+    for (int i = 0; i < kMr16; ++i)
+#pragma GCC unroll 4
+      for (int v = 0; v < kVecs16; ++v) {
+        float* t = tile + i * kNr16 + v * 8;
+        vst1q_f32(t, vaddq_f32(vld1q_f32(t), vcvt_f32_f16(vget_low_f16(acc[i][v]))));
+        vst1q_f32(t + 4, vaddq_f32(vld1q_f32(t + 4), vcvt_high_f32_f16(acc[i][v])));
+      }
+  }
+  for (int i = 0; i < rows; ++i)
+    for (int j = 0; j < kNr16; j += 4) {
+      float* dst = c + static_cast<std::ptrdiff_t>(i) * ldc + j;
+      float32x4_t r = vld1q_f32(tile + i * kNr16 + j);
+      if (init) r = vaddq_f32(r, vld1q_f32(init + j));
+      if (add) r = vaddq_f32(r, vld1q_f32(dst));
+      vst1q_f32(dst, r);
+    }
+}
+#endif
+
 [[maybe_unused]] int round_up(int v, int to) { return (v + to - 1) / to * to; }
 
 }  // namespace
 
-bool PackedLinear::bf16_supported() {
+bool PackedLinear::supported(Precision precision) {
+  switch (precision) {
+    case Precision::fp32: return true;
+    case Precision::bf16:
 #if defined(RELNWM_BF16_KERNEL)
-  return true;
+      return true;
 #else
+      return false;
+#endif
+    case Precision::fp16:
+#if defined(RELNWM_FP16_KERNEL)
+      return cpu_has_fp16();
+#else
+      return false;
+#endif
+  }
   return false;
+}
+
+const char* PackedLinear::unsupported_reason(Precision precision) {
+  if (supported(precision)) return "";
+  if (precision == Precision::bf16)
+    return "bf16 products need AVX512-BF16: a native build (RELNWM_NATIVE=ON) on an x86 CPU that has it";
+#if defined(RELNWM_FP16_KERNEL)
+  return "fp16 products need Armv8.2-A FP16 arithmetic, which this CPU does not report (HWCAP_ASIMDHP)";
+#else
+  return "fp16 products need an aarch64 build on a CPU with Armv8.2-A FP16 arithmetic";
 #endif
 }
 
@@ -307,16 +395,19 @@ const char* PackedLinear::kernel() {
 #endif
 }
 
-PackedLinear::PackedLinear(std::span<const float> weight, std::span<const float> bias, int n, int k, bool bf16)
-    : n_(n), k_(k), bf16_(bf16), bias_(bias.begin(), bias.end()) {
-  if (bf16 && !bf16_supported())
-    throw Error("bf16 products need AVX512-BF16: build with RELNWM_NATIVE=ON on a CPU that has it");
+PackedLinear::PackedLinear(std::span<const float> weight, std::span<const float> bias, int n, int k, Precision precision)
+    : n_(n), k_(k), precision_(precision), bias_(bias.begin(), bias.end()) {
+  if (!supported(precision)) throw Error(unsupported_reason(precision));
   RELNWM_DEMAND(n > 0 && k > 0 && weight.size() == static_cast<std::size_t>(n) * k);
   RELNWM_DEMAND(bias.empty() || bias.size() == static_cast<std::size_t>(n));
 #if defined(RELNWM_MICRO_KERNEL)
   // panel j holds features [j·kNr, (j+1)·kNr) as [k][kNr], zero beyond n
   const int panels = round_up(n, kNr) / kNr;
+#if defined(RELNWM_FP16_KERNEL)
+  bias_panels_.assign(static_cast<std::size_t>(round_up(n, kNr16)), 0.0f);  // whole panels of either kernel
+#else
   bias_panels_.assign(static_cast<std::size_t>(panels) * kNr, 0.0f);
+#endif
   std::copy(bias.begin(), bias.end(), bias_panels_.begin());
   w_.assign(static_cast<std::size_t>(panels) * k * kNr, 0.0f);
   for (int j = 0; j < panels; ++j)
@@ -325,8 +416,20 @@ PackedLinear::PackedLinear(std::span<const float> weight, std::span<const float>
       float* dst = w_.data() + static_cast<std::size_t>(j) * k * kNr + f;
       for (int p = 0; p < k; ++p) dst[static_cast<std::size_t>(p) * kNr] = src[p];
     }
+#if defined(RELNWM_FP16_KERNEL)
+  if (precision_ == Precision::fp16) {  // panel j holds features [j·24, (j+1)·24) as [k][24] halves
+    const int panels16 = round_up(n, kNr16) / kNr16;
+    wb_.assign(static_cast<std::size_t>(panels16) * k * kNr16, 0);
+    auto* wh = reinterpret_cast<__fp16*>(wb_.data());
+    for (int j = 0; j < panels16; ++j)
+      for (int f = 0; f < kNr16 && j * kNr16 + f < n; ++f)
+        for (int q = 0; q < k; ++q)
+          wh[(static_cast<std::size_t>(j) * k + q) * kNr16 + f] =
+              static_cast<__fp16>(weight[static_cast<std::size_t>(j * kNr16 + f) * k + q]);
+  }
+#endif
 #if defined(RELNWM_BF16_KERNEL)
-  if (bf16_) {  // panel j as [k/2 pairs][kNr][2], k padded to even with zeros
+  if (precision_ == Precision::bf16) {  // panel j as [k/2 pairs][kNr][2], k padded to even with zeros
     const int pairs = (k + 1) / 2;
     wb_.assign(static_cast<std::size_t>(panels) * pairs * kNr * 2, 0);
     for (int j = 0; j < panels; ++j)
@@ -410,6 +513,7 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
                            bool accumulate) const {
   const int threads = static_cast<int>(scratch.size());
   RELNWM_DEMAND(threads >= 1);
+  if (precision_ == Precision::fp16) return forward_fp16(m, x, ldx, y, ldy, scratch, accumulate);
 #if defined(RELNWM_MICRO_KERNEL)
   const int panels = round_up(n_, kNr) / kNr;
   const int per_thread = (panels + threads - 1) / threads;
@@ -425,7 +529,7 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
         const int kc = std::min(kKc, k_ - k0);
         // pack X[m0 .. m0+mc, k0 .. k0+kc] as tiles of [kc][kMr], zero-padded
 #if defined(RELNWM_BF16_KERNEL)
-        if (bf16_) {
+        if (precision_ == Precision::bf16) {
           run_bf16_block(m, m0, mc, k0, kc, x, ldx, y, ldy, p0, p1, accumulate, xp);
           continue;
         }
@@ -482,6 +586,68 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
         for (int j = 0; j < n_; ++j) y[static_cast<std::ptrdiff_t>(i) * ldy + j] += bias_[j];
   } else
     linear(m, n_, k_, x, ldx, w_.data(), bias_.empty() ? nullptr : bias_.data(), y, ldy, scratch);
+#endif
+}
+
+void PackedLinear::forward_fp16(int m, const float* x, int ldx, float* y, int ldy, std::span<GemmScratch> scratch,
+                                bool accumulate) const {
+#if defined(RELNWM_FP16_KERNEL)
+  const int threads = static_cast<int>(scratch.size());
+  const int panels = round_up(n_, kNr16) / kNr16;
+  const int per_thread = (panels + threads - 1) / threads;
+  const int n_threads = (panels + per_thread - 1) / per_thread;
+  const auto* wh = reinterpret_cast<const __fp16*>(wb_.data());
+  auto run = [&](int t) {
+    const int p0 = t * per_thread, p1 = std::min(panels, p0 + per_thread);
+    // X as halves: [tiles][kc][kMr16], within the fp32 tile buffer reserve() sized (kMr16 = kMr)
+    auto* xp = reinterpret_cast<__fp16*>(scratch[t].block_b_.data());
+    RELNWM_DEMAND(scratch[t].block_b_.size() >= static_cast<std::size_t>(std::min(round_up(m, kMr), kMc)) * std::min(k_, kKc));
+    for (int m0 = 0; m0 < m; m0 += kMc16) {
+      const int mc = std::min(kMc16, m - m0), tiles = (mc + kMr16 - 1) / kMr16;
+      for (int k0 = 0; k0 < k_; k0 += kKc) {
+        const int kc = std::min(kKc, k_ - k0);
+        for (int tile = 0; tile < tiles; ++tile) {
+          __fp16* dst = xp + static_cast<std::size_t>(tile) * kc * kMr16;
+          for (int i = 0; i < kMr16; ++i) {
+            const int r = m0 + tile * kMr16 + i;
+            const float* src = r < m0 + mc ? x + static_cast<std::ptrdiff_t>(r) * ldx + k0 : nullptr;
+            for (int p = 0; p < kc; ++p) dst[p * kMr16 + i] = src ? static_cast<__fp16>(src[p]) : static_cast<__fp16>(0.0f);
+          }
+        }
+        const bool add = k0 > 0 || accumulate;
+        for (int j = p0; j < p1; ++j) {
+          const __fp16* wp = wh + (static_cast<std::size_t>(j) * k_ + k0) * kNr16;
+          const float* init = k0 == 0 && !bias_.empty() ? bias_panels_.data() + static_cast<std::size_t>(j) * kNr16 : nullptr;
+          const bool full = (j + 1) * kNr16 <= n_;
+          for (int tile = 0; tile < tiles; ++tile) {
+            const int r0 = m0 + tile * kMr16, rows = std::min(kMr16, m - r0);
+            float* c = y + static_cast<std::ptrdiff_t>(r0) * ldy + j * kNr16;
+            const __fp16* xt = xp + static_cast<std::size_t>(tile) * kc * kMr16;
+            if (full) {
+              micro_kernel_fp16(kc, wp, xt, c, ldy, rows, init, add);
+            } else {
+              alignas(16) float tmp[kMr16 * kNr16];
+              micro_kernel_fp16(kc, wp, xt, tmp, kNr16, rows, init, false);
+              for (int i = 0; i < rows; ++i)
+                for (int f = 0; f < n_ - j * kNr16; ++f) {
+                  float& d = c[static_cast<std::ptrdiff_t>(i) * ldy + f];
+                  d = add ? d + tmp[i * kNr16 + f] : tmp[i * kNr16 + f];
+                }
+            }
+          }
+        }
+      }
+    }
+  };
+  if (n_threads == 1) {
+    run(0);
+    return;
+  }
+#pragma omp parallel for num_threads(n_threads) schedule(static, 1)
+  for (int t = 0; t < n_threads; ++t) run(t);
+#else
+  (void)m, (void)x, (void)ldx, (void)y, (void)ldy, (void)scratch, (void)accumulate;
+  RELNWM_DEMAND(false);  // the constructor refuses fp16 where there is no such kernel
 #endif
 }
 

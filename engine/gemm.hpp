@@ -14,11 +14,16 @@
 
 namespace relnwm::engine {
 
-/// The arithmetic of the matrix products: fp32, or bfloat16 inputs and weights with fp32
-/// accumulation (PackedLinear's bf16 kernel; AVX512-BF16 only). Everything else stays fp32.
-enum class Precision { fp32, bf16 };
-constexpr std::array<std::pair<Precision, std::string_view>, 2> enum_table(Precision) {
-  return {{{Precision::fp32, "fp32"}, {Precision::bf16, "bf16"}}};
+/// The arithmetic of PackedLinear's products; everything else stays fp32.
+///  - fp32;
+///  - bf16: bfloat16 inputs and weights, products exact and accumulated in fp32 (AVX512-BF16's
+///    vdpbf16ps: x86 native builds on CPUs that have it);
+///  - fp16: IEEE half inputs and weights, FMLA in half precision over blocks of 32 k, each block's
+///    sums flushed into fp32 (Armv8.2-A FP16 arithmetic: aarch64 CPUs that have it, as the Jetson
+///    Orin's Cortex-A78AE; chosen at run time). Inputs beyond ±65504 overflow: opt-in only.
+enum class Precision { fp32, bf16, fp16 };
+constexpr std::array<std::pair<Precision, std::string_view>, 3> enum_table(Precision) {
+  return {{{Precision::fp32, "fp32"}, {Precision::bf16, "bf16"}, {Precision::fp16, "fp16"}}};
 }
 
 /// Float storage aligned for the widest SIMD loads of the build. Activations live in these so that
@@ -56,16 +61,19 @@ void gemm_nn(int m, int n, int k, const float* a, int lda, const float* b, int l
 class PackedLinear {
  public:
   PackedLinear() = default;
-  /// `bias` is empty or has n values. With `bf16` the products round the weights and the inputs to
-  /// bfloat16 and accumulate in fp32 (AVX512-BF16 dot products: twice the FMA rate; relative error
-  /// ~3e-3 per product instead of ~1e-7); throws relnwm::Error where the build has no such kernel.
-  PackedLinear(std::span<const float> weight, std::span<const float> bias, int n, int k, bool bf16 = false);
-  /// Whether this build has the bf16 kernel (a native build on an AVX512-BF16 CPU).
-  static bool bf16_supported();
+  /// `bias` is empty or has n values. `precision` (see Precision) other than fp32 rounds the
+  /// weights and the inputs (bf16: relative error ~3e-3 per product, twice the FMA rate; fp16:
+  /// ~1e-3, twice the lanes); throws relnwm::Error where this build or CPU has no such kernel.
+  PackedLinear(std::span<const float> weight, std::span<const float> bias, int n, int k,
+               Precision precision = Precision::fp32);
+  /// Whether this build, on this CPU, has the kernel of `precision` (fp32: always).
+  static bool supported(Precision precision);
+  /// Why supported(precision) is false, for an error message ("" when it is true).
+  static const char* unsupported_reason(Precision precision);
   /// The fp32 micro-kernel this build runs: "avx512", "avx2", "neon", or "eigen" (no micro-kernel:
   /// the weight stays row-major and products go through gemm_nt).
   static const char* kernel();
-  bool bf16() const { return bf16_; }
+  Precision precision() const { return precision_; }
 
   int n() const { return n_; }
   int k() const { return k_; }
@@ -82,9 +90,11 @@ class PackedLinear {
  private:
   void run_bf16_block(int m, int m0, int mc, int k0, int kc, const float* x, int ldx, float* y, int ldy, int p0, int p1,
                       bool accumulate, float* scratch) const;
+  void forward_fp16(int m, const float* x, int ldx, float* y, int ldy, std::span<GemmScratch> scratch,
+                    bool accumulate) const;
   int n_ = 0, k_ = 0;
-  bool bf16_ = false;
-  std::vector<std::uint16_t, Eigen::aligned_allocator<std::uint16_t>> wb_;  // bf16 panels
+  Precision precision_ = Precision::fp32;
+  std::vector<std::uint16_t, Eigen::aligned_allocator<std::uint16_t>> wb_;  // bf16 or fp16 panels
   AlignedFloats w_;  // packed panels, or row-major [n, k] without a micro-kernel
   std::vector<float> bias_;
   std::vector<float> bias_panels_;  // the bias padded with zeros to whole panels (micro-kernel)

@@ -144,15 +144,14 @@ void check_vit_weights(const VitConfig& config, const VitWeights& weights) {
   }
 }
 
-VitEncoder::VitEncoder(VitConfig config, VitWeights weights, bool bf16)
-    : config_(config), weights_(std::move(weights)), bf16_(bf16) {
-  if (bf16 && !PackedLinear::bf16_supported())
-    throw Error("a bf16 encoder needs AVX512-BF16: build with RELNWM_NATIVE=ON on a CPU that has it");
+VitEncoder::VitEncoder(VitConfig config, VitWeights weights, Precision precision)
+    : config_(config), weights_(std::move(weights)), precision_(precision) {
+  if (!PackedLinear::supported(precision)) throw Error(std::string("encoder: ") + PackedLinear::unsupported_reason(precision));
   check_vit_weights(config_, weights_);
   const int d = config_.embed_dim, f = config_.ffn_dim, p = config_.patch_size;
   // pack each Linear weight and free the row-major copy at once, so load never holds two
-  auto pack = [](std::vector<float>& w, const std::vector<float>& b, int n, int k, bool bf = false) {
-    PackedLinear l(w, b, n, k, bf);
+  auto pack = [](std::vector<float>& w, const std::vector<float>& b, int n, int k, Precision pr = Precision::fp32) {
+    PackedLinear l(w, b, n, k, pr);
     std::vector<float>().swap(w);
     return l;
   };
@@ -182,18 +181,18 @@ VitEncoder::VitEncoder(VitConfig config, VitWeights weights, bool bf16)
     fold_scale(b.proj_w, b.proj_b, b.ls1, d, d);
     fold_norm(b.fc1_w, b.fc1_b, b.norm2_w, b.norm2_b, f, d);
     fold_scale(b.fc2_w, b.fc2_b, b.ls2, d, f);
-    linears_.push_back({pack(b.qkv_w, b.qkv_b, 3 * d, d, bf16), pack(b.proj_w, b.proj_b, d, d, bf16),
-                        pack(b.fc1_w, b.fc1_b, f, d, bf16), pack(b.fc2_w, b.fc2_b, d, f, bf16)});
+    linears_.push_back({pack(b.qkv_w, b.qkv_b, 3 * d, d, precision), pack(b.proj_w, b.proj_b, d, d, precision),
+                        pack(b.fc1_w, b.fc1_b, f, d, precision), pack(b.fc2_w, b.fc2_b, d, f, precision)});
   }
   periods_ = rope_periods(config_.head_dim(), config_.rope_base, config_.rope_periods == RopePeriods::bf16);
 }
 
-VitEncoder VitEncoder::load(const std::string& path, std::optional<RopePeriods> rope_periods, bool bf16) {
+VitEncoder VitEncoder::load(const std::string& path, std::optional<RopePeriods> rope_periods, Precision precision) {
   try {
     const auto file = SafetensorsFile::open(path);
     auto [config, weights] = read_vit_weights(file);
     if (rope_periods) config.rope_periods = *rope_periods;
-    return VitEncoder(config, std::move(weights), bf16);
+    return VitEncoder(config, std::move(weights), precision);
   } catch (const Error& e) {
     // reader errors already name the file
     if (std::string_view(e.what()).find(path) != std::string_view::npos) throw;

@@ -154,15 +154,16 @@ class VitWorkspace {
 
 class VitEncoder {
  public:
-  /// With `bf16` the blocks' Linear layers (qkv, proj, fc1, fc2) run PackedLinear's bf16 kernel
-  /// (bfloat16 weights and inputs, fp32 accumulation; the patch embedding, attention and norms stay
-  /// fp32); throws relnwm::Error where the build has no such kernel (PackedLinear::bf16_supported).
-  VitEncoder(VitConfig config, VitWeights weights, bool bf16 = false);
+  /// `precision` is that of the blocks' Linear layers (qkv, proj, fc1, fc2; the patch embedding,
+  /// attention and norms stay fp32); throws relnwm::Error where this build or CPU has no such
+  /// kernel (PackedLinear::supported).
+  VitEncoder(VitConfig config, VitWeights weights, Precision precision = Precision::fp32);
   /// Loads a safetensors file (HF or .pth layout). `rope_periods` overrides the file's choice.
-  static VitEncoder load(const std::string& path, std::optional<RopePeriods> rope_periods = {}, bool bf16 = false);
+  static VitEncoder load(const std::string& path, std::optional<RopePeriods> rope_periods = {},
+                         Precision precision = Precision::fp32);
 
   const VitConfig& config() const { return config_; }
-  bool bf16() const { return bf16_; }
+  Precision precision() const { return precision_; }
   /// The RoPE period table in use (head_dim / 4 values).
   const std::vector<float>& periods() const { return periods_; }
 
@@ -183,7 +184,7 @@ class VitEncoder {
   PackedLinear patch_;
   std::vector<Linears> linears_;
   std::vector<float> periods_;
-  bool bf16_ = false;
+  Precision precision_ = Precision::fp32;
 };
 
 /// Average-pools a patch grid [grid_h·grid_w, dim] over pool x pool cells -> [(grid_h/pool)·(grid_w/pool), dim]

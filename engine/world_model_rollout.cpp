@@ -13,16 +13,16 @@ namespace {
 
 using Idx = std::ptrdiff_t;
 
-PackedLinear pack(const WorldModelWeights::Linear& l, int out, int in, bool with_bias, bool bf16) {
-  return PackedLinear(l.weight, with_bias ? std::span<const float>(l.bias) : std::span<const float>(), out, in, bf16);
+PackedLinear pack(const WorldModelWeights::Linear& l, int out, int in, bool with_bias, Precision pr) {
+  return PackedLinear(l.weight, with_bias ? std::span<const float>(l.bias) : std::span<const float>(), out, in, pr);
 }
 
 // The [out, in] matrix of one tap (dy, dx) of a PyTorch conv weight [out, in, 3, 3].
-PackedLinear conv_tap(const WorldModelWeights::Linear& l, int out, int in, int dy, int dx, bool bf16) {
+PackedLinear conv_tap(const WorldModelWeights::Linear& l, int out, int in, int dy, int dx, Precision pr) {
   std::vector<float> w(static_cast<std::size_t>(out) * in);
   for (int o = 0; o < out; ++o)
     for (int c = 0; c < in; ++c) w[static_cast<std::size_t>(o) * in + c] = l.weight[((static_cast<std::size_t>(o) * in + c) * 3 + dy) * 3 + dx];
-  return PackedLinear(w, {}, out, in, bf16);
+  return PackedLinear(w, {}, out, in, pr);
 }
 
 void silu_inplace(float* x, std::size_t n) {
@@ -95,7 +95,7 @@ WorldModelRollout::WorldModelRollout(const WorldModel& model, const RolloutOptio
   const int hh = c.tl_hidden, r = c.hidden(), dz = c.action_dim, p = c.action_part(), f2 = 2 * c.frequencies;
   const int bc = opt_.chunk, hd = c.head_dim();
   const bool cross = c.history_block == HistoryBlock::cross_attention;
-  const bool bf = opt_.bf16;
+  const Precision bf = opt_.precision;
 
   // pack every Linear layer once
   in_proj_ = pack(w.input_proj, d, ds, true, bf);

@@ -34,7 +34,7 @@ struct RolloutOptions {
   int horizon = 8;
   int chunk = 4;  // candidates per pass: 4·M rows keep a pass's activations in L2 (measured: 2–24, best 4)
   int threads = 1;
-  bool bf16 = false;  // products in bfloat16 with fp32 accumulation (PackedLinear); needs AVX512-BF16
+  Precision precision = Precision::fp32;  // of the Linear layers' products (PackedLinear); bf16 / fp16 need their CPUs
 };
 
 class WorldModelRollout {

@@ -53,9 +53,9 @@ void NavigatorConfig::validate() const {
   if (image_size != 0 && image_size < 8) throw Error("image_size: must be 0 (from the model and encoder) or >= 8");
   if (threads < 0) throw Error("threads: must be >= 0");
   if (encoder_threads < 0) throw Error("encoder_threads: must be >= 0");
-  if (precision == engine::Precision::bf16 && !engine::PackedLinear::bf16_supported())
-    throw Error("precision bf16: this build has no bf16 kernel (a native build, RELNWM_NATIVE=ON, on a CPU with "
-                "AVX512-BF16); use fp32");
+  if (!engine::PackedLinear::supported(precision))
+    throw Error("precision " + std::string(config::enum_name(precision)) + ": " +
+                engine::PackedLinear::unsupported_reason(precision) + "; use fp32");
 }
 
 // T encoded frames, oldest first when read out, with the stamp and odometry pose of each.
@@ -106,9 +106,9 @@ NavigatorConfig fitted(NavigatorConfig c, const engine::VitEncoder& encoder, con
   c.threads = resolve_threads(c.threads);
   if (c.encoder_threads == 0) c.encoder_threads = c.threads;
   c.validate();
-  if ((c.precision == engine::Precision::bf16) != encoder.bf16())
-    throw Error(std::string("precision ") + (encoder.bf16() ? "fp32" : "bf16") + ": the encoder was loaded with " +
-                (encoder.bf16() ? "bf16" : "fp32") + " products (load it with the navigator's precision)");
+  if (c.precision != encoder.precision())
+    throw Error("precision " + std::string(config::enum_name(c.precision)) + ": the encoder was loaded with " +
+                std::string(config::enum_name(encoder.precision())) + " products (load it with the navigator's precision)");
   c.image_size = engine::image_size_for(mc, encoder.config(), c.image_size);
   return c;
 }
@@ -170,7 +170,7 @@ Navigator::Navigator(NavigatorConfig config, const engine::VitEncoder& encoder, 
       ws_(encoder, {.max_batch = 1, .max_height = config_.image_size, .max_width = config_.image_size,
                     .threads = config_.encoder_threads}),
       rollout_(model, {.max_candidates = config_.planner.samples, .horizon = config_.planner.horizon, .threads = config_.threads,
-                       .bf16 = config_.precision == engine::Precision::bf16}),
+                       .precision = config_.precision}),
       planner_(config_.planner),
       history_(std::make_unique<History>()) {
   const auto& mc = model.config();

@@ -114,8 +114,9 @@ struct NavigatorConfig {
       "threads of the perception encoder, which runs beside the rollouts (0: as threads; 1 keeps it off OpenMP barriers "
       "that the rollouts' threads would stall)");
     v("precision", precision,
-      "matrix products of the encoder and the rollouts: fp32, or bf16 (bfloat16 inputs and weights, fp32 accumulation: "
-      "native builds on AVX512-BF16 CPUs; plans end within 5 cm of fp32's, docs/design/world-model.md)");
+      "matrix products of the encoder and the rollouts: fp32; bf16 (bfloat16 inputs and weights, fp32 accumulation: "
+      "x86 native builds on AVX512-BF16 CPUs); fp16 (half-precision FMLA, fp32 every 32 k: aarch64 CPUs with Armv8.2-A "
+      "FP16, as the Jetson Orin) (docs/design/precision.md)");
   }
   void validate() const;
 };

@@ -37,7 +37,7 @@ endfunction()
 
 relnwm_gtest(engine_tests
   SOURCES
-    engine/bf16_plan_test.cpp
+    engine/reduced_precision_plan_test.cpp
     engine/cem_planner_test.cpp
     engine/config_test.cpp
     engine/feature_cache_test.cpp

@@ -69,24 +69,24 @@ std::vector<float> random_values(std::size_t n, std::uint64_t seed) {
 
 // GFLOPS of the encoder's Linear layers (PackedLinear) on a large product: what the kernels reach
 // on this machine and build.
-double gemm_gflops(int m, int n, int k, int threads, int runs, bool bf16 = false) {
+double gemm_gflops(int m, int n, int k, int threads, int runs, engine::Precision pr = engine::Precision::fp32) {
   const auto x = random_values(static_cast<std::size_t>(m) * k, 1), w = random_values(static_cast<std::size_t>(n) * k, 2);
   std::vector<float> y(static_cast<std::size_t>(m) * n);
   std::vector<engine::GemmScratch> s(threads);
   engine::PackedLinear::reserve(m, n, k, s);
-  const engine::PackedLinear lin(w, {}, n, k, bf16);
+  const engine::PackedLinear lin(w, {}, n, k, pr);
   const double ms = median_ms(3, runs, [&] { lin.forward(m, x.data(), k, y.data(), n, s); });
   return 2.0 * m * n * k / (ms * 1e6);
 }
 
 // The rollout's way: every thread runs its own m x n x k products (a chunk of candidates each);
 // the aggregate rate of `threads` threads doing 50 products each.
-double gemm_gflops_per_chunk(int m, int n, int k, int threads, int runs, bool bf16) {
+double gemm_gflops_per_chunk(int m, int n, int k, int threads, int runs, engine::Precision pr) {
   const auto x = random_values(static_cast<std::size_t>(m) * k, 1), w = random_values(static_cast<std::size_t>(n) * k, 2);
   std::vector<std::vector<float>> y(threads, std::vector<float>(static_cast<std::size_t>(m) * n));
   std::vector<std::vector<engine::GemmScratch>> s(threads, std::vector<engine::GemmScratch>(1));
   for (auto& one : s) engine::PackedLinear::reserve(m, n, k, one);
-  const engine::PackedLinear lin(w, {}, n, k, bf16);
+  const engine::PackedLinear lin(w, {}, n, k, pr);
   constexpr int kRepeats = 50;
   const double ms = median_ms(3, runs, [&] {
 #pragma omp parallel for num_threads(threads) schedule(static, 1)
@@ -141,19 +141,21 @@ int bench_encoder(const ParsedArgs& a) {
     const engine::VitConfig cfg;
     engine::write_vit_weights(weights, cfg, engine::init_vit_weights(cfg, 0), engine::WeightsLayout::hf);
   }
-  const bool bf16 = a.has("bf16");
-  const auto enc = engine::VitEncoder::load(weights, {}, bf16);
+  const engine::Precision precision = precision_arg(a);
+  const bool reduced = precision != engine::Precision::fp32;
+  const std::string pname(config::enum_name(precision));
+  const auto enc = engine::VitEncoder::load(weights, {}, precision);
   const int size = a.has("size") ? static_cast<int>(a.get_int("size", 8, 4096)) : encoder_defaults_of(weights).image_size;
   const double flops = enc.flops(size, size);
   std::printf("relnwm bench encoder: build %s, micro-kernel %s, Eigen SIMD %s, %d cores\n", RELNWM_ARCH,
               engine::PackedLinear::kernel(),
               Eigen::SimdInstructionSetsInUse(), default_threads());
   std::printf("weights %s (%s), input %dx%d, %.2f GFLOP per frame, median of %d runs after 3 warm-up runs\n",
-              a.has("weights") ? weights.c_str() : "random ViT-S/16, seed 0", bf16 ? "bf16 products" : "fp32", size,
+              a.has("weights") ? weights.c_str() : "random ViT-S/16, seed 0", (pname + " products").c_str(), size,
               size, flops / 1e9, runs);
 
   // the GEMM ceiling: the encoder's largest product shape at batch 8, same kernels, same build, in
-  // fp32 (the figure the targets are relative to) and, with --bf16, in bf16 too
+  // fp32 (the figure the targets are relative to) and, with --precision, in that precision too
   const int g = size / enc.config().patch_size, m = 8 * (enc.config().num_prefix() + g * g);
   double ceiling[3] = {0, 0, 0};
   for (int t = 1; t <= 2; ++t) {
@@ -161,9 +163,9 @@ int bench_encoder(const ParsedArgs& a) {
     std::printf("gemm ceiling %dx%dx%d, %d thread%s, fp32: %.1f GFLOPS\n", m, enc.config().ffn_dim,
                 enc.config().embed_dim, t, t > 1 ? "s" : "", ceiling[t]);
   }
-  if (bf16)
-    std::printf("gemm ceiling %dx%dx%d, 2 threads, bf16: %.1f GFLOPS\n", m, enc.config().ffn_dim, enc.config().embed_dim,
-                gemm_gflops(m, enc.config().ffn_dim, enc.config().embed_dim, 2, runs, true));
+  if (reduced)
+    std::printf("gemm ceiling %dx%dx%d, 2 threads, %s: %.1f GFLOPS\n", m, enc.config().ffn_dim, enc.config().embed_dim,
+                pname.c_str(), gemm_gflops(m, enc.config().ffn_dim, enc.config().embed_dim, 2, runs, precision));
 
   double ms_b1_t2 = 0;
   const std::size_t frame = static_cast<std::size_t>(3) * size * size;
@@ -199,7 +201,7 @@ int bench_encoder(const ParsedArgs& a) {
   }
   std::printf("bench encoder ms_per_frame=%.2f gflops=%.1f ceiling_gflops=%.1f ratio_to_ceiling=%.2f precision=%s "
               "ratio_vs_libtorch=%.2f\n",
-              ms_b1_t2, flops / (ms_b1_t2 * 1e6), ceiling[2], flops / (ms_b1_t2 * 1e6) / ceiling[2], bf16 ? "bf16" : "fp32",
+              ms_b1_t2, flops / (ms_b1_t2 * 1e6), ceiling[2], flops / (ms_b1_t2 * 1e6) / ceiling[2], pname.c_str(),
               ratio);
   return 0;
 }
@@ -296,15 +298,17 @@ int bench_planner(const ParsedArgs& a) {
 
   // the GEMM ceiling: the rollout's largest product shape (head MLP over a chunk's rows), run as
   // the rollout runs it (one chunk per thread), same build
-  const bool bf16 = a.has("bf16");
-  const engine::RolloutOptions ro{.max_candidates = samples, .horizon = horizon, .threads = threads, .bf16 = bf16};
+  const engine::Precision precision = precision_arg(a);
+  const std::string pname(config::enum_name(precision));
+  const engine::RolloutOptions ro{.max_candidates = samples, .horizon = horizon, .threads = threads, .precision = precision};
   const int gm = std::min(ro.chunk, samples) * m;
-  const double ceiling = gemm_gflops_per_chunk(gm, cfg.hidden(), cfg.dim, threads, std::max(runs, 5), false);
+  const double ceiling = gemm_gflops_per_chunk(gm, cfg.hidden(), cfg.dim, threads, std::max(runs, 5), engine::Precision::fp32);
   std::printf("gemm ceiling %dx%dx%d per thread, %d thread%s, fp32: %.1f GFLOPS\n", gm, cfg.hidden(), cfg.dim, threads,
               threads > 1 ? "s" : "", ceiling);
-  if (bf16)
-    std::printf("gemm ceiling %dx%dx%d per thread, %d thread%s, bf16: %.1f GFLOPS\n", gm, cfg.hidden(), cfg.dim,
-                threads, threads > 1 ? "s" : "", gemm_gflops_per_chunk(gm, cfg.hidden(), cfg.dim, threads, std::max(runs, 5), true));
+  if (precision != engine::Precision::fp32)
+    std::printf("gemm ceiling %dx%dx%d per thread, %d thread%s, %s: %.1f GFLOPS\n", gm, cfg.hidden(), cfg.dim, threads,
+                threads > 1 ? "s" : "", pname.c_str(),
+                gemm_gflops_per_chunk(gm, cfg.hidden(), cfg.dim, threads, std::max(runs, 5), precision));
 
   const auto history = random_values(static_cast<std::size_t>(t) * m * ds, 11);
   const auto goal = random_values(static_cast<std::size_t>(m) * ds, 12);
@@ -370,7 +374,7 @@ int bench_planner(const ParsedArgs& a) {
   }
   std::printf("bench planner plan_ms=%.1f sample_steps_per_s=%.0f gflops=%.1f ceiling_gflops=%.1f ratio_to_ceiling=%.2f "
               "precision=%s peak_rss_mb=%.0f ratio_vs_libtorch=%.2f\n",
-              plan_ms, sample_steps / (plan_ms / 1e3), gflops, ceiling, gflops / ceiling, bf16 ? "bf16" : "fp32", rss_mb,
+              plan_ms, sample_steps / (plan_ms / 1e3), gflops, ceiling, gflops / ceiling, pname.c_str(), rss_mb,
               ratio);
   return 0;
 }
@@ -462,7 +466,10 @@ int cmd_bench(std::span<const std::string> argv) {
       .option("dim", "D", "planner: model width of the random model")
       .option("depth", "N", "planner: token blocks of the random model")
       .option("heads", "N", "planner: attention heads of the random model")
-      .flag("bf16", "encoder, planner: the products in bfloat16 with fp32 accumulation (AVX512-BF16, native build)")
+      .option("precision", "P",
+              "encoder, planner: the products in fp32, bf16 (bfloat16, fp32 accumulation: AVX512-BF16, native build) or "
+              "fp16 (half-precision FMLA, fp32 every 32 k: aarch64 with Armv8.2-A FP16)",
+              "fp32")
       .option("mlp-ratio", "R", "planner: MLP width / D of the random model")
       .option("state-pool", "P", "planner: state_pool of the random model (1 or 2)")
       .option("torch-reference", "PATH", "encoder: the relnwm-torch-reference executable (default: next to relnwm)")

@@ -30,6 +30,13 @@ std::string eval_model_path(const ParsedArgs& a) {
   return a.has("model") ? a.get("model") : shipped;
 }
 
+engine::Precision precision_arg(const ParsedArgs& a) {
+  if (!a.has("precision")) return engine::Precision::fp32;
+  const auto p = config::enum_value<engine::Precision>(a.get("precision"));
+  if (!p) throw UsageError("--precision: expected fp32, bf16 or fp16, got '" + a.get("precision") + "'");
+  return *p;
+}
+
 engine::VitEncoder encoder_for_model(const std::string& weights, const engine::WorldModelConfig& mc,
                                      const std::string& model_path, const std::string& how_to_set,
                                      engine::Precision precision) {
@@ -43,9 +50,8 @@ engine::VitEncoder encoder_for_model(const std::string& weights, const engine::W
   if (encoder_id != mc.encoder_id)
     throw Error(model_path + ": the model was made for encoder '" + mc.encoder_id + "' but the encoder is '" + encoder_id +
                 "'" + (weights.empty() ? " (neither the shipped demo encoder nor the random ViT-S/16: " + how_to_set + ")" : ""));
-  const bool bf16 = precision == engine::Precision::bf16;
-  return path.empty() ? engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0), bf16)
-                      : engine::VitEncoder::load(path, {}, bf16);
+  return path.empty() ? engine::VitEncoder(engine::VitConfig{}, engine::init_vit_weights(engine::VitConfig{}, 0), precision)
+                      : engine::VitEncoder::load(path, {}, precision);
 }
 
 std::optional<server::Recognizer> load_recognizer(const std::string& weights, std::optional<engine::VitEncoder>& storage) {

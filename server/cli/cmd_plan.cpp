@@ -43,7 +43,7 @@ config::Json actions_json(std::span<const float> a) {
 
 int cmd_plan(std::span<const std::string> argv_in) {
   ArgParser p("plan --context IMG... --goal IMG [--model M] [--weights E] [--json] [--config planner.json] [--seed N] "
-              "[--threads N] [--bf16]",
+              "[--threads N] [--precision P]",
               "One CEM plan towards a goal image (spec §7): encodes the T context images (oldest first) and the\n"
               "goal with the encoder, rolls out candidate action sequences with the world model and prints the\n"
               "lowest-energy one (per-step displacements in metres / radians, the trajectory, the energy) and the\n"
@@ -59,7 +59,7 @@ int cmd_plan(std::span<const std::string> argv_in) {
       .option("seed", "N", "random seed (overrides the config's seed)")
       .option("threads", "N", "threads", std::to_string(default_threads()))
       .flag("json", "print the whole plan as JSON on stdout")
-      .flag("bf16", "the encoder's and the rollouts' products in bfloat16 with fp32 accumulation (AVX512-BF16, native build)")
+      .option("precision", "P", "the encoder's and the rollouts' products: fp32, bf16 (AVX512-BF16) or fp16 (Armv8.2-A FP16)", "fp32")
       .epilog("planner fields (--config):\n" + config::describe<engine::PlannerConfig>(""));
 
   // --context takes every following argument up to the next option
@@ -95,10 +95,9 @@ int cmd_plan(std::span<const std::string> argv_in) {
   const double load_model_ms = ms_since(t0);
   t0 = Clock::now();
   // given weights are used as they are (any encoder whose states fit the model); else the model's own
-  const bool bf16 = a.has("bf16");
-  const auto enc = a.has("weights") ? engine::VitEncoder::load(a.get("weights"), {}, bf16)
-                                    : encoder_for_model("", model.config(), model_path, "pass --weights",
-                                                        bf16 ? engine::Precision::bf16 : engine::Precision::fp32);
+  const engine::Precision precision = precision_arg(a);
+  const auto enc = a.has("weights") ? engine::VitEncoder::load(a.get("weights"), {}, precision)
+                                    : encoder_for_model("", model.config(), model_path, "pass --weights", precision);
   const std::string weights_path = a.has("weights") ? a.get("weights") : "(the model's: " + model.config().encoder_id + ")";
   const double load_encoder_ms = ms_since(t0);
   const auto& mc = model.config();
@@ -137,7 +136,7 @@ int cmd_plan(std::span<const std::string> argv_in) {
   const double encode_ms = ms_since(t0);
 
   // plan
-  engine::WorldModelRollout rollout(model, {.max_candidates = pc.samples, .horizon = pc.horizon, .threads = threads, .bf16 = bf16});
+  engine::WorldModelRollout rollout(model, {.max_candidates = pc.samples, .horizon = pc.horizon, .threads = threads, .precision = precision});
   t0 = Clock::now();
   rollout.observe(history);
   const double observe_ms = ms_since(t0);
@@ -174,7 +173,7 @@ int cmd_plan(std::span<const std::string> argv_in) {
                     {"sampling_ms", tm.sampling_ms},      {"energy_ms", tm.energy_ms},
                     {"refit_ms", tm.refit_ms},            {"plan_ms", tm.total_ms}};
     j["threads"] = threads;
-    j["precision"] = bf16 ? "bf16" : "fp32";
+    j["precision"] = config::enum_name(precision);
     j["image_size"] = kSize;
     std::printf("%s\n", j.dump(2).c_str());
     return 0;

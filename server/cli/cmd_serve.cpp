@@ -122,10 +122,11 @@ int cmd_serve(std::span<const std::string> argv) {
   srv.start();
   const std::string host = bind == "0.0.0.0" || bind == "::" ? "127.0.0.1" : bind;
   const std::string url = "http://" + host + ":" + std::to_string(srv.port()) + "/";
-  std::printf("serve: model %s (D %d, depth %d), encoder %s%s%s, mode %s, world seed %llu\n", cfg.model.c_str(), mc.dim, mc.depth,
-              cfg.encoder_weights.empty() ? "random ViT-S/16 seed 0 (not DINOv3)" : cfg.encoder_weights.c_str(),
+  std::printf("serve: model %s (D %d, depth %d), encoder %s%s%s, %s products, mode %s, world seed %llu\n", cfg.model.c_str(),
+              mc.dim, mc.depth, cfg.encoder_weights.empty() ? "random ViT-S/16 seed 0 (not DINOv3)" : cfg.encoder_weights.c_str(),
               recognizer ? ", recognition by " : "", recognizer ? cfg.recognition_weights.c_str() : "",
-              cfg.mode.c_str(), static_cast<unsigned long long>(cfg.sim.seed));
+              std::string(config::enum_name(cfg.navigator.precision)).c_str(), cfg.mode.c_str(),
+              static_cast<unsigned long long>(cfg.sim.seed));
   // a new token is shown only on a terminal, never to a log stream (journald, docker logs): read it from the file
   const bool show = generated && ::isatty(STDOUT_FILENO) == 1;
   if (show)

@@ -37,6 +37,8 @@ int eval_arrival(std::span<const std::string> args);
 /// The evaluations' --model (default: the shipped demo model; a UsageError when there is none) and
 /// --weights (default: the random ViT-S/16 of seed 0), refused when the model was made for another encoder.
 std::string eval_model_path(const ParsedArgs& a);
+/// --precision fp32|bf16|fp16 (fp32 when absent); a UsageError names the choices.
+engine::Precision precision_arg(const ParsedArgs& a);
 engine::VitEncoder eval_encoder(const ParsedArgs& a, const engine::WorldModelConfig& mc, const std::string& model_path,
                                 engine::Precision precision);
 /// The encoder a model runs with: `weights` when given (its encoder_id must be the model's), else the

@@ -129,16 +129,16 @@ INSTANTIATE_TEST_SUITE_P(Shapes, PackedLinearShapes,
 // bf16 inputs and weights, fp32 accumulation: within the rounding of two bf16 factors (2^-8
 // relative each) of the exact product, on the same ragged shapes; accumulate works the same way.
 TEST_P(PackedLinearShapes, Bf16IsWithinBf16Rounding) {
-  if (!PackedLinear::bf16_supported()) {
-    EXPECT_THROW(PackedLinear(std::vector<float>(4, 1.0f), {}, 2, 2, true), Error);
+  if (!PackedLinear::supported(Precision::bf16)) {
+    EXPECT_THROW(PackedLinear(std::vector<float>(4, 1.0f), {}, 2, 2, Precision::bf16), Error);
     GTEST_SKIP() << "this build has no AVX512-BF16 kernel";
   }
   const auto [m, n, k] = GetParam();
   const int ldx = k + 4, ldy = n + 3;
   const auto x = random_normal(static_cast<std::size_t>(m) * ldx, 10), w = random_normal(static_cast<std::size_t>(n) * k, 11),
              bias = random_normal(n, 12);
-  const PackedLinear lin(w, bias, n, k, true);
-  EXPECT_TRUE(lin.bf16());
+  const PackedLinear lin(w, bias, n, k, Precision::bf16);
+  EXPECT_EQ(lin.precision(), Precision::bf16);
   // |error| <= Σ |x||w| · 2·2^-8: bounded by the absolute products' sum
   std::vector<float> ax(x.size()), aw(w.size());
   for (std::size_t i = 0; i < x.size(); ++i) ax[i] = std::abs(x[i]);
@@ -156,6 +156,45 @@ TEST_P(PackedLinearShapes, Bf16IsWithinBf16Rounding) {
     }
     lin.forward(m, x.data(), ldx, y.data(), ldy, s, /*accumulate=*/true);  // y += x·wᵀ + bias
     for (int j = 0; j < n; ++j) ASSERT_NEAR(y[j], 2 * (ref[j] + bias[j]), 4.0 * 0x1p-8 * bound[j] + 1e-5) << j;
+  }
+}
+
+// fp16 inputs and weights, half-precision FMLA over blocks of 32 k, fp32 across blocks: within
+// the rounding of two halves (2^-11 relative each) plus a block's half sums (at most 32 roundings
+// of 2^-11 of the block's absolute products) of the exact product; and, typically, far tighter.
+TEST_P(PackedLinearShapes, Fp16IsWithinFp16Rounding) {
+  if (!PackedLinear::supported(Precision::fp16)) {
+    EXPECT_THROW(PackedLinear(std::vector<float>(4, 1.0f), {}, 2, 2, Precision::fp16), Error);
+    GTEST_SKIP() << "no Armv8.2-A FP16 arithmetic here";
+  }
+  const auto [m, n, k] = GetParam();
+  const int ldx = k + 4, ldy = n + 3;
+  const auto x = random_normal(static_cast<std::size_t>(m) * ldx, 20), w = random_normal(static_cast<std::size_t>(n) * k, 21),
+             bias = random_normal(n, 22);
+  const PackedLinear lin(w, bias, n, k, Precision::fp16);
+  EXPECT_EQ(lin.precision(), Precision::fp16);
+  std::vector<float> ax(x.size()), aw(w.size());
+  for (std::size_t i = 0; i < x.size(); ++i) ax[i] = std::abs(x[i]);
+  for (std::size_t i = 0; i < w.size(); ++i) aw[i] = std::abs(w[i]);
+  const auto ref = naive(m, n, k, x, ldx, w, k, true), bound = naive(m, n, k, ax, ldx, aw, k, true);
+  for (int threads : {1, 2}) {
+    std::vector<GemmScratch> s(threads);
+    PackedLinear::reserve(m, n, k, s);
+    std::vector<float> y(static_cast<std::size_t>(m) * ldy, 7.0f);
+    lin.forward(m, x.data(), ldx, y.data(), ldy, s);
+    double err2 = 0, ref2 = 0;
+    for (int i = 0; i < m; ++i) {
+      for (int j = 0; j < n; ++j) {
+        const double e = y[i * ldy + j] - (ref[i * n + j] + bias[j]);
+        ASSERT_LE(std::abs(e), (2.0 + std::min(k, 32)) * 0x1p-11 * bound[i * n + j] + 1e-4) << i << "," << j;
+        err2 += e * e, ref2 += static_cast<double>(ref[i * n + j]) * ref[i * n + j];
+      }
+      for (int j = n; j < ldy; ++j) ASSERT_EQ(y[i * ldy + j], 7.0f);
+    }
+    EXPECT_LT(std::sqrt(err2 / std::max(ref2, 1e-30)), 2e-3) << "typical relative error";
+    lin.forward(m, x.data(), ldx, y.data(), ldy, s, /*accumulate=*/true);  // y += x·wᵀ + bias
+    for (int j = 0; j < n; ++j)
+      ASSERT_NEAR(y[j], 2 * (ref[j] + bias[j]), 2 * (2.0 + std::min(k, 32)) * 0x1p-11 * bound[j] + 1e-4) << j;
   }
 }
 

@@ -94,15 +94,15 @@ TEST_P(RolloutVariants, CachedEqualsNaive) {
   }
 }
 
-// bf16 products: the same rollouts within bf16 rounding (checked, not equal), energies close.
-TEST_P(RolloutVariants, Bf16StaysCloseToNaive) {
-  if (!PackedLinear::bf16_supported()) GTEST_SKIP() << "this build has no AVX512-BF16 kernel";
-  const auto c = small_config(GetParam().fusion, GetParam().block);
+// bf16 / fp16 products: the same rollouts within their rounding (checked, not equal), energies close.
+void expect_reduced_close_to_naive(const Variant& v, Precision precision) {
+  if (!PackedLinear::supported(precision)) GTEST_SKIP() << PackedLinear::unsupported_reason(precision);
+  const auto c = small_config(v.fusion, v.block);
   const WorldModel model(c, init_world_model_weights(c, 3, /*zero_init_as_spec=*/false));
   const int m = c.state_tokens(), ds = c.state_dim, b_count = 3, horizon = 8;
   const auto history = test::random_normal(static_cast<std::size_t>(c.history) * m * ds, 4);
   const auto goal = test::random_normal(static_cast<std::size_t>(m) * ds, 5);
-  WorldModelRollout r(model, {.max_candidates = b_count, .horizon = horizon, .chunk = 2, .threads = 2, .bf16 = true});
+  WorldModelRollout r(model, {.max_candidates = b_count, .horizon = horizon, .chunk = 2, .threads = 2, .precision = precision});
   r.observe(history);
   const auto actions = test::random_normal(static_cast<std::size_t>(b_count) * horizon * 3, 14, 0.6f);
   std::vector<float> energies(static_cast<std::size_t>(b_count) * horizon);
@@ -114,10 +114,13 @@ TEST_P(RolloutVariants, Bf16StaysCloseToNaive) {
                                       static_cast<std::size_t>(m) * ds);
     const double err = relative_error(r.final_state(b), last);
     EXPECT_LT(err, 3e-2) << "candidate " << b;
-    EXPECT_GT(err, 0.0) << "candidate " << b;  // really bf16
+    EXPECT_GT(err, 0.0) << "candidate " << b;  // really reduced
     EXPECT_NEAR(energies[static_cast<std::size_t>(b) * horizon + horizon - 1], energy(last, goal, m, ds), 1e-2);
   }
 }
+
+TEST_P(RolloutVariants, Bf16StaysCloseToNaive) { expect_reduced_close_to_naive(GetParam(), Precision::bf16); }
+TEST_P(RolloutVariants, Fp16StaysCloseToNaive) { expect_reduced_close_to_naive(GetParam(), Precision::fp16); }
 
 INSTANTIATE_TEST_SUITE_P(Switches, RolloutVariants,
                          ::testing::Values(Variant{ActionFusion::film, HistoryBlock::cross_attention},

@@ -696,5 +696,39 @@ TEST(Navigator, RefusesAModelThatDoesNotFitTheEncoder) {
   EXPECT_THROW(Navigator(bad, enc, ok), Error);
 }
 
+// navigator.precision: a precision this build or CPU lacks is refused naming why; one it has runs
+// the encoder and the rollouts in it, and an encoder loaded with another precision is refused.
+TEST(Navigator, RunsThePrecisionItIsGivenOrSaysWhyNot) {
+  const engine::WorldModel model(small_model(), engine::init_world_model_weights(small_model(), 2));
+  const engine::VitEncoder fp32{small_vit(), engine::init_vit_weights(small_vit(), 1)};
+  for (const auto p : {engine::Precision::bf16, engine::Precision::fp16}) {
+    NavigatorConfig c = small_nav();
+    c.precision = p;
+    const std::string name(config::enum_name(p));
+    if (!engine::PackedLinear::supported(p)) {
+      try {
+        Navigator nav(c, fp32, model);
+        ADD_FAILURE() << name << " accepted without a kernel";
+      } catch (const Error& e) {
+        EXPECT_NE(std::string(e.what()).find("precision " + name), std::string::npos) << e.what();
+        EXPECT_NE(std::string(e.what()).find("use fp32"), std::string::npos) << e.what();
+      }
+      continue;
+    }
+    EXPECT_THROW(Navigator(c, fp32, model), Error) << "an fp32 encoder under precision " << name;
+    const engine::VitEncoder reduced{small_vit(), engine::init_vit_weights(small_vit(), 1), p};
+    Navigator nav(c, reduced, model);
+    nav.set_goal(pattern_image(5));
+    nav.start(0);
+    for (int i = 0; i < 12 && !nav.last_plan(); ++i) {
+      nav.on_frame(pattern_image(i % 4), i * 0.25);
+      nav.on_odometry({}, i * 0.25);
+      nav.tick(i * 0.25);
+    }
+    ASSERT_TRUE(nav.last_plan()) << name << ": no plan";
+    EXPECT_TRUE(std::isfinite(nav.last_plan()->plan.best_energy));
+  }
+}
+
 }  // namespace
 }  // namespace relnwm::server

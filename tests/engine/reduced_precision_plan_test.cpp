@@ -1,6 +1,6 @@
-// A bf16 plan is accepted by what the planner does with it (issue 17): on fixed inputs — the
+// A bf16 or fp16 plan is accepted by what the planner does with it (issue 17): on fixed inputs — the
 // shipped demo model and the features of four frames of a test-world walk and of the view 8 steps
-// (1.3 m) further on (tests/fixtures/plan) — the bf16 rollouts must rank a fixed candidate set
+// (1.3 m) further on (tests/fixtures/plan) — the reduced-precision rollouts must rank a fixed candidate set
 // like fp32 (elites overlapping >= 10 of 12) and the whole CEM plan must end where fp32's does
 // (end point within 5 cm, heading within 0.02 rad) for 7 of 8 planner seeds.
 #include <gtest/gtest.h>
@@ -40,28 +40,28 @@ std::vector<int> lowest(std::span<const float> e, int n) {
   return idx;
 }
 
-class Bf16Plan : public ::testing::Test {
+class ReducedPrecisionPlan : public ::testing::TestWithParam<Precision> {
  protected:
   void SetUp() override {
-    if (!PackedLinear::bf16_supported()) GTEST_SKIP() << "this build has no AVX512-BF16 kernel";
+    if (!PackedLinear::supported(GetParam())) GTEST_SKIP() << PackedLinear::unsupported_reason(GetParam());
   }
 };
 
-TEST_F(Bf16Plan, RanksAFixedCandidateSetLikeFp32) {
+TEST_P(ReducedPrecisionPlan, RanksAFixedCandidateSetLikeFp32) {
   const Inputs in = demo_inputs();
   const WorldModel model(in.config, in.weights);
   const PlannerConfig pc = fit_to_model({}, in.config);
   // the candidates of an fp32 plan's final iteration: the region CEM actually ranks
   WorldModelRollout fp32(model, {.max_candidates = pc.samples, .horizon = pc.horizon, .threads = 2});
-  WorldModelRollout bf16(model, {.max_candidates = pc.samples, .horizon = pc.horizon, .threads = 2, .bf16 = true});
-  fp32.observe(in.history), bf16.observe(in.history);
+  WorldModelRollout reduced(model, {.max_candidates = pc.samples, .horizon = pc.horizon, .threads = 2, .precision = GetParam()});
+  fp32.observe(in.history), reduced.observe(in.history);
   CemPlanner planner(pc);
   const Plan plan = planner.plan([&](std::span<const float> a, int s, std::span<float> e) {
     fp32.rollout(a, s, pc.horizon, in.goal, e, pc.energy == EnergyMode::all);
   });
   std::vector<float> e32(static_cast<std::size_t>(pc.samples) * pc.horizon), e16(e32.size());
   fp32.rollout(plan.candidate_actions, pc.samples, pc.horizon, in.goal, e32);
-  bf16.rollout(plan.candidate_actions, pc.samples, pc.horizon, in.goal, e16);
+  reduced.rollout(plan.candidate_actions, pc.samples, pc.horizon, in.goal, e16);
   std::vector<float> last32(pc.samples), last16(pc.samples);
   double worst = 0;
   for (int s = 0; s < pc.samples; ++s) {
@@ -69,7 +69,7 @@ TEST_F(Bf16Plan, RanksAFixedCandidateSetLikeFp32) {
     last16[s] = e16[static_cast<std::size_t>(s) * pc.horizon + pc.horizon - 1];
     worst = std::max(worst, static_cast<double>(std::abs(last32[s] - last16[s])));
   }
-  EXPECT_GT(worst, 0.0) << "really bf16";
+  EXPECT_GT(worst, 0.0) << "really reduced";
   const auto a = lowest(last32, pc.elites), b = lowest(last16, pc.elites);
   std::vector<int> both;
   std::set_intersection(a.begin(), a.end(), b.begin(), b.end(), std::back_inserter(both));
@@ -81,12 +81,12 @@ TEST_F(Bf16Plan, RanksAFixedCandidateSetLikeFp32) {
 // spread), bf16 picks the very same plan as fp32 for 11 of 16 seeds, 4 within 3 cm, and one (seed
 // 0) 19 cm away at an fp32 energy 0.0004 above fp32's choice. So: 7 of the 8 seeds within 5 cm
 // and 0.02 rad, and every bf16 choice near-optimal by fp32's own energy.
-TEST_F(Bf16Plan, EndsWhereTheFp32PlanEnds) {
+TEST_P(ReducedPrecisionPlan, EndsWhereTheFp32PlanEnds) {
   const Inputs in = demo_inputs();
   const WorldModel model(in.config, in.weights);
   PlannerConfig pc = fit_to_model({}, in.config);
   WorldModelRollout r32(model, {.max_candidates = pc.samples, .horizon = pc.horizon, .threads = 2});
-  WorldModelRollout r16(model, {.max_candidates = pc.samples, .horizon = pc.horizon, .threads = 2, .bf16 = true});
+  WorldModelRollout r16(model, {.max_candidates = pc.samples, .horizon = pc.horizon, .threads = 2, .precision = GetParam()});
   r32.observe(in.history), r16.observe(in.history);
   int close = 0;
   for (int seed = 0; seed < 8; ++seed) {
@@ -106,10 +106,13 @@ TEST_F(Bf16Plan, EndsWhereTheFp32PlanEnds) {
     std::vector<float> e(pc.horizon);
     r32.rollout(plan[1].best_actions, 1, pc.horizon, in.goal, e);
     EXPECT_LE(e.back(), plan[0].best_energy + 1e-3)
-        << "seed " << seed << ": bf16's choice, scored in fp32, is worse than fp32's by more than the ties CEM breaks";
+        << "seed " << seed << ": the reduced choice, scored in fp32, is worse than fp32's by more than the ties CEM breaks";
   }
-  EXPECT_GE(close, 7) << "of 8 seeds, bf16 plans ending within 5 cm and 0.02 rad of fp32's";
+  EXPECT_GE(close, 7) << "of 8 seeds, reduced-precision plans ending within 5 cm and 0.02 rad of fp32's";
 }
+
+INSTANTIATE_TEST_SUITE_P(Precisions, ReducedPrecisionPlan, ::testing::Values(Precision::bf16, Precision::fp16),
+                         [](const auto& info) { return std::string(info.param == Precision::bf16 ? "bf16" : "fp16"); });
 
 }  // namespace
 }  // namespace relnwm::engine
