@@ -45,13 +45,15 @@ cmake --preset arm64 -DRELNWM_ARM64_SYSROOT="$sysroot"
 export GST_REGISTRY_FORK=no
 if [ $quick = 1 ]; then
   cmake --build --preset arm64 --target engine_tests robot_tests
-  # the reduced-precision plan acceptance plans 17 times with the demo model: ~10 min under
-  # emulation, so only the full mode runs it (the fp16 kernel's own tests run here)
+  # the reduced-precision plan acceptance (ReducedPrecisionPlan) plans 17 times with the demo model:
+  # minutes per plan under emulation, so it runs on aarch64 hardware (docs/design/precision.md);
+  # the fp16 kernel's own tests (products, rollouts) run here
   ctest --preset arm64 -L '^(engine_tests|robot_tests)$' -E 'ReducedPrecisionPlan'
 else
   cmake --build --preset arm64
-  # the benchmark commands' tests time real work (a GEMM ceiling, whole plans): minutes under emulation
-  ctest --preset arm64 -E '^cli\.Cli\.Bench'
+  # the benchmark commands' tests time real work (a GEMM ceiling, whole plans), and the
+  # reduced-precision plan acceptance plans 17 times: minutes per plan under emulation
+  ctest --preset arm64 -E '^cli\.Cli\.Bench|ReducedPrecisionPlan'
   # the Debian package for the robot (docs/robot.md §Installing)
   (cd build-arm64 && cpack -G DEB)
 fi
