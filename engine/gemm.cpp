@@ -351,6 +351,29 @@ RELNWM_FP16_TARGET void micro_kernel_fp16(int kc, const __fp16* __restrict wp, c
 
 [[maybe_unused]] int round_up(int v, int to) { return (v + to - 1) / to * to; }
 
+// A ragged last panel's tile, computed into `tmp` [rows, ld]: written, or added, to the `cols`
+// valid columns of C.
+[[maybe_unused]] void store_ragged(const float* tmp, int ld, float* c, int ldc, int rows, int cols, bool add) {
+  for (int i = 0; i < rows; ++i)
+    for (int f = 0; f < cols; ++f) {
+      float& d = c[static_cast<std::ptrdiff_t>(i) * ldc + f];
+      d = add ? d + tmp[i * ld + f] : tmp[i * ld + f];
+    }
+}
+
+// run(t) for the threads that share `panels` weight panels equally (t's panels: [t·per, (t+1)·per)).
+template <class Run>
+[[maybe_unused]] void over_panel_threads(int panels, int threads, int& per_thread, const Run& run) {
+  per_thread = (panels + threads - 1) / threads;
+  const int n_threads = (panels + per_thread - 1) / per_thread;
+  if (n_threads == 1) {
+    run(0);
+    return;
+  }
+#pragma omp parallel for num_threads(n_threads) schedule(static, 1)
+  for (int t = 0; t < n_threads; ++t) run(t);
+}
+
 }  // namespace
 
 bool PackedLinear::supported(Precision precision) {
@@ -498,11 +521,7 @@ void PackedLinear::run_bf16_block(int m, int m0, int mc, int k0, int kc, const f
       } else {
         alignas(64) float tmp[kMr * kNr] = {};
         micro_kernel_bf16(pairs, wp, xt, pairs, tmp, kNr, rows, init, false);
-        for (int i = 0; i < rows; ++i)
-          for (int f = 0; f < n_ - j * kNr; ++f) {
-            float& d = c[static_cast<std::ptrdiff_t>(i) * ldy + f];
-            d = add ? d + tmp[i * kNr + f] : tmp[i * kNr + f];
-          }
+        store_ragged(tmp, kNr, c, ldy, rows, n_ - j * kNr, add);
       }
     }
   }
@@ -516,8 +535,7 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
   if (precision_ == Precision::fp16) return forward_fp16(m, x, ldx, y, ldy, scratch, accumulate);
 #if defined(RELNWM_MICRO_KERNEL)
   const int panels = round_up(n_, kNr) / kNr;
-  const int per_thread = (panels + threads - 1) / threads;
-  const int n_threads = (panels + per_thread - 1) / per_thread;
+  int per_thread = 0;
   auto run = [&](int t) {
     const int p0 = t * per_thread, p1 = std::min(panels, p0 + per_thread);
     float* xp = scratch[t].block_b_.data();
@@ -561,23 +579,14 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
               // a ragged last panel: compute into a full tile, write or add the valid columns
               alignas(64) float tmp[kMr * kNr] = {};
               micro_kernel(kc, wp, xp + static_cast<std::size_t>(tile) * kc * kMr, tmp, kNr, rows, init, false);
-              for (int i = 0; i < rows; ++i)
-                for (int f = 0; f < n_ - j * kNr; ++f) {
-                  float& dst = c[static_cast<std::ptrdiff_t>(i) * ldy + f];
-                  dst = add ? dst + tmp[i * kNr + f] : tmp[i * kNr + f];
-                }
+              store_ragged(tmp, kNr, c, ldy, rows, n_ - j * kNr, add);
             }
           }
         }
       }
     }
   };
-  if (n_threads == 1) {
-    run(0);
-    return;
-  }
-#pragma omp parallel for num_threads(n_threads) schedule(static, 1)
-  for (int t = 0; t < n_threads; ++t) run(t);
+  over_panel_threads(panels, threads, per_thread, run);
 #else
   if (accumulate) {
     gemm_nt(m, n_, k_, x, ldx, w_.data(), k_, y, ldy, scratch[0], 1.0f, 1.0f);
@@ -594,8 +603,7 @@ void PackedLinear::forward_fp16(int m, const float* x, int ldx, float* y, int ld
 #if defined(RELNWM_FP16_KERNEL)
   const int threads = static_cast<int>(scratch.size());
   const int panels = round_up(n_, kNr16) / kNr16;
-  const int per_thread = (panels + threads - 1) / threads;
-  const int n_threads = (panels + per_thread - 1) / per_thread;
+  int per_thread = 0;
   const auto* wh = reinterpret_cast<const __fp16*>(wb_.data());
   auto run = [&](int t) {
     const int p0 = t * per_thread, p1 = std::min(panels, p0 + per_thread);
@@ -628,23 +636,14 @@ void PackedLinear::forward_fp16(int m, const float* x, int ldx, float* y, int ld
             } else {
               alignas(16) float tmp[kMr16 * kNr16];
               micro_kernel_fp16(kc, wp, xt, tmp, kNr16, rows, init, false);
-              for (int i = 0; i < rows; ++i)
-                for (int f = 0; f < n_ - j * kNr16; ++f) {
-                  float& d = c[static_cast<std::ptrdiff_t>(i) * ldy + f];
-                  d = add ? d + tmp[i * kNr16 + f] : tmp[i * kNr16 + f];
-                }
+              store_ragged(tmp, kNr16, c, ldy, rows, n_ - j * kNr16, add);
             }
           }
         }
       }
     }
   };
-  if (n_threads == 1) {
-    run(0);
-    return;
-  }
-#pragma omp parallel for num_threads(n_threads) schedule(static, 1)
-  for (int t = 0; t < n_threads; ++t) run(t);
+  over_panel_threads(panels, threads, per_thread, run);
 #else
   (void)m, (void)x, (void)ldx, (void)y, (void)ldy, (void)scratch, (void)accumulate;
   RELNWM_DEMAND(false);  // the constructor refuses fp16 where there is no such kernel

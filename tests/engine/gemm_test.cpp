@@ -126,53 +126,21 @@ INSTANTIATE_TEST_SUITE_P(Shapes, PackedLinearShapes,
                          ::testing::Values(Shape{1, 1, 1}, Shape{5, 7, 3}, Shape{201, 1152, 384}, Shape{13, 40, 600},
                                            Shape{400, 33, 257}, Shape{1608, 64, 1536}));
 
-// bf16 inputs and weights, fp32 accumulation: within the rounding of two bf16 factors (2^-8
-// relative each) of the exact product, on the same ragged shapes; accumulate works the same way.
-TEST_P(PackedLinearShapes, Bf16IsWithinBf16Rounding) {
-  if (!PackedLinear::supported(Precision::bf16)) {
-    EXPECT_THROW(PackedLinear(std::vector<float>(4, 1.0f), {}, 2, 2, Precision::bf16), Error);
-    GTEST_SKIP() << "this build has no AVX512-BF16 kernel";
+// A reduced-precision product against the exact one on the same ragged shapes: every element
+// within `relative` of the absolute products' sum Σ|x||w| (+ `slack`), the RMS relative error below
+// `typical`, and accumulate (y += x·wᵀ + bias) within twice that.
+void expect_within_rounding(Shape shape, Precision precision, double relative, double slack, double typical,
+                            std::uint64_t seed) {
+  if (!PackedLinear::supported(precision)) {
+    EXPECT_THROW(PackedLinear(std::vector<float>(4, 1.0f), {}, 2, 2, precision), Error);
+    GTEST_SKIP() << PackedLinear::unsupported_reason(precision);
   }
-  const auto [m, n, k] = GetParam();
+  const auto [m, n, k] = shape;
   const int ldx = k + 4, ldy = n + 3;
-  const auto x = random_normal(static_cast<std::size_t>(m) * ldx, 10), w = random_normal(static_cast<std::size_t>(n) * k, 11),
-             bias = random_normal(n, 12);
-  const PackedLinear lin(w, bias, n, k, Precision::bf16);
-  EXPECT_EQ(lin.precision(), Precision::bf16);
-  // |error| <= Σ |x||w| · 2·2^-8: bounded by the absolute products' sum
-  std::vector<float> ax(x.size()), aw(w.size());
-  for (std::size_t i = 0; i < x.size(); ++i) ax[i] = std::abs(x[i]);
-  for (std::size_t i = 0; i < w.size(); ++i) aw[i] = std::abs(w[i]);
-  const auto ref = naive(m, n, k, x, ldx, w, k, true), bound = naive(m, n, k, ax, ldx, aw, k, true);
-  for (int threads : {1, 2}) {
-    std::vector<GemmScratch> s(threads);
-    PackedLinear::reserve(m, n, k, s);
-    std::vector<float> y(static_cast<std::size_t>(m) * ldy, 7.0f);
-    lin.forward(m, x.data(), ldx, y.data(), ldy, s);
-    for (int i = 0; i < m; ++i) {
-      for (int j = 0; j < n; ++j)
-        ASSERT_NEAR(y[i * ldy + j], ref[i * n + j] + bias[j], 2.0 * 0x1p-8 * bound[i * n + j] + 1e-5) << i << "," << j;
-      for (int j = n; j < ldy; ++j) ASSERT_EQ(y[i * ldy + j], 7.0f);
-    }
-    lin.forward(m, x.data(), ldx, y.data(), ldy, s, /*accumulate=*/true);  // y += x·wᵀ + bias
-    for (int j = 0; j < n; ++j) ASSERT_NEAR(y[j], 2 * (ref[j] + bias[j]), 4.0 * 0x1p-8 * bound[j] + 1e-5) << j;
-  }
-}
-
-// fp16 inputs and weights, half-precision FMLA over blocks of 32 k, fp32 across blocks: within
-// the rounding of two halves (2^-11 relative each) plus a block's half sums (at most 32 roundings
-// of 2^-11 of the block's absolute products) of the exact product; and, typically, far tighter.
-TEST_P(PackedLinearShapes, Fp16IsWithinFp16Rounding) {
-  if (!PackedLinear::supported(Precision::fp16)) {
-    EXPECT_THROW(PackedLinear(std::vector<float>(4, 1.0f), {}, 2, 2, Precision::fp16), Error);
-    GTEST_SKIP() << "no Armv8.2-A FP16 arithmetic here";
-  }
-  const auto [m, n, k] = GetParam();
-  const int ldx = k + 4, ldy = n + 3;
-  const auto x = random_normal(static_cast<std::size_t>(m) * ldx, 20), w = random_normal(static_cast<std::size_t>(n) * k, 21),
-             bias = random_normal(n, 22);
-  const PackedLinear lin(w, bias, n, k, Precision::fp16);
-  EXPECT_EQ(lin.precision(), Precision::fp16);
+  const auto x = random_normal(static_cast<std::size_t>(m) * ldx, seed),
+             w = random_normal(static_cast<std::size_t>(n) * k, seed + 1), bias = random_normal(n, seed + 2);
+  const PackedLinear lin(w, bias, n, k, precision);
+  EXPECT_EQ(lin.precision(), precision);
   std::vector<float> ax(x.size()), aw(w.size());
   for (std::size_t i = 0; i < x.size(); ++i) ax[i] = std::abs(x[i]);
   for (std::size_t i = 0; i < w.size(); ++i) aw[i] = std::abs(w[i]);
@@ -186,16 +154,29 @@ TEST_P(PackedLinearShapes, Fp16IsWithinFp16Rounding) {
     for (int i = 0; i < m; ++i) {
       for (int j = 0; j < n; ++j) {
         const double e = y[i * ldy + j] - (ref[i * n + j] + bias[j]);
-        ASSERT_LE(std::abs(e), (2.0 + std::min(k, 32)) * 0x1p-11 * bound[i * n + j] + 1e-4) << i << "," << j;
+        ASSERT_LE(std::abs(e), relative * bound[i * n + j] + slack) << i << "," << j << ", " << threads;
         err2 += e * e, ref2 += static_cast<double>(ref[i * n + j]) * ref[i * n + j];
       }
-      for (int j = n; j < ldy; ++j) ASSERT_EQ(y[i * ldy + j], 7.0f);
+      for (int j = n; j < ldy; ++j) ASSERT_EQ(y[i * ldy + j], 7.0f);  // the padding between rows is untouched
     }
-    EXPECT_LT(std::sqrt(err2 / std::max(ref2, 1e-30)), 2e-3) << "typical relative error";
-    lin.forward(m, x.data(), ldx, y.data(), ldy, s, /*accumulate=*/true);  // y += x·wᵀ + bias
-    for (int j = 0; j < n; ++j)
-      ASSERT_NEAR(y[j], 2 * (ref[j] + bias[j]), 2 * (2.0 + std::min(k, 32)) * 0x1p-11 * bound[j] + 1e-4) << j;
+    EXPECT_LT(std::sqrt(err2 / std::max(ref2, 1e-30)), typical) << "typical relative error";
+    lin.forward(m, x.data(), ldx, y.data(), ldy, s, /*accumulate=*/true);
+    for (int j = 0; j < n; ++j) ASSERT_NEAR(y[j], 2 * (ref[j] + bias[j]), 2 * (relative * bound[j] + slack)) << j;
   }
+}
+
+// bf16 inputs and weights, fp32 accumulation: within the rounding of two bf16 factors (2^-8
+// relative each) of the exact product.
+TEST_P(PackedLinearShapes, Bf16IsWithinBf16Rounding) {
+  expect_within_rounding(GetParam(), Precision::bf16, 2.0 * 0x1p-8, 1e-5, 1e-2, 10);
+}
+
+// fp16 inputs and weights, half-precision FMLA over blocks of 32 k, fp32 across blocks: within
+// the rounding of two halves (2^-11 relative each) plus a block's half sums (at most 32 roundings
+// of 2^-11 of the block's absolute products) of the exact product; and, typically, far tighter.
+TEST_P(PackedLinearShapes, Fp16IsWithinFp16Rounding) {
+  const int k = GetParam().k;
+  expect_within_rounding(GetParam(), Precision::fp16, (2.0 + std::min(k, 32)) * 0x1p-11, 1e-4, 2e-3, 20);
 }
 
 // The kernel the shapes above exercised is the one this architecture should have (a build that
