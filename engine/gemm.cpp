@@ -361,17 +361,18 @@ RELNWM_FP16_TARGET void micro_kernel_fp16(int kc, const __fp16* __restrict wp, c
     }
 }
 
-// run(t) for the threads that share `panels` weight panels equally (t's panels: [t·per, (t+1)·per)).
+// run(t, p0, p1) for the threads that share `panels` weight panels equally: t's are [p0, p1).
 template <class Run>
-[[maybe_unused]] void over_panel_threads(int panels, int threads, int& per_thread, const Run& run) {
-  per_thread = (panels + threads - 1) / threads;
+[[maybe_unused]] void over_panel_threads(int panels, int threads, const Run& run) {
+  const int per_thread = (panels + threads - 1) / threads;
   const int n_threads = (panels + per_thread - 1) / per_thread;
+  auto one = [&](int t) { run(t, t * per_thread, std::min(panels, (t + 1) * per_thread)); };
   if (n_threads == 1) {
-    run(0);
+    one(0);
     return;
   }
 #pragma omp parallel for num_threads(n_threads) schedule(static, 1)
-  for (int t = 0; t < n_threads; ++t) run(t);
+  for (int t = 0; t < n_threads; ++t) one(t);
 }
 
 }  // namespace
@@ -535,9 +536,7 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
   if (precision_ == Precision::fp16) return forward_fp16(m, x, ldx, y, ldy, scratch, accumulate);
 #if defined(RELNWM_MICRO_KERNEL)
   const int panels = round_up(n_, kNr) / kNr;
-  int per_thread = 0;
-  auto run = [&](int t) {
-    const int p0 = t * per_thread, p1 = std::min(panels, p0 + per_thread);
+  auto run = [&](int t, int p0, int p1) {
     float* xp = scratch[t].block_b_.data();
     RELNWM_DEMAND(scratch[t].block_b_.size() >= static_cast<std::size_t>(std::min(round_up(m, kMr), kMc)) *
                                                     std::min(k_, kKc));
@@ -586,7 +585,7 @@ void PackedLinear::forward(int m, const float* x, int ldx, float* y, int ldy, st
       }
     }
   };
-  over_panel_threads(panels, threads, per_thread, run);
+  over_panel_threads(panels, threads, run);
 #else
   if (accumulate) {
     gemm_nt(m, n_, k_, x, ldx, w_.data(), k_, y, ldy, scratch[0], 1.0f, 1.0f);
@@ -603,10 +602,8 @@ void PackedLinear::forward_fp16(int m, const float* x, int ldx, float* y, int ld
 #if defined(RELNWM_FP16_KERNEL)
   const int threads = static_cast<int>(scratch.size());
   const int panels = round_up(n_, kNr16) / kNr16;
-  int per_thread = 0;
   const auto* wh = reinterpret_cast<const __fp16*>(wb_.data());
-  auto run = [&](int t) {
-    const int p0 = t * per_thread, p1 = std::min(panels, p0 + per_thread);
+  auto run = [&](int t, int p0, int p1) {
     // X as halves: [tiles][kc][kMr16], within the fp32 tile buffer reserve() sized (kMr16 = kMr)
     auto* xp = reinterpret_cast<__fp16*>(scratch[t].block_b_.data());
     RELNWM_DEMAND(scratch[t].block_b_.size() >= static_cast<std::size_t>(std::min(round_up(m, kMr), kMc)) * std::min(k_, kKc));
@@ -643,7 +640,7 @@ void PackedLinear::forward_fp16(int m, const float* x, int ldx, float* y, int ld
       }
     }
   };
-  over_panel_threads(panels, threads, per_thread, run);
+  over_panel_threads(panels, threads, run);
 #else
   (void)m, (void)x, (void)ldx, (void)y, (void)ldy, (void)scratch, (void)accumulate;
   RELNWM_DEMAND(false);  // the constructor refuses fp16 where there is no such kernel

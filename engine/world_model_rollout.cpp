@@ -95,34 +95,34 @@ WorldModelRollout::WorldModelRollout(const WorldModel& model, const RolloutOptio
   const int hh = c.tl_hidden, r = c.hidden(), dz = c.action_dim, p = c.action_part(), f2 = 2 * c.frequencies;
   const int bc = opt_.chunk, hd = c.head_dim();
   const bool cross = c.history_block == HistoryBlock::cross_attention;
-  const Precision bf = opt_.precision;
+  const Precision pr = opt_.precision;
 
   // pack every Linear layer once
-  in_proj_ = pack(w.input_proj, d, ds, true, bf);
-  for (int i = 0; i < 3; ++i) act_[i] = {pack(w.action[i].fc0, p, f2, true, bf), pack(w.action[i].fc2, p, p, true, bf)};
-  tl_fc2_ = pack(w.tl_mlp.fc2, k, hh, true, bf);
-  tf_fc2_ = pack(w.tf_mlp.fc2, k, hh, true, bf);
+  in_proj_ = pack(w.input_proj, d, ds, true, pr);
+  for (int i = 0; i < 3; ++i) act_[i] = {pack(w.action[i].fc0, p, f2, true, pr), pack(w.action[i].fc2, p, p, true, pr)};
+  tl_fc2_ = pack(w.tl_mlp.fc2, k, hh, true, pr);
+  tf_fc2_ = pack(w.tf_mlp.fc2, k, hh, true, pr);
   if (c.action_fusion == ActionFusion::film)
-    film_ = pack(w.film, 2 * d, dz, true, bf);
+    film_ = pack(w.film, 2 * d, dz, true, pr);
   else
-    concat_ = pack(w.concat, d, d + dz, true, bf);
+    concat_ = pack(w.concat, d, d + dz, true, pr);
   for (const auto& b : w.blocks)
-    blocks_.push_back({pack(b.qkv, 3 * d, d, true, bf), pack(b.proj, d, d, true, bf),
-                       {pack(b.mlp.fc0, r, d, true, bf), pack(b.mlp.fc2, d, r, true, bf)}});
+    blocks_.push_back({pack(b.qkv, 3 * d, d, true, pr), pack(b.proj, d, d, true, pr),
+                       {pack(b.mlp.fc0, r, d, true, pr), pack(b.mlp.fc2, d, r, true, pr)}});
   if (cross) {
-    q_proj_ = pack(w.q_proj, d, d, true, bf);
-    k_nobias_ = pack(w.k_proj, d, d, false, bf);
-    v_nobias_ = pack(w.v_proj, d, d, false, bf);
-    o_proj_ = pack(w.o_proj, d, d, true, bf);
+    q_proj_ = pack(w.q_proj, d, d, true, pr);
+    k_nobias_ = pack(w.k_proj, d, d, false, pr);
+    v_nobias_ = pack(w.v_proj, d, d, false, pr);
+    o_proj_ = pack(w.o_proj, d, d, true, pr);
   } else {
     for (int dy = 0; dy < 3; ++dy)
       for (int dx = 0; dx < 3; ++dx) {
-        conv1_.push_back(conv_tap(w.conv1, d, t * d, dy, dx, bf));
-        conv2_.push_back(conv_tap(w.conv2, d, d, dy, dx, bf));
+        conv1_.push_back(conv_tap(w.conv1, d, t * d, dy, dx, pr));
+        conv2_.push_back(conv_tap(w.conv2, d, d, dy, dx, pr));
       }
   }
-  head_ = {pack(w.head_mlp.fc0, r, d, true, bf), pack(w.head_mlp.fc2, d, r, true, bf)};
-  head_out_ = pack(w.head_out, ds, d, false, bf);
+  head_ = {pack(w.head_mlp.fc0, r, d, true, pr), pack(w.head_mlp.fc2, d, r, true, pr)};
+  head_out_ = pack(w.head_out, ds, d, false, pr);
   {  // X_{k+1} − X̄ = (X_k − X̄_k) + h·Wᵀ + c with W = C·W_in·W_out, c = C·W_in·b_out, C the centring
     std::vector<double> wd(static_cast<std::size_t>(d) * d, 0.0), cd(d, 0.0);
     for (int o = 0; o < d; ++o) {
@@ -145,7 +145,7 @@ WorldModelRollout::WorldModelRollout(const WorldModel& model, const RolloutOptio
     for (double v : cd) mean += v;
     mean /= d;
     for (int o = 0; o < d; ++o) cc[o] = static_cast<float>(cd[o] - mean);
-    x_next_ = PackedLinear(wc, cc, d, d, bf);
+    x_next_ = PackedLinear(wc, cc, d, d, pr);
   }
 
   // The LN_pos factorisation (header comment): W·diag(g_pos) for K and V, W·diag(g_pos ⊙ g_ln)
@@ -187,7 +187,7 @@ WorldModelRollout::WorldModelRollout(const WorldModel& model, const RolloutOptio
     fold_linear(w.k_proj, 2 * hh, k_c_);
     fold_linear(w.v_proj, 2 * hh + d, v_c_);
   }
-  u_proj_ = PackedLinear(fold, {}, u_cols_, d, bf);
+  u_proj_ = PackedLinear(fold, {}, u_cols_, d, pr);
   pos_c_.assign(static_cast<std::size_t>(t) * m * d, 0.0f);
   for (int tau = 0; tau < t; ++tau)
     for (int i = 0; i < m; ++i) {

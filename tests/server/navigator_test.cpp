@@ -696,8 +696,10 @@ TEST(Navigator, RefusesAModelThatDoesNotFitTheEncoder) {
   EXPECT_THROW(Navigator(bad, enc, ok), Error);
 }
 
-// navigator.precision: a precision this build or CPU lacks is refused naming why; one it has runs
-// the encoder and the rollouts in it, and an encoder loaded with another precision is refused.
+// navigator.precision: a precision this build or CPU lacks is refused naming why; with one it has,
+// an encoder loaded with another precision is refused and the navigator plans with finite energies
+// (the products' accuracy in that precision: gemm_test, world_model_rollout_test,
+// reduced_precision_plan_test).
 TEST(Navigator, RunsThePrecisionItIsGivenOrSaysWhyNot) {
   const engine::WorldModel model(small_model(), engine::init_world_model_weights(small_model(), 2));
   const engine::VitEncoder fp32{small_vit(), engine::init_vit_weights(small_vit(), 1)};
