@@ -3,6 +3,7 @@
 #include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <cstring>
 #include <numbers>
 #include <unsupported/Eigen/SpecialFunctions>
@@ -122,40 +123,41 @@ inline VecF load(const float* p) {
 }
 inline void store(float* p, VecF v) { std::memcpy(p, &v, sizeof v); }
 
-constexpr int kKeyTile = 2 * kLanes;  // keys per score tile
+constexpr int kKeyTile = 2 * kLanes;  // keys per score tile (queries × keys)
+// queries per score tile (keys × queries): 64 with AVX-512, 16 with AVX2 (16 registers), 16 with NEON
+constexpr int kQueryVecs = kLanes == 8 ? 2 : 4;
+constexpr int kQueryTile = kQueryVecs * kLanes;
 
-int padded_keys(int nk) { return (nk + kKeyTile - 1) / kKeyTile * kKeyTile; }
+int padded(int n, int tile) { return (n + tile - 1) / tile * tile; }
+int padded_keys(int nk) { return padded(nk, kKeyTile); }
 
-// scores[r, :] = q[r, :]·ktᵀ for R query rows, over all padded key columns.
-template <int R>
+// scores[r, :] = q[r, :]·ktᵀ for R rows of q, over all nkp columns of kt [hd, nkp] (NV vectors per tile).
+template <int R, int NV>
 void score_rows(int hd, int nkp, const float* q, int ldq, const float* kt, float* s) {
-  for (int l = 0; l < nkp; l += kKeyTile) {
-    VecF acc[R][2] = {};
+  for (int l = 0; l < nkp; l += NV * kLanes) {
+    VecF acc[R][NV] = {};
     for (int d = 0; d < hd; ++d) {
-      const VecF k0 = load(kt + static_cast<std::ptrdiff_t>(d) * nkp + l);
-      const VecF k1 = load(kt + static_cast<std::ptrdiff_t>(d) * nkp + l + kLanes);
+      VecF kv[NV];
+      for (int j = 0; j < NV; ++j) kv[j] = load(kt + static_cast<std::ptrdiff_t>(d) * nkp + l + j * kLanes);
       for (int r = 0; r < R; ++r) {
         const float qv = q[static_cast<std::ptrdiff_t>(r) * ldq + d];
-        acc[r][0] += qv * k0;
-        acc[r][1] += qv * k1;
+        for (int j = 0; j < NV; ++j) acc[r][j] += qv * kv[j];
       }
     }
-    for (int r = 0; r < R; ++r) {
-      store(s + static_cast<std::ptrdiff_t>(r) * nkp + l, acc[r][0]);
-      store(s + static_cast<std::ptrdiff_t>(r) * nkp + l + kLanes, acc[r][1]);
-    }
+    for (int r = 0; r < R; ++r)
+      for (int j = 0; j < NV; ++j) store(s + static_cast<std::ptrdiff_t>(r) * nkp + l + j * kLanes, acc[r][j]);
   }
 }
 
-// out[r, :] = Σ_l p[r, l]·v[l, :] for R rows, hd = HV vectors.
+// out[r, :] = Σ_l p(r, l)·v[l, :] for R rows, hd = HV vectors; p(r, l) = p[r·prs + l·pls].
 template <int R, int HV>
-void weighted_rows(int nk, int nkp, const float* p, const float* v, int ldv, float* out, int ldo) {
+void weighted_rows(int nk, const float* p, int prs, int pls, const float* v, int ldv, float* out, int ldo) {
   VecF acc[R][HV] = {};
   for (int l = 0; l < nk; ++l) {
     VecF vv[HV];
     for (int h = 0; h < HV; ++h) vv[h] = load(v + static_cast<std::ptrdiff_t>(l) * ldv + h * kLanes);
     for (int r = 0; r < R; ++r) {
-      const float pr = p[static_cast<std::ptrdiff_t>(r) * nkp + l];
+      const float pr = p[static_cast<std::ptrdiff_t>(r) * prs + static_cast<std::ptrdiff_t>(l) * pls];
       for (int h = 0; h < HV; ++h) acc[r][h] += pr * vv[h];
     }
   }
@@ -164,25 +166,120 @@ void weighted_rows(int nk, int nkp, const float* p, const float* v, int ldv, flo
 }
 
 template <int HV>
-void weighted_all(int nq, int nk, int nkp, const float* p, const float* v, int ldv, float* out, int ldo) {
-  constexpr int R = HV <= 2 ? 4 : (HV == 4 ? 2 : 1);
+void weighted_all(int nq, int nk, const float* p, int prs, int pls, const float* v, int ldv, float* out, int ldo) {
+  // accumulators: half the register file (32 vector registers with AVX-512 and NEON, 16 with AVX2)
+  constexpr int kAccumulators = kLanes == 8 ? 8 : 16;
+  constexpr int R = HV >= kAccumulators ? 1 : kAccumulators / HV;
   int i = 0;
   for (; i + R <= nq; i += R)
-    weighted_rows<R, HV>(nk, nkp, p + static_cast<std::ptrdiff_t>(i) * nkp, v, ldv, out + static_cast<std::ptrdiff_t>(i) * ldo, ldo);
+    weighted_rows<R, HV>(nk, p + static_cast<std::ptrdiff_t>(i) * prs, prs, pls, v, ldv,
+                         out + static_cast<std::ptrdiff_t>(i) * ldo, ldo);
   for (; i < nq; ++i)
-    weighted_rows<1, HV>(nk, nkp, p + static_cast<std::ptrdiff_t>(i) * nkp, v, ldv, out + static_cast<std::ptrdiff_t>(i) * ldo, ldo);
+    weighted_rows<1, HV>(nk, p + static_cast<std::ptrdiff_t>(i) * prs, prs, pls, v, ldv,
+                         out + static_cast<std::ptrdiff_t>(i) * ldo, ldo);
 }
+
+// out = P·V for probabilities p(r, l) = p[r·prs + l·pls].
+void weighted(int nq, int nk, int hd, const float* p, int prs, int pls, const float* v, int ldv, float* out, int ldo) {
+  switch (hd % kLanes == 0 ? hd / kLanes : 0) {
+    case 1: return weighted_all<1>(nq, nk, p, prs, pls, v, ldv, out, ldo);
+    case 2: return weighted_all<2>(nq, nk, p, prs, pls, v, ldv, out, ldo);
+    case 4: return weighted_all<4>(nq, nk, p, prs, pls, v, ldv, out, ldo);
+    case 8: return weighted_all<8>(nq, nk, p, prs, pls, v, ldv, out, ldo);
+    default:
+      for (int r = 0; r < nq; ++r) {
+        float* o = out + static_cast<std::ptrdiff_t>(r) * ldo;
+        std::fill_n(o, hd, 0.0f);
+        for (int l = 0; l < nk; ++l) {
+          const float pr = p[static_cast<std::ptrdiff_t>(r) * prs + static_cast<std::ptrdiff_t>(l) * pls];
+          const float* vl = v + static_cast<std::ptrdiff_t>(l) * ldv;
+          for (int d = 0; d < hd; ++d) o[d] += pr * vl[d];
+        }
+      }
+  }
+}
+
+typedef std::int32_t VecI __attribute__((vector_size(kLanes * sizeof(std::int32_t))));
+
+inline VecF splat(float x) { return VecF{} + x; }
+
+// e^x, within ~2 ulp of expf for x in [-87, 88] (clamped outside): 2^n·e^r with n = round(x·log₂e),
+// r = x − n·ln 2 in two parts and the Cephes polynomial for e^r on [−ln2/2, ln2/2].
+inline VecF exp_vec(VecF x) {
+  x = x < splat(-87.0f) ? splat(-87.0f) : x;
+  x = x > splat(88.0f) ? splat(88.0f) : x;
+  const VecF magic = splat(12582912.0f);  // 1.5·2²³: adding it rounds to an integer
+  const VecF n = (x * splat(1.44269504f) + magic) - magic;
+  const VecF r = (x - n * splat(0.693359375f)) - n * splat(-2.12194440e-4f);
+  VecF p = splat(1.9875691500e-4f);
+  p = p * r + splat(1.3981999507e-3f);
+  p = p * r + splat(8.3334519073e-3f);
+  p = p * r + splat(4.1665795894e-2f);
+  p = p * r + splat(1.6666665459e-1f);
+  p = p * r + splat(5.0000001201e-1f);
+  const VecF y = p * (r * r) + r + splat(1.0f);
+  const VecI bits = (__builtin_convertvector(n, VecI) + 127) << 23;
+  VecF scale;
+  std::memcpy(&scale, &bits, sizeof scale);
+  return y * scale;
+}
+
+// Each column of s[rows, cols] (cols a multiple of kLanes) = softmax of that column, in place.
+void softmax_columns(int rows, int cols, float* s) {
+  for (int c = 0; c < cols; c += kLanes) {
+    VecF mx = load(s + c);
+    for (int l = 1; l < rows; ++l) {
+      const VecF x = load(s + static_cast<std::ptrdiff_t>(l) * cols + c);
+      mx = x > mx ? x : mx;
+    }
+    VecF sum{};
+    for (int l = 0; l < rows; ++l) {
+      float* p = s + static_cast<std::ptrdiff_t>(l) * cols + c;
+      const VecF e = exp_vec(load(p) - mx);
+      store(p, e);
+      sum += e;
+    }
+    const VecF inv = splat(1.0f) / sum;
+    for (int l = 0; l < rows; ++l) {
+      float* p = s + static_cast<std::ptrdiff_t>(l) * cols + c;
+      store(p, load(p) * inv);
+    }
+  }
+}
+
+// Many more keys than queries (the cross-attention: 49 queries on 196 keys): the queries are
+// transposed instead of the keys (a quarter of the values moved), the scores formed keys × queries
+// and the softmax taken down the columns, vectors across queries.
+bool queries_transposed(int nq, int nk) { return nk >= 2 * nq; }
 
 }  // namespace
 
 std::size_t attention_fused_scratch(int nq, int nk, int hd) {
+  if (queries_transposed(nq, nk)) return static_cast<std::size_t>(padded(nq, kQueryTile)) * (hd + nk);
   return static_cast<std::size_t>(padded_keys(nk)) * (hd + nq);
 }
 
 void attention_fused(int nq, int nk, int hd, const float* q, int ldq, const float* k, int ldk, const float* v,
                      int ldv, float scale, float* out, int ldo, float* scratch) {
+  if (queries_transposed(nq, nk)) {
+    const int nqp = padded(nq, kQueryTile);
+    float* qt = scratch;                                          // [hd, nqp], the queries transposed, scaled
+    float* st = scratch + static_cast<std::ptrdiff_t>(hd) * nqp;  // [nk, nqp]
+    for (int d = 0; d < hd; ++d) {
+      float* row = qt + static_cast<std::ptrdiff_t>(d) * nqp;
+      for (int r = 0; r < nq; ++r) row[r] = q[static_cast<std::ptrdiff_t>(r) * ldq + d] * scale;
+      std::fill(row + nq, row + nqp, 0.0f);
+    }
+    int l = 0;
+    for (; l + 4 <= nk; l += 4)
+      score_rows<4, kQueryVecs>(hd, nqp, k + static_cast<std::ptrdiff_t>(l) * ldk, ldk, qt, st + static_cast<std::ptrdiff_t>(l) * nqp);
+    for (; l < nk; ++l)
+      score_rows<1, kQueryVecs>(hd, nqp, k + static_cast<std::ptrdiff_t>(l) * ldk, ldk, qt, st + static_cast<std::ptrdiff_t>(l) * nqp);
+    softmax_columns(nk, nqp, st);  // the padding columns are scores of zero queries: finite, unused
+    return weighted(nq, nk, hd, st, 1, nqp, v, ldv, out, ldo);
+  }
   const int nkp = padded_keys(nk);
-  float* kt = scratch;                                    // [hd, nkp], the keys transposed, scaled
+  float* kt = scratch;                                          // [hd, nkp], the keys transposed, scaled
   float* s = scratch + static_cast<std::ptrdiff_t>(hd) * nkp;  // [nq, nkp]
   for (int d = 0; d < hd; ++d) {
     float* row = kt + static_cast<std::ptrdiff_t>(d) * nkp;
@@ -191,26 +288,11 @@ void attention_fused(int nq, int nk, int hd, const float* q, int ldq, const floa
   }
   int i = 0;
   for (; i + 4 <= nq; i += 4)
-    score_rows<4>(hd, nkp, q + static_cast<std::ptrdiff_t>(i) * ldq, ldq, kt, s + static_cast<std::ptrdiff_t>(i) * nkp);
+    score_rows<4, 2>(hd, nkp, q + static_cast<std::ptrdiff_t>(i) * ldq, ldq, kt, s + static_cast<std::ptrdiff_t>(i) * nkp);
   for (; i < nq; ++i)
-    score_rows<1>(hd, nkp, q + static_cast<std::ptrdiff_t>(i) * ldq, ldq, kt, s + static_cast<std::ptrdiff_t>(i) * nkp);
+    score_rows<1, 2>(hd, nkp, q + static_cast<std::ptrdiff_t>(i) * ldq, ldq, kt, s + static_cast<std::ptrdiff_t>(i) * nkp);
   softmax_rows(nq, nk, s, nkp);
-  switch (hd % kLanes == 0 ? hd / kLanes : 0) {
-    case 1: return weighted_all<1>(nq, nk, nkp, s, v, ldv, out, ldo);
-    case 2: return weighted_all<2>(nq, nk, nkp, s, v, ldv, out, ldo);
-    case 4: return weighted_all<4>(nq, nk, nkp, s, v, ldv, out, ldo);
-    case 8: return weighted_all<8>(nq, nk, nkp, s, v, ldv, out, ldo);
-    default:
-      for (int r = 0; r < nq; ++r) {
-        float* o = out + static_cast<std::ptrdiff_t>(r) * ldo;
-        std::fill_n(o, hd, 0.0f);
-        for (int l = 0; l < nk; ++l) {
-          const float p = s[static_cast<std::ptrdiff_t>(r) * nkp + l];
-          const float* vl = v + static_cast<std::ptrdiff_t>(l) * ldv;
-          for (int d = 0; d < hd; ++d) o[d] += p * vl[d];
-        }
-      }
-  }
+  weighted(nq, nk, hd, s, nkp, 1, v, ldv, out, ldo);
 }
 
 void attention_head(int n, int hd, const float* q, const float* k, const float* v, int ld, float scale, float* out,
