@@ -536,14 +536,37 @@ void WorldModelRollout::step(Workspace& ws, int k, int bc, std::span<const float
           const float* __restrict pv = pos_u_.data() + row * u_cols_ + v_off;
           const float *__restrict ck = k_c_.data(), *__restrict cv = v_c_.data();
           const float is = e.inv_sigma[i];
-          for (int j = 0; j < d; ++j) kk[j] = is * (uk[j] + pk[j]) + ck[j];
-          for (int j = 0; j < d; ++j) vv[j] = is * (uv[j] + pv[j]) + cv[j];
-          for (int q = 0; q < nk; ++q) {
-            const float bq = e.bm[static_cast<Idx>(i) * nk + q];
-            const float* __restrict ykq = yk + static_cast<Idx>(q) * d;
-            const float* __restrict yvq = yv + static_cast<Idx>(q) * d;
-            for (int j = 0; j < d; ++j) kk[j] += bq * ykq[j];
-            for (int j = 0; j < d; ++j) vv[j] += bq * yvq[j];
+          const float* __restrict bi = e.bm + static_cast<Idx>(i) * nk;
+          // in blocks of columns held in registers across the K token terms (one store per value):
+          // 64 keys and 64 values in 8 AVX-512 registers (16 AVX2 ones: measured no slower than 32),
+          // 32 + 32 in 16 of NEON's 32
+#if defined(__AVX__)
+          constexpr int kBlock = 64;
+#else
+          constexpr int kBlock = 32;
+#endif
+          int j0 = 0;
+          for (; j0 + kBlock <= d; j0 += kBlock) {
+            float ak[kBlock], av[kBlock];
+            for (int j = 0; j < kBlock; ++j) ak[j] = is * (uk[j0 + j] + pk[j0 + j]) + ck[j0 + j];
+            for (int j = 0; j < kBlock; ++j) av[j] = is * (uv[j0 + j] + pv[j0 + j]) + cv[j0 + j];
+            for (int q = 0; q < nk; ++q) {
+              const float bq = bi[q];
+              const float* __restrict ykq = yk + static_cast<Idx>(q) * d + j0;
+              const float* __restrict yvq = yv + static_cast<Idx>(q) * d + j0;
+              for (int j = 0; j < kBlock; ++j) ak[j] += bq * ykq[j];
+              for (int j = 0; j < kBlock; ++j) av[j] += bq * yvq[j];
+            }
+            std::copy_n(ak, kBlock, kk + j0);
+            std::copy_n(av, kBlock, vv + j0);
+          }
+          for (int j = j0; j < d; ++j) {
+            float ak = is * (uk[j] + pk[j]) + ck[j], av = is * (uv[j] + pv[j]) + cv[j];
+            for (int q = 0; q < nk; ++q) {
+              ak += bi[q] * yk[static_cast<Idx>(q) * d + j];
+              av += bi[q] * yv[static_cast<Idx>(q) * d + j];
+            }
+            kk[j] = ak, vv[j] = av;
           }
         }
       }
