@@ -149,9 +149,11 @@ void score_rows(int hd, int nkp, const float* q, int ldq, const float* kt, float
   }
 }
 
-// out[r, :] = Σ_l p(r, l)·v[l, :] for R rows, hd = HV vectors; p(r, l) = p[r·prs + l·pls].
+// out[r, :] = scale[r]·Σ_l p(r, l)·v[l, :] for R rows, hd = HV vectors; p(r, l) = p[r·prs + l·pls];
+// scale null: 1.
 template <int R, int HV>
-void weighted_rows(int nk, const float* p, int prs, int pls, const float* v, int ldv, float* out, int ldo) {
+void weighted_rows(int nk, const float* p, int prs, int pls, const float* v, int ldv, const float* scale, float* out,
+                   int ldo) {
   VecF acc[R][HV] = {};
   for (int l = 0; l < nk; ++l) {
     VecF vv[HV];
@@ -161,31 +163,35 @@ void weighted_rows(int nk, const float* p, int prs, int pls, const float* v, int
       for (int h = 0; h < HV; ++h) acc[r][h] += pr * vv[h];
     }
   }
-  for (int r = 0; r < R; ++r)
-    for (int h = 0; h < HV; ++h) store(out + static_cast<std::ptrdiff_t>(r) * ldo + h * kLanes, acc[r][h]);
+  for (int r = 0; r < R; ++r) {
+    const float sr = scale ? scale[r] : 1.0f;
+    for (int h = 0; h < HV; ++h) store(out + static_cast<std::ptrdiff_t>(r) * ldo + h * kLanes, sr * acc[r][h]);
+  }
 }
 
 template <int HV>
-void weighted_all(int nq, int nk, const float* p, int prs, int pls, const float* v, int ldv, float* out, int ldo) {
+void weighted_all(int nq, int nk, const float* p, int prs, int pls, const float* v, int ldv, const float* scale,
+                  float* out, int ldo) {
   // accumulators: half the register file (32 vector registers with AVX-512 and NEON, 16 with AVX2)
   constexpr int kAccumulators = kLanes == 8 ? 8 : 16;
   constexpr int R = HV >= kAccumulators ? 1 : kAccumulators / HV;
   int i = 0;
   for (; i + R <= nq; i += R)
-    weighted_rows<R, HV>(nk, p + static_cast<std::ptrdiff_t>(i) * prs, prs, pls, v, ldv,
+    weighted_rows<R, HV>(nk, p + static_cast<std::ptrdiff_t>(i) * prs, prs, pls, v, ldv, scale ? scale + i : nullptr,
                          out + static_cast<std::ptrdiff_t>(i) * ldo, ldo);
   for (; i < nq; ++i)
-    weighted_rows<1, HV>(nk, p + static_cast<std::ptrdiff_t>(i) * prs, prs, pls, v, ldv,
+    weighted_rows<1, HV>(nk, p + static_cast<std::ptrdiff_t>(i) * prs, prs, pls, v, ldv, scale ? scale + i : nullptr,
                          out + static_cast<std::ptrdiff_t>(i) * ldo, ldo);
 }
 
-// out = P·V for probabilities p(r, l) = p[r·prs + l·pls].
-void weighted(int nq, int nk, int hd, const float* p, int prs, int pls, const float* v, int ldv, float* out, int ldo) {
+// out = diag(scale)·P·V for p(r, l) = p[r·prs + l·pls] (scale null: 1).
+void weighted(int nq, int nk, int hd, const float* p, int prs, int pls, const float* v, int ldv, const float* scale,
+              float* out, int ldo) {
   switch (hd % kLanes == 0 ? hd / kLanes : 0) {
-    case 1: return weighted_all<1>(nq, nk, p, prs, pls, v, ldv, out, ldo);
-    case 2: return weighted_all<2>(nq, nk, p, prs, pls, v, ldv, out, ldo);
-    case 4: return weighted_all<4>(nq, nk, p, prs, pls, v, ldv, out, ldo);
-    case 8: return weighted_all<8>(nq, nk, p, prs, pls, v, ldv, out, ldo);
+    case 1: return weighted_all<1>(nq, nk, p, prs, pls, v, ldv, scale, out, ldo);
+    case 2: return weighted_all<2>(nq, nk, p, prs, pls, v, ldv, scale, out, ldo);
+    case 4: return weighted_all<4>(nq, nk, p, prs, pls, v, ldv, scale, out, ldo);
+    case 8: return weighted_all<8>(nq, nk, p, prs, pls, v, ldv, scale, out, ldo);
     default:
       for (int r = 0; r < nq; ++r) {
         float* o = out + static_cast<std::ptrdiff_t>(r) * ldo;
@@ -195,6 +201,8 @@ void weighted(int nq, int nk, int hd, const float* p, int prs, int pls, const fl
           const float* vl = v + static_cast<std::ptrdiff_t>(l) * ldv;
           for (int d = 0; d < hd; ++d) o[d] += pr * vl[d];
         }
+        if (scale)
+          for (int d = 0; d < hd; ++d) o[d] *= scale[r];
       }
   }
 }
@@ -224,26 +232,28 @@ inline VecF exp_vec(VecF x) {
   return y * scale;
 }
 
-// Each column of s[rows, cols] (cols a multiple of kLanes) = softmax of that column, in place.
-void softmax_columns(int rows, int cols, float* s) {
-  for (int c = 0; c < cols; c += kLanes) {
-    VecF mx = load(s + c);
-    for (int l = 1; l < rows; ++l) {
-      const VecF x = load(s + static_cast<std::ptrdiff_t>(l) * cols + c);
-      mx = x > mx ? x : mx;
-    }
-    VecF sum{};
-    for (int l = 0; l < rows; ++l) {
-      float* p = s + static_cast<std::ptrdiff_t>(l) * cols + c;
-      const VecF e = exp_vec(load(p) - mx);
-      store(p, e);
-      sum += e;
-    }
-    const VecF inv = splat(1.0f) / sum;
-    for (int l = 0; l < rows; ++l) {
-      float* p = s + static_cast<std::ptrdiff_t>(l) * cols + c;
-      store(p, load(p) * inv);
-    }
+// The softmax of each column of s[rows, cols] (cols a multiple of kLanes) but for its normalisation:
+// s = exp(s − the column's max) in place, inv[c] = 1 / the column's sum. Row by row, up to eight
+// vectors of columns at a time (independent chains, sequential memory).
+void exp_columns(int rows, int cols, float* s, float* inv) {
+  constexpr int kChunk = 8;
+  for (int c0 = 0; c0 < cols; c0 += kChunk * kLanes) {
+    const int nv = std::min(kChunk, (cols - c0) / kLanes);
+    VecF mx[kChunk], sum[kChunk] = {};
+    for (int j = 0; j < nv; ++j) mx[j] = load(s + c0 + j * kLanes);
+    for (int l = 1; l < rows; ++l)
+      for (int j = 0; j < nv; ++j) {
+        const VecF x = load(s + static_cast<std::ptrdiff_t>(l) * cols + c0 + j * kLanes);
+        mx[j] = x > mx[j] ? x : mx[j];
+      }
+    for (int l = 0; l < rows; ++l)
+      for (int j = 0; j < nv; ++j) {
+        float* p = s + static_cast<std::ptrdiff_t>(l) * cols + c0 + j * kLanes;
+        const VecF e = exp_vec(load(p) - mx[j]);
+        store(p, e);
+        sum[j] += e;
+      }
+    for (int j = 0; j < nv; ++j) store(inv + c0 + j * kLanes, splat(1.0f) / sum[j]);
   }
 }
 
@@ -255,7 +265,7 @@ bool queries_transposed(int nq, int nk) { return nk >= 2 * nq; }
 }  // namespace
 
 std::size_t attention_fused_scratch(int nq, int nk, int hd) {
-  if (queries_transposed(nq, nk)) return static_cast<std::size_t>(padded(nq, kQueryTile)) * (hd + nk);
+  if (queries_transposed(nq, nk)) return static_cast<std::size_t>(padded(nq, kQueryTile)) * (hd + nk + 1);
   return static_cast<std::size_t>(padded_keys(nk)) * (hd + nq);
 }
 
@@ -275,8 +285,9 @@ void attention_fused(int nq, int nk, int hd, const float* q, int ldq, const floa
       score_rows<4, kQueryVecs>(hd, nqp, k + static_cast<std::ptrdiff_t>(l) * ldk, ldk, qt, st + static_cast<std::ptrdiff_t>(l) * nqp);
     for (; l < nk; ++l)
       score_rows<1, kQueryVecs>(hd, nqp, k + static_cast<std::ptrdiff_t>(l) * ldk, ldk, qt, st + static_cast<std::ptrdiff_t>(l) * nqp);
-    softmax_columns(nk, nqp, st);  // the padding columns are scores of zero queries: finite, unused
-    return weighted(nq, nk, hd, st, 1, nqp, v, ldv, out, ldo);
+    float* inv = st + static_cast<std::ptrdiff_t>(nk) * nqp;     // [nqp]
+    exp_columns(nk, nqp, st, inv);  // the padding columns are scores of zero queries: finite, unused
+    return weighted(nq, nk, hd, st, 1, nqp, v, ldv, inv, out, ldo);
   }
   const int nkp = padded_keys(nk);
   float* kt = scratch;                                          // [hd, nkp], the keys transposed, scaled
@@ -292,7 +303,7 @@ void attention_fused(int nq, int nk, int hd, const float* q, int ldq, const floa
   for (; i < nq; ++i)
     score_rows<1, 2>(hd, nkp, q + static_cast<std::ptrdiff_t>(i) * ldq, ldq, kt, s + static_cast<std::ptrdiff_t>(i) * nkp);
   softmax_rows(nq, nk, s, nkp);
-  weighted(nq, nk, hd, s, nkp, 1, v, ldv, out, ldo);
+  weighted(nq, nk, hd, s, nkp, 1, v, ldv, nullptr, out, ldo);
 }
 
 void attention_head(int n, int hd, const float* q, const float* k, const float* v, int ld, float scale, float* out,
