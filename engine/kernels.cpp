@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <numbers>
 #include <unsupported/Eigen/SpecialFunctions>
 
@@ -131,9 +132,10 @@ constexpr int kQueryTile = kQueryVecs * kLanes;
 int padded(int n, int tile) { return (n + tile - 1) / tile * tile; }
 int padded_keys(int nk) { return padded(nk, kKeyTile); }
 
-// scores[r, :] = q[r, :]·ktᵀ for R rows of q, over all nkp columns of kt [hd, nkp] (NV vectors per tile).
+// scores[r, :] = q[r, :]·ktᵀ for R rows of q, over all nkp columns of kt [hd, nkp] (NV vectors per
+// tile); colmax (nkp values, or null) takes the maximum of each column of scores written.
 template <int R, int NV>
-void score_rows(int hd, int nkp, const float* q, int ldq, const float* kt, float* s) {
+void score_rows(int hd, int nkp, const float* q, int ldq, const float* kt, float* s, float* colmax = nullptr) {
   for (int l = 0; l < nkp; l += NV * kLanes) {
     VecF acc[R][NV] = {};
     for (int d = 0; d < hd; ++d) {
@@ -146,6 +148,12 @@ void score_rows(int hd, int nkp, const float* q, int ldq, const float* kt, float
     }
     for (int r = 0; r < R; ++r)
       for (int j = 0; j < NV; ++j) store(s + static_cast<std::ptrdiff_t>(r) * nkp + l + j * kLanes, acc[r][j]);
+    if (colmax)
+      for (int j = 0; j < NV; ++j) {
+        VecF mx = load(colmax + l + j * kLanes);
+        for (int r = 0; r < R; ++r) mx = acc[r][j] > mx ? acc[r][j] : mx;
+        store(colmax + l + j * kLanes, mx);
+      }
   }
 }
 
@@ -232,24 +240,19 @@ inline VecF exp_vec(VecF x) {
   return y * scale;
 }
 
-// The softmax of each column of s[rows, cols] (cols a multiple of kLanes) but for its normalisation:
-// s = exp(s − the column's max) in place, inv[c] = 1 / the column's sum. Row by row, up to eight
-// vectors of columns at a time (independent chains, sequential memory).
-void exp_columns(int rows, int cols, float* s, float* inv) {
+// The softmax of each column of s[rows, cols] (cols a multiple of kLanes) but for its normalisation,
+// given each column's maximum mx: s = exp(s − mx) in place, inv[c] = 1 / the column's sum. Row by
+// row, up to eight vectors of columns at a time (independent chains, sequential memory).
+void exp_columns(int rows, int cols, float* s, const float* mx, float* inv) {
   constexpr int kChunk = 8;
   for (int c0 = 0; c0 < cols; c0 += kChunk * kLanes) {
     const int nv = std::min(kChunk, (cols - c0) / kLanes);
-    VecF mx[kChunk], sum[kChunk] = {};
-    for (int j = 0; j < nv; ++j) mx[j] = load(s + c0 + j * kLanes);
-    for (int l = 1; l < rows; ++l)
-      for (int j = 0; j < nv; ++j) {
-        const VecF x = load(s + static_cast<std::ptrdiff_t>(l) * cols + c0 + j * kLanes);
-        mx[j] = x > mx[j] ? x : mx[j];
-      }
+    VecF m[kChunk], sum[kChunk] = {};
+    for (int j = 0; j < nv; ++j) m[j] = load(mx + c0 + j * kLanes);
     for (int l = 0; l < rows; ++l)
       for (int j = 0; j < nv; ++j) {
         float* p = s + static_cast<std::ptrdiff_t>(l) * cols + c0 + j * kLanes;
-        const VecF e = exp_vec(load(p) - mx[j]);
+        const VecF e = exp_vec(load(p) - m[j]);
         store(p, e);
         sum[j] += e;
       }
@@ -275,19 +278,22 @@ void attention_fused(int nq, int nk, int hd, const float* q, int ldq, const floa
     const int nqp = padded(nq, kQueryTile);
     float* qt = scratch;                                          // [hd, nqp], the queries transposed, scaled
     float* st = scratch + static_cast<std::ptrdiff_t>(hd) * nqp;  // [nk, nqp]
+    float* mx = st + static_cast<std::ptrdiff_t>(nk) * nqp;  // [nqp], each query's highest score, then 1 / its sum
     for (int d = 0; d < hd; ++d) {
       float* row = qt + static_cast<std::ptrdiff_t>(d) * nqp;
       for (int r = 0; r < nq; ++r) row[r] = q[static_cast<std::ptrdiff_t>(r) * ldq + d] * scale;
       std::fill(row + nq, row + nqp, 0.0f);
     }
+    std::fill_n(mx, nqp, -std::numeric_limits<float>::infinity());
     int l = 0;
     for (; l + 4 <= nk; l += 4)
-      score_rows<4, kQueryVecs>(hd, nqp, k + static_cast<std::ptrdiff_t>(l) * ldk, ldk, qt, st + static_cast<std::ptrdiff_t>(l) * nqp);
+      score_rows<4, kQueryVecs>(hd, nqp, k + static_cast<std::ptrdiff_t>(l) * ldk, ldk, qt,
+                                st + static_cast<std::ptrdiff_t>(l) * nqp, mx);
     for (; l < nk; ++l)
-      score_rows<1, kQueryVecs>(hd, nqp, k + static_cast<std::ptrdiff_t>(l) * ldk, ldk, qt, st + static_cast<std::ptrdiff_t>(l) * nqp);
-    float* inv = st + static_cast<std::ptrdiff_t>(nk) * nqp;     // [nqp]
-    exp_columns(nk, nqp, st, inv);  // the padding columns are scores of zero queries: finite, unused
-    return weighted(nq, nk, hd, st, 1, nqp, v, ldv, inv, out, ldo);
+      score_rows<1, kQueryVecs>(hd, nqp, k + static_cast<std::ptrdiff_t>(l) * ldk, ldk, qt,
+                                st + static_cast<std::ptrdiff_t>(l) * nqp, mx);
+    exp_columns(nk, nqp, st, mx, mx);  // the padding columns are scores of zero queries: finite, unused
+    return weighted(nq, nk, hd, st, 1, nqp, v, ldv, mx, out, ldo);
   }
   const int nkp = padded_keys(nk);
   float* kt = scratch;                                          // [hd, nkp], the keys transposed, scaled
