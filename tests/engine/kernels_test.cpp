@@ -156,17 +156,21 @@ TEST(Kernels, AttentionHeadMatchesNaive) {
 }
 
 // The world model's heads: query tiles with remainders, ragged key tiles, vector and scalar head
-// widths; compared with a double-precision loop.
+// widths, both layouts (few keys per query: keys transposed; many: queries transposed, column
+// softmax), and scores so peaked (scale ×40) that the exp underflows for most keys; compared with a
+// double-precision loop.
 TEST(Kernels, AttentionFusedMatchesNaive) {
-  for (const auto& [nq, nk, hd] : {std::array{49, 196, 16}, std::array{8, 8, 32}, std::array{5, 37, 64},
-                                   std::array{3, 1, 16}, std::array{7, 50, 12}, std::array{49, 196, 128}}) {
-    SCOPED_TRACE(testing::Message() << "nq " << nq << " nk " << nk << " hd " << hd);
+  for (const auto& [nq, nk, hd, peaked] :
+       {std::array{49, 196, 16, 0}, std::array{8, 8, 32, 0}, std::array{5, 37, 64, 0}, std::array{3, 1, 16, 0},
+        std::array{7, 50, 12, 0}, std::array{49, 196, 128, 0}, std::array{49, 196, 32, 1}, std::array{17, 20, 32, 1},
+        std::array{1, 3, 32, 0}}) {
+    SCOPED_TRACE(testing::Message() << "nq " << nq << " nk " << nk << " hd " << hd << " peaked " << peaked);
     const int ldq = hd + 3, ldk = 2 * hd, ldv = hd + 1, ldo = hd + 5;
     const auto q = random_normal(static_cast<std::size_t>(nq) * ldq, 21);
     const auto k = random_normal(static_cast<std::size_t>(nk) * ldk, 22);
     const auto v = random_normal(static_cast<std::size_t>(nk) * ldv, 23);
     std::vector<float> out(static_cast<std::size_t>(nq) * ldo, -7.0f), scratch(attention_fused_scratch(nq, nk, hd));
-    const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
+    const float scale = (peaked ? 40.0f : 1.0f) / std::sqrt(static_cast<float>(hd));
     attention_fused(nq, nk, hd, q.data(), ldq, k.data(), ldk, v.data(), ldv, scale, out.data(), ldo, scratch.data());
     for (int i = 0; i < nq; ++i) {
       std::vector<double> w(nk);
