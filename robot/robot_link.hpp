@@ -1,5 +1,5 @@
 // The robot as the navigator sees it (ARCHITECTURE.md, runtime modes): the newest camera frame and
-// pose on the link's clock, waypoints to follow, stop. Implemented by the embedded simulator
+// pose on the link's clock, waypoints to follow (or a velocity to drive by hand), stop. Implemented by the embedded simulator
 // (server/sim_robot) and by the DDS link to a G1 or to `relnwm sim serve-dds` (robot/dds/dds_link).
 // Every method may be called from any thread.
 #pragma once
@@ -13,6 +13,7 @@
 
 #include "engine/se2.hpp"
 #include "robot/frame.hpp"
+#include "robot/waypoint_follower.hpp"
 
 namespace relnwm::robot {
 
@@ -31,6 +32,12 @@ class RobotLink {
   virtual void follow(std::vector<Waypoint> waypoints) = 0;
   /// Stand still now, until the next follow(). Never blocks for long (the e-stop calls it).
   virtual void halt() = 0;
+  /// Driving by hand: velocity `v` in the robot frame (x forward, y left, ω counter-clockwise),
+  /// within the motion layer's limits, for at most `hold_s` unless renewed (the dead-man, kept by
+  /// the link itself); a zero `v` stops now. Replaces the waypoints; follow() and halt() end it.
+  /// Ignored while the link's e-stop is latched; throws relnwm::Error where the link cannot drive
+  /// by velocity (the DDS link with only a local planner's /way_point to talk to).
+  virtual void drive(const Velocity& v, double hold_s) = 0;
   /// The e-stop: halt, and whatever more the link is configured to do (the G1: Damp). A link that
   /// latches it ignores follow() until release_estop(); no start lifts it.
   virtual void estop() { halt(); }

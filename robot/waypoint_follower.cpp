@@ -33,16 +33,34 @@ WaypointFollower::WaypointFollower(FollowerConfig config) : config_(std::move(co
 void WaypointFollower::set_path(std::vector<Waypoint> waypoints) {
   waypoints_ = std::move(waypoints);
   index_ = 0;
+  driving_ = false;
 }
 
 void WaypointFollower::clear() {
   waypoints_.clear();
   index_ = 0;
+  driving_ = false;
+}
+
+void WaypointFollower::set_velocity(const Velocity& v, double until) {
+  waypoints_.clear();
+  index_ = 0;
+  drive_ = clamp_velocity(v, config_.limits);
+  driving_ = drive_.vx != 0 || drive_.vy != 0 || drive_.omega != 0;
+  drive_until_ = until;
+  if (!driving_) last_ = {};
 }
 
 Velocity WaypointFollower::step(const engine::Pose2& pose, double now, double dt) {
   Velocity want;
-  if (!waypoints_.empty()) {
+  if (driving_) {
+    if (!(now < drive_until_)) {  // the dead-man: no renewal in time, stop now
+      driving_ = false;
+      last_ = {};
+      return last_;
+    }
+    want = drive_;
+  } else if (!waypoints_.empty()) {
     auto dist = [&](const Waypoint& w) { return std::hypot(w.pose.x - pose.x, w.pose.y - pose.y); };
     while (index_ + 1 < waypoints_.size() && dist(waypoints_[index_]) < config_.lookahead_m) ++index_;
     const Waypoint& target = waypoints_[index_];

@@ -6,6 +6,7 @@
 //   WaypointFollower f(config);
 //   f.set_path(waypoints);                       // odometry frame, link clock
 //   Velocity v = f.step(pose, now, 0.05);        // robot frame: x forward, y left, ω counter-clockwise
+//   f.set_velocity({0.3, 0, 0}, now + 0.3);     // or driven by hand, for at most 0.3 s
 #pragma once
 
 #include <vector>
@@ -68,6 +69,14 @@ class WaypointFollower {
   /// No more waypoints: the next steps ramp down to standstill.
   void clear();
   bool has_path() const { return !waypoints_.empty(); }
+  /// Driving by hand: command `v` (robot frame; clamped, and reached within the acceleration
+  /// limits) until `until` on the link's clock, then stop at once (a stop command, as the G1's
+  /// StopMove: its controller brakes); a newer call renews it. Replaces the path; set_path() and
+  /// clear() end it. A zero `v` is a stop now.
+  void set_velocity(const Velocity& v, double until);
+  bool driving() const { return driving_; }
+  /// Following waypoints or driving: step() has something to command.
+  bool active() const { return has_path() || driving_; }
   /// The velocity to command now, `dt` after the previous step.
   Velocity step(const engine::Pose2& pose, double now, double dt);
   /// The last commanded velocity.
@@ -81,6 +90,9 @@ class WaypointFollower {
   std::vector<Waypoint> waypoints_;
   std::size_t index_ = 0;
   Velocity last_;
+  bool driving_ = false;
+  Velocity drive_;
+  double drive_until_ = 0;
 };
 
 }  // namespace relnwm::robot

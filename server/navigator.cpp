@@ -305,9 +305,9 @@ void Navigator::start(double now) {
   planned_since_start_ = false;
 }
 
-void Navigator::pause() {
+void Navigator::pause(const std::string& reason) {
   if (mode_ != NavMode::navigating) throw Error("cannot pause: not navigating (mode " + std::string(config::enum_name(mode_)) + ")");
-  enter(NavMode::paused, "paused by the operator");
+  enter(NavMode::paused, reason);
 }
 
 void Navigator::resume(double now) {

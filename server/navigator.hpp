@@ -205,7 +205,7 @@ class Navigator {
   void clear_goal();
   /// idle/paused/arrived/stopped/fault → navigating. Needs a goal and no latched e-stop.
   void start(double now);
-  void pause();
+  void pause(const std::string& reason = "paused by the operator");
   void resume(double now);
   void stop(const std::string& reason = "operator stop");
   /// Always allowed: stops now and latches until release_estop().

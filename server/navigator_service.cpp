@@ -2,11 +2,21 @@
 
 #include "engine/core/fault_barrier.hpp"
 
+#include <cmath>
+#include <cstdio>
 #include <exception>
 #include <string>
 #include <vector>
 
 namespace relnwm::server {
+
+namespace {
+std::string fixed_s(double s) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.2f", s);
+  return b;
+}
+}  // namespace
 
 using Clock = std::chrono::steady_clock;
 using robot::seconds_since;
@@ -64,6 +74,7 @@ void NavigatorService::estop() {
   {
     std::lock_guard motion(motion_mu_);  // no follow() between the flag and the stop
     estop_pending_.store(true);          // a plan finishing now must not move the robot again
+    if (drive_.active) drive_ = {.active = false, .velocity = {}, .since = drive_.since, .ended = "e-stop"};
     robot_.estop();                      // now, even while a plan is being computed
   }
   std::lock_guard lock(mu_);
@@ -78,6 +89,7 @@ void NavigatorService::fault(const std::string& reason) {
   {
     std::lock_guard motion(motion_mu_);  // like estop(): no follow() between the flag and the halt
     fault_pending_.store(true);
+    if (drive_.active) drive_ = {.active = false, .velocity = {}, .since = drive_.since, .ended = "fault: " + reason};
     robot_.halt();
   }
   std::lock_guard lock(mu_);
@@ -86,6 +98,62 @@ void NavigatorService::fault(const std::string& reason) {
                       n.fault(reason);
                     },
                     std::promise<void>(), nullptr});
+}
+
+void NavigatorService::drive(const robot::Velocity& v, double hold_s) {
+  if (!(hold_s > 0)) throw Error("drive: the hold must be > 0 s");
+  if (!std::isfinite(v.vx) || !std::isfinite(v.vy) || !std::isfinite(v.omega))
+    throw Error("drive: vx, vy and omega must be finite numbers");
+  const bool stop = v.vx == 0 && v.vy == 0 && v.omega == 0;
+  bool pause = false;
+  {
+    std::lock_guard motion(motion_mu_);
+    if (stop) {
+      if (drive_.active) end_drive_locked("stopped by the operator");
+      return;
+    }
+    if (halted_.load() || !running_.load()) throw Error("cannot drive: the navigator is stopping");
+    if (estop_pending_.load() || status().estop) throw Error("cannot drive: the e-stop is latched (release it first)");
+    if (fault_pending_.load()) throw Error("cannot drive: a fault is being handled");
+    if (const std::string f = robot_.fault(); !f.empty()) throw Error("cannot drive: robot link: " + f);
+    robot_.drive(v, hold_s);  // may refuse (throws): then nothing changed
+    const double now = seconds_since(epoch_);
+    if (!drive_.active) {
+      drive_.since = now;
+      pause = true;
+    }
+    drive_.active = true;
+    drive_.velocity = v;
+    drive_.ended.clear();
+    drive_until_ = now + hold_s;
+    drive_hold_s_ = hold_s;
+  }
+  if (pause) {  // navigation pauses, visibly; no caller waits (this runs on a WebSocket strand)
+    std::lock_guard lock(mu_);
+    queue_.push_back({[](Navigator& n, double) {
+                        if (n.status().mode == NavMode::navigating) n.pause("paused: driving by hand");
+                      },
+                      std::promise<void>(), nullptr});
+  }
+}
+
+bool NavigatorService::stop_driving(const std::string& why) {
+  std::lock_guard motion(motion_mu_);
+  if (!drive_.active) return false;
+  end_drive_locked(why);
+  return true;
+}
+
+void NavigatorService::end_drive_locked(const std::string& why) {
+  drive_.active = false;
+  drive_.velocity = {};
+  drive_.ended = why;
+  robot_.halt();
+}
+
+NavigatorService::DriveStatus NavigatorService::drive_status() const {
+  std::lock_guard motion(motion_mu_);
+  return drive_;
 }
 
 NavigatorStatus NavigatorService::status() const {
@@ -160,18 +228,29 @@ void NavigatorService::step(Seen& seen) {
   for (std::size_t i = 0; i < commands.size(); ++i)
     results[i] ? commands[i].done.set_exception(results[i]) : commands[i].done.set_value();
   // A link fault (a dead peer, stale sensors) ends navigation; the link has stopped the robot itself.
-  if (const std::string f = robot_.fault(); !f.empty()) nav_.fault("robot link: " + f);
-  const MotionCommand c = nav_.tick(seconds_since(epoch_));
-  if (c.kind == MotionCommand::Kind::follow) {
-    if (const std::string f = robot_.fault(); !f.empty()) {
-      nav_.fault("robot link: " + f);  // it failed during the plan: the plan is not followed
+  const std::string link_fault = robot_.fault();
+  if (!link_fault.empty()) nav_.fault("robot link: " + link_fault);
+  const double now = seconds_since(epoch_);
+  const MotionCommand c = nav_.tick(now);
+  {
+    std::lock_guard motion(motion_mu_);
+    if (drive_.active) {  // driving by hand owns the motion: no plan moves the robot, no tick halts it
+      if (!link_fault.empty())
+        end_drive_locked("robot link: " + link_fault);
+      else if (!(now < drive_until_))
+        end_drive_locked("the dead-man: no drive command within " + fixed_s(drive_hold_s_) + " s");
     } else {
-      std::lock_guard motion(motion_mu_);
-      if (!estop_pending_.load() && !fault_pending_.load() && !halted_.load()) robot_.follow(c.waypoints);
+      if (c.kind == MotionCommand::Kind::follow) {
+        if (const std::string f = robot_.fault(); !f.empty()) {
+          nav_.fault("robot link: " + f);  // it failed during the plan: the plan is not followed
+        } else if (!estop_pending_.load() && !fault_pending_.load() && !halted_.load()) {
+          robot_.follow(c.waypoints);
+        }
+      }
+      if (c.kind == MotionCommand::Kind::stop) robot_.halt();
+      if (nav_.status().mode != NavMode::navigating && c.kind != MotionCommand::Kind::stop) robot_.halt();
     }
   }
-  if (c.kind == MotionCommand::Kind::stop) robot_.halt();
-  if (nav_.status().mode != NavMode::navigating && c.kind != MotionCommand::Kind::stop) robot_.halt();
   const NavigatorStatus s = nav_.status();
   const auto plan = nav_.last_plan();
   {

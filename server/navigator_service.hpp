@@ -8,6 +8,7 @@
 //   svc.start();
 //   svc.call([](Navigator& n, double now) { n.start(now); });   // blocks until run; rethrows
 //   NavigatorStatus s = svc.status();                         // a copy, any thread
+//   svc.drive({0.3, 0, 0}, 0.3);                              // by hand, renewed within 0.3 s
 #pragma once
 
 #include <atomic>
@@ -62,6 +63,23 @@ class NavigatorService {
   /// robot is halted at once from this thread, the navigator enters fault at its next tick.
   void fault(const std::string& reason);
 
+  /// Driving by hand (teleoperation): `v` in the robot frame for at most `hold_s` unless renewed
+  /// (the dead-man: this thread's tick halts the robot when it lapses, and the link stops on its
+  /// own at the same deadline). Navigating pauses ("paused: driving by hand") and no plan moves the
+  /// robot while driving. A zero `v` stops now and ends driving. Refused (relnwm::Error, saying why)
+  /// while an e-stop is latched or pending, a fault is pending, the link reports a fault, or the
+  /// service is stopping; the link's own refusal (RobotLink::drive) is rethrown.
+  void drive(const robot::Velocity& v, double hold_s);
+  /// Ends driving now, halting the robot; false when it was not driving.
+  bool stop_driving(const std::string& why);
+  struct DriveStatus {
+    bool active = false;
+    robot::Velocity velocity;  // the last command (as given; the link clamps it)
+    double since = 0;          // when this drive began (seconds since the epoch)
+    std::string ended;         // why the last drive ended ("" while driving or never)
+  };
+  DriveStatus drive_status() const;
+
   NavigatorStatus status() const;
   std::shared_ptr<const PlanRecord> last_plan() const;
   void set_listener(Listener listener);
@@ -81,7 +99,10 @@ class NavigatorService {
   std::atomic<bool> estop_pending_{false};
   std::atomic<bool> fault_pending_{false};
   std::atomic<bool> halted_{false};  // stop() has begun
-  std::mutex motion_mu_;  // estop() and the loop's check-then-follow: an e-stop is never overtaken
+  mutable std::mutex motion_mu_;  // estop() and the loop's check-then-follow: an e-stop is never overtaken; guards drive_
+  DriveStatus drive_;
+  double drive_until_ = 0, drive_hold_s_ = 0;
+  void end_drive_locked(const std::string& why);  // under motion_mu_
   std::mutex mu_;  // guards the queue and the listener
   struct Queued {
     Command command;

@@ -49,6 +49,10 @@ void StreamsConfig::validate() const {
   if (!(path_step_m > 0)) throw Error("streams.path_step_m must be > 0");
 }
 
+void TeleopConfig::validate() const {
+  if (!(deadman_s >= 0.05 && deadman_s <= 2.0)) throw Error("teleop.deadman_s: must be within [0.05, 2] s");
+}
+
 void ServeConfig::validate() const {
   if (mode != "sim" && mode != "sim-dds" && mode != "g1") throw Error("mode: '" + mode + "' is not one of sim, sim-dds, g1");
 #if !RELNWM_WITH_DDS
@@ -63,6 +67,7 @@ void ServeConfig::validate() const {
   http.validate();
   navigator.validate();
   streams.validate();
+  teleop.validate();
   sim.sim.validate();
   if (!(sim.camera_hz > 0) || !(sim.physics_hz > 0)) throw Error("sim.camera_hz and sim.physics_hz must be > 0");
   sim.follower.validate();
@@ -144,6 +149,11 @@ struct OnboardServer::Impl {
   http::Gauge& still_share;
   http::Gauge& planner_behind;
   http::Gauge& thread_faults_metric;
+  http::Counter& drive_commands;
+
+  // driving by hand: the limits (the planner's and the motion layer's), the client that drives
+  robot::VelocityLimits drive_limits;
+  std::atomic<http::ClientId> driver{0};
 
   // streams: the newest camera JPEG and plan message (newest wins), the path and energy history
   mutable std::mutex mu;
@@ -196,12 +206,18 @@ struct OnboardServer::Impl {
         planner_behind(http.metrics().gauge("relnwm_planner_behind",
                                             "1 while plans take longer than a plan's executed steps (the path is extended)")),
         thread_faults_metric(http.metrics().gauge("relnwm_thread_faults",
-                                                  "exceptions caught by a thread's barrier since the start (each stopped the robot)")) {
+                                                  "exceptions caught by a thread's barrier since the start (each stopped the robot)")),
+        drive_commands(http.metrics().counter("relnwm_drive_commands_total", "drive-by-hand commands taken")),
+        drive_limits(teleop_limits(cfg)) {
 #if RELNWM_WITH_SIM
     if (cfg.mode == "sim-dds") sim_views = std::make_shared<SimViewRenderer>(cfg.sim.sim, cfg.sim.seed);
 #endif
     add_routes();
     http.on_ws_message([this](http::ClientId c, std::string_view m) { on_ws(c, m); });
+    http.on_ws_close([this](http::ClientId c) {
+      if (driver.load() == c && nav.stop_driving("the driver's connection closed"))
+        log::warn("drive_stopped").kv("why", "the driver's connection closed");
+    });
     http.on_fault([this](const std::string& what) { nav.fault("internal error on an HTTP thread: " + what); });
     nav.set_listener([this](const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& p,
                             const std::vector<NavEvent>& events) { on_nav(s, p, events); });
@@ -227,6 +243,57 @@ struct OnboardServer::Impl {
 #else
     throw Error("mode '" + c.mode + "': this build has no DDS robot link");
 #endif
+  }
+
+  // ---- driving by hand ----
+  // Forward, sideways and turning within both the planner's and the motion layer's limits (an
+  // operator drives no faster than the navigator); backward within the motion layer's, which the
+  // planner never uses (its camera cannot see behind) but an operator backing out of a corner needs.
+  static robot::VelocityLimits teleop_limits(const ServeConfig& c) {
+    robot::VelocityLimits l = c.mode == "sim" ? c.sim.follower.limits : c.dds.follower.limits;
+    const engine::PlannerConfig& p = c.navigator.planner;
+    l.max_forward_mps = std::min(l.max_forward_mps, p.max_forward_mps);
+    l.max_lateral_mps = std::min(l.max_lateral_mps, p.max_lateral_mps);
+    l.max_yaw_rate_rps = std::min(l.max_yaw_rate_rps, p.max_yaw_rate_rps);
+    return l;
+  }
+
+  // One drive command (WebSocket "drive", POST /api/v1/drive): {vx, vy, omega} in m/s and rad/s,
+  // each optional (0), under the control lock; holds for teleop.deadman_s unless renewed.
+  Json drive(const Json& body, const std::string& lease, http::ClientId client) {
+    require_lock(lease);
+    auto number = [&](const char* k) {
+      if (!body.contains(k)) return 0.0;
+      if (!body[k].is_number() || !std::isfinite(body[k].get<double>()))
+        throw HttpError(400, "bad request", std::string(k) + ": must be a finite number (m/s, rad/s for omega)");
+      return body[k].get<double>();
+    };
+    const robot::Velocity v = robot::clamp_velocity({number("vx"), number("vy"), number("omega")}, drive_limits);
+    const bool was = nav.drive_status().active;
+    try {
+      nav.drive(v, cfg.teleop.deadman_s);
+    } catch (const Error& e) {
+      throw HttpError(409, "refused", e.what());
+    }
+    driver.store(client);
+    drive_commands.inc();
+    if (!was && (v.vx != 0 || v.vy != 0 || v.omega != 0)) log::info("drive_started").kv("client", client);
+    return {{"vx", v.vx}, {"vy", v.vy}, {"omega", v.omega}, {"hold_s", cfg.teleop.deadman_s}};
+  }
+
+  Json drive_json() const {
+    const auto d = nav.drive_status();
+    const auto& l = drive_limits;
+    return {{"active", d.active},
+            {"velocity", {{"vx", d.velocity.vx}, {"vy", d.velocity.vy}, {"omega", d.velocity.omega}}},
+            {"since", d.active ? Json(d.since) : Json(nullptr)},
+            {"ended", d.ended.empty() ? Json(nullptr) : Json(d.ended)},
+            {"deadman_s", cfg.teleop.deadman_s},
+            {"limits",
+             {{"max_forward_mps", l.max_forward_mps},
+              {"max_backward_mps", l.max_backward_mps},
+              {"max_lateral_mps", l.max_lateral_mps},
+              {"max_yaw_rate_rps", l.max_yaw_rate_rps}}}};
   }
 
   // ---- state ----
@@ -262,6 +329,7 @@ struct OnboardServer::Impl {
     j["link"] = std::move(link);
     const auto c = lock.snapshot(t);
     j["control"] = {{"held", c.held}, {"holder", c.holder}, {"expires_in_s", c.expires_in_s}, {"lease_s", lock.lease_s()}};
+    j["drive"] = drive_json();
     std::lock_guard g(mu);
     j["goal"] = {{"id", active_goal.empty() ? Json(nullptr) : Json(active_goal)},
                  {"energy", s.goal_energy ? Json(*s.goal_energy) : Json(nullptr)}};
@@ -284,7 +352,7 @@ struct OnboardServer::Impl {
       while (static_cast<int>(energy_history.size()) > cfg.streams.energy_history) energy_history.pop_front();
       goal_energy.set(*s.goal_energy);
     }
-    if (s.pose && s.mode == NavMode::navigating) {
+    if (s.pose && (s.mode == NavMode::navigating || nav.drive_status().active)) {
       const bool far = path.empty() || std::hypot(s.pose->x - path.back().first, s.pose->y - path.back().second) >=
                                            cfg.streams.path_step_m;
       if (far) path.emplace_back(s.pose->x, s.pose->y);
@@ -442,6 +510,8 @@ struct OnboardServer::Impl {
   // `lease`: the caller's, checked again on the navigator thread at the moment a start or resume
   // commits the robot to move (prepare_motion can take seconds, and the lock can change hands meanwhile)
   void navigation(const std::string& op, const std::string& lease) {
+    if ((op == "start" || op == "resume" || op == "stop") && nav.stop_driving("navigation: " + op))
+      log::info("drive_stopped").kv("why", "navigation " + op);
     if (op == "start" || op == "resume") {  // the robot must be able to move first (the G1: its walk mode)
       if (nav.status().estop)  // before the walk mode is touched: a latched e-stop refuses anyway
         throw HttpError(409, "refused", "cannot " + op + ": the e-stop is latched (release it first)");
@@ -475,7 +545,7 @@ struct OnboardServer::Impl {
       command([](Navigator& n, double) { n.release_estop(); });
       robot.release_estop();  // the link's latch too (no start lifts it)
     } else {
-      throw HttpError(400, "unknown command", "'" + op + "' (start, pause, resume, stop, release_estop, estop, ping)");
+      throw HttpError(400, "unknown command", "'" + op + "' (start, pause, resume, stop, release_estop, estop, ping, drive, drive_stop)");
     }
   }
 
@@ -684,6 +754,20 @@ struct OnboardServer::Impl {
             command([](Navigator&, double) {});
             return Response::json(state_json());
           });
+    r.add("POST", "/api/v1/drive", Access::control,
+          "drive by hand: {vx, vy, omega} (m/s, rad/s) for teleop.deadman_s unless renewed; pauses navigation",
+          [this](const Request& q) {
+            const Json b = q.body.empty() ? Json::object() : http::json_body(q);
+            if (!b.is_object()) throw HttpError(400, "bad request", "the body must be a JSON object");
+            for (const auto& [k, v] : b.items())
+              if (k != "vx" && k != "vy" && k != "omega") throw HttpError(400, "bad request", "unknown field '" + k + "' (vx, vy, omega)");
+            return Response::json({{"drive", drive(b, lease_of(q), 0)}, {"state", state_json(false)}});
+          });
+    r.add("POST", "/api/v1/drive/stop", Access::read, "stop driving by hand now (any client, no lock needed)",
+          [this](const Request&) {
+            nav.stop_driving("stopped by the operator");
+            return Response::json(state_json(false));
+          });
     r.add("POST", "/api/v1/estop/release", Access::control, "release a latched e-stop", [this](const Request& q) {
       require_lock(lease_of(q));
       navigation("release_estop", lease_of(q));
@@ -842,6 +926,26 @@ struct OnboardServer::Impl {
     }
     if (op == "ping") {
       http.send_reply(client, http::dump_json(Json{{"type", "reply"}, {"id", id}, {"ok", true}, {"time", now()}}));
+      return;
+    }
+    if (op == "drive" || op == "drive_stop") {  // on this strand too: ~10 per second while a key is held
+      Json reply{{"type", "reply"}, {"id", id}};
+      try {
+        for (const auto& [k, v] : m.items())
+          if (k != "type" && k != "id" && k != "op" && k != "lease" && (op == "drive_stop" || (k != "vx" && k != "vy" && k != "omega")))
+            throw HttpError(400, "bad request", "unknown field '" + k + "' of " + op);
+        if (op == "drive") {
+          reply["drive"] = drive(m, lease, client);
+        } else {
+          nav.stop_driving("stopped by the operator");
+        }
+        reply["ok"] = true;
+      } catch (const HttpError& e) {
+        reply["ok"] = false;
+        reply["error"] = e.error();
+        reply["detail"] = e.detail();
+      }
+      http.send_reply(client, http::dump_json(reply));
       return;
     }
     post([this, client, id, op, lease] {

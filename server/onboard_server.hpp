@@ -43,6 +43,16 @@ struct StreamsConfig {
   void validate() const;
 };
 
+/// Driving by hand from the UI or the API (docs/api.md, "Driving by hand").
+struct TeleopConfig {
+  double deadman_s = 0.3;  // a drive command holds this long; none newer: the robot stops
+  template <class V>
+  void visit(V& v) {
+    v("deadman_s", deadman_s, "a drive command moves the robot for at most this long unless renewed (s)");
+  }
+  void validate() const;
+};
+
 /// The simulator (mode "sim": embedded; mode "sim-dds": what `relnwm sim serve-dds` runs).
 struct SimLinkConfig {
   std::uint64_t seed = 7;  // the world
@@ -72,6 +82,7 @@ struct ServeConfig {
   NavigatorConfig navigator;
   GoalStoreConfig goals;
   StreamsConfig streams;
+  TeleopConfig teleop;
   SimLinkConfig sim;
   robot::dds::DdsLinkConfig dds;
   robot::dds::SimPeerConfig sim_peer;
@@ -91,6 +102,7 @@ struct ServeConfig {
     v("navigator", navigator, "navigator and planner");
     v("goals", goals, "goal uploads");
     v("streams", streams, "live streams");
+    v("teleop", teleop, "driving by hand");
     v("sim", sim, "the simulator (mode sim; and `relnwm sim serve-dds` for mode sim-dds)");
     v("dds", dds, "the DDS robot link (modes g1 and sim-dds)");
     v("sim_peer", sim_peer, "how `relnwm sim serve-dds` plays the G1 (mode sim-dds)");

@@ -46,6 +46,15 @@ std::optional<std::pair<engine::Pose2, double>> SimRobot::latest_pose() const {
 void SimRobot::follow(std::vector<Waypoint> waypoints) {
   std::lock_guard lock(mu_);
   waypoints_ = std::move(waypoints);
+  drive_.reset();
+  new_path_ = true;
+}
+
+void SimRobot::drive(const robot::Velocity& v, double hold_s) {
+  const double until = seconds_since(epoch_) + hold_s;
+  std::lock_guard lock(mu_);
+  waypoints_.clear();
+  drive_ = {v, until};
   new_path_ = true;
 }
 
@@ -56,6 +65,7 @@ nlohmann::json SimRobot::describe() const {
 void SimRobot::halt() {
   std::lock_guard lock(mu_);
   waypoints_.clear();
+  drive_.reset();
   new_path_ = true;
 }
 
@@ -123,8 +133,11 @@ void SimRobot::loop() {
       {
         std::lock_guard lock(mu_);
         if (new_path_) {
-          if (waypoints_.empty()) follower.clear();  // ramps down to standstill within the limits
-          else follower.set_path(waypoints_);
+          if (drive_) follower.set_velocity(drive_->first, drive_->second);
+          else if (!waypoints_.empty()) follower.set_path(waypoints_);
+          else if (follower.driving()) follower.set_velocity({}, now);  // driven by hand: a stop command, at once
+          else follower.clear();  // a path ramps down to standstill within the limits
+          drive_.reset();
           new_path_ = false;
         }
         pose_ = {{p.x, p.y, p.yaw}, now};

@@ -54,6 +54,7 @@ class SimRobot final : public robot::RobotLink {
   void follow(std::vector<Waypoint> waypoints) override;
   /// Stand still until the next follow().
   void halt() override;
+  void drive(const robot::Velocity& v, double hold_s) override;
   nlohmann::json describe() const override;
   int collisions() const override { return collisions_.load(); }
   /// A view of a free place `min_m`..`max_m` of free path from the robot, rendered on the
@@ -71,11 +72,12 @@ class SimRobot final : public robot::RobotLink {
   std::thread thread_;
   std::atomic<bool> running_{false};
   std::atomic<int> collisions_{0};
-  mutable std::mutex mu_;  // guards the three below
+  mutable std::mutex mu_;  // guards the members below
   std::shared_ptr<const StampedFrame> frame_;
   std::optional<std::pair<engine::Pose2, double>> pose_;
   std::vector<Waypoint> waypoints_;
-  bool new_path_ = false;  // waypoints_ changed since the loop last took them
+  std::optional<std::pair<robot::Velocity, double>> drive_;  // driven by hand: the velocity and until when
+  bool new_path_ = false;  // waypoints_ or drive_ changed since the loop last took them
   std::deque<std::pair<std::function<void(robot::sim::Simulator&)>, std::promise<void>>> tasks_;  // under mu_
 };
 

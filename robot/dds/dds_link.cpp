@@ -197,6 +197,19 @@ void DdsLink::follow(std::vector<Waypoint> waypoints) {
   last_follow_ = seconds_since(epoch_);
 }
 
+void DdsLink::drive(const Velocity& v, double hold_s) {
+  if (!loco_)
+    throw Error("driving by hand needs the loco API sink (dds.loco_velocity): with only a local planner's /way_point "
+                "there is no velocity to command");
+  std::lock_guard lock(motion_mu_);
+  if (estopped_) return;  // latched until release_estop
+  if (config_.ros.enabled && !holding_) hold_position();  // a local planner is told to hold, not to go on
+  const double now = seconds_since(epoch_);
+  follower_.set_velocity(v, now + hold_s);
+  last_follow_ = now;  // the link's "no new waypoints" watchdog: a renewal counts
+  if (!follower_.driving()) send_stop("drive stopped");
+}
+
 void DdsLink::send_stop(const char* why) {
   follower_.clear();
   follower_.reset_velocity();
@@ -219,7 +232,7 @@ void DdsLink::send_stop(const char* why) {
 
 void DdsLink::halt() {
   std::lock_guard lock(motion_mu_);
-  const bool active = follower_.has_path() || moving_ || (config_.ros.enabled && !holding_ && !sequencer_.waypoints().empty());
+  const bool active = follower_.active() || moving_ || (config_.ros.enabled && !holding_ && !sequencer_.waypoints().empty());
   if (active) send_stop("halt");
 }
 
@@ -419,7 +432,7 @@ void DdsLink::control_loop() {
       const std::string loco = loco_fault();
       {
         std::lock_guard lock(motion_mu_);
-        const bool following = follower_.has_path() || moving_ ||
+        const bool following = follower_.active() || moving_ ||
                                (config_.ros.enabled && !holding_ && !sequencer_.waypoints().empty());
         std::string why;
         if (following) {  // the link's own watchdogs: they do not wait for the navigator's next step
@@ -443,8 +456,10 @@ void DdsLink::control_loop() {
           }
           log::Line(log::Level::warn, "dds_watchdog").kv("reason", why);
           send_stop("watchdog");  // a local planner is told to hold where the robot is
-        } else if (follower_.has_path() && loco_) {
+        } else if (follower_.active() && loco_) {
+          const bool driving = follower_.driving();
           const Velocity v = clamp_velocity(follower_.step(pose->first, now, dt), config_.follower.limits);
+          if (driving && !follower_.driving()) log::Line(log::Level::info, "dds_drive_lapsed");  // the dead-man: SetVelocity 0 below
           try {
             loco_->call_async(loco_api::set_velocity,
                               LocoClient::velocity_parameter(v.vx, v.vy, v.omega, config_.command_duration_s));

@@ -40,6 +40,7 @@ class DdsLink final : public RobotLink {
   std::optional<std::pair<engine::Pose2, double>> latest_pose() const override;
   void follow(std::vector<Waypoint> waypoints) override;
   void halt() override;
+  void drive(const Velocity& v, double hold_s) override;
   void estop() override;
   void release_estop() override;
   void prepare_motion() override;

@@ -200,6 +200,7 @@ struct HttpServer::Impl {
   Router router;
   MetricsRegistry metrics;
   std::function<void(ClientId, std::string_view)> ws_handler;
+  std::function<void(ClientId)> ws_close_handler;
   AuthThrottle throttle;
   Counter* by_class[5];
   Histogram* duration;
@@ -257,6 +258,12 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   ~WsSession() override {
     impl_.ws_gauge->add(-1);
     impl_.remove_session(id_);
+    if (impl_.ws_close_handler) {
+      try {
+        impl_.ws_close_handler(id_);
+      } catch (...) {  // a destructor: the owner's handler must not throw; the server goes on
+      }
+    }
   }
 
   ClientId id() const override { return id_; }
@@ -977,6 +984,8 @@ void HttpServer::on_ws_message(std::function<void(ClientId, std::string_view)> h
 }
 const std::string& HttpServer::token() const { return impl_->token; }
 int HttpServer::port() const { return impl_->bound_port; }
+
+void HttpServer::on_ws_close(std::function<void(ClientId)> handler) { impl_->ws_close_handler = std::move(handler); }
 
 void HttpServer::on_fault(std::function<void(const std::string&)> handler) { impl_->fault_handler = std::move(handler); }
 

@@ -56,6 +56,10 @@ class HttpServer {
   /// short (post work elsewhere) and answer with send_reply(). Set before start().
   void on_ws_message(std::function<void(ClientId, std::string_view)> handler);
 
+  /// Called once for every WebSocket client when its connection is gone (closed, cut, timed out),
+  /// on an I/O thread; keep it short, it must not throw. Set before start().
+  void on_ws_close(std::function<void(ClientId)> handler);
+
   /// Called on an I/O thread after an exception escaped a handler into it (the thread is kept and
   /// the server goes on; engine/core/fault_barrier.hpp): the owner stops the robot. Set before start().
   void on_fault(std::function<void(const std::string& what)> handler);

@@ -92,6 +92,49 @@ TEST(WaypointFollower, RampsDownAtTheAccelerationLimitWithoutAPath) {
   EXPECT_FALSE(f.has_path());
 }
 
+// Driving by hand: the commanded velocity within the limits, reached at the acceleration limit,
+// held while renewed, a stop at once when the renewal stops coming (the dead-man) or on a zero
+// command; a path ends it and it ends a path.
+TEST(WaypointFollower, DrivesByHandUntilTheDeadManLapses) {
+  FollowerConfig c;
+  WaypointFollower f(c);
+  f.set_path({{10.0, {8.0, 0.0, 0.0}}});
+  f.set_velocity({2.0, 0.0, -3.0}, 0.3);  // beyond the limits
+  EXPECT_FALSE(f.has_path());
+  EXPECT_TRUE(f.driving());
+  Velocity v = f.step({}, 0.0, 0.05);
+  EXPECT_NEAR(v.vx, c.limits.max_linear_accel * 0.05, 1e-9);  // the acceleration limit holds
+  EXPECT_NEAR(v.omega, -c.limits.max_yaw_accel * 0.05, 1e-9);
+  double t = 0.0;
+  for (int i = 0; i < 40; ++i) {
+    t += 0.05;
+    f.set_velocity({2.0, 0.0, -3.0}, t + 0.3);  // renewed at 20 Hz
+    v = f.step({}, t, 0.05);
+  }
+  EXPECT_NEAR(v.vx, c.limits.max_forward_mps, 1e-9);
+  EXPECT_NEAR(v.omega, -c.limits.max_yaw_rate_rps, 1e-9);
+  // no renewal: the command holds until its deadline, then stops at once
+  v = f.step({}, t + 0.25, 0.05);
+  EXPECT_NEAR(v.vx, c.limits.max_forward_mps, 1e-9);
+  v = f.step({}, t + 0.3, 0.05);
+  EXPECT_EQ(v.vx, 0.0);
+  EXPECT_EQ(v.omega, 0.0);
+  EXPECT_FALSE(f.active());
+  // a zero command stops at once too
+  f.set_velocity({0.3, 0.1, 0.0}, t + 10);
+  for (int i = 0; i < 10; ++i) v = f.step({}, t + 0.05 * i, 0.05);
+  EXPECT_GT(v.vx, 0.2);
+  f.set_velocity({}, t + 10);
+  EXPECT_FALSE(f.driving());
+  EXPECT_EQ(f.step({}, t + 0.6, 0.05).vx, 0.0);
+  // a path ends driving, from the velocity driven (no jump)
+  f.set_velocity({0.3, 0.0, 0.0}, t + 10);
+  for (int i = 0; i < 10; ++i) v = f.step({}, t + 0.05 * i, 0.05);
+  f.set_path({{t + 20, {8.0, 0.0, 0.0}}});
+  EXPECT_FALSE(f.driving());
+  EXPECT_NEAR(f.step({}, t + 0.55, 0.05).vx, 0.3 + c.limits.max_linear_accel * 0.05, 1e-9);
+}
+
 TEST(WaypointFollower, ConfigIsChecked) {
   FollowerConfig c;
   c.lookahead_m = 0;

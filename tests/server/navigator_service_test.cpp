@@ -132,6 +132,85 @@ TEST(NavigatorService, AThrowOnItsThreadHaltsTheRobotAndTheServiceGoesOn) {
   robot.stop();
 }
 
+// Driving by hand (issue 18): the first drive command pauses navigation (visibly), no plan moves
+// the robot while it drives, the robot moves at the commanded pace while the commands keep coming,
+// stops within the dead-man once they stop (and the link stops on its own too), stops at once on a
+// zero command, and the e-stop ends driving and refuses it until released.
+TEST(NavigatorService, DrivingByHandPausesNavigationAndTheDeadManStopsIt) {
+  const test::SmallNets nets;
+  const auto epoch = Clock::now();
+  SimRobot robot(plain_sim(), 3, {.camera_hz = 8.0}, epoch);
+  NavigatorService svc(quick_config(), nets.encoder, nets.model, robot, epoch);
+  robot.start();
+  svc.start();
+  ASSERT_TRUE(eventually([&] { return robot.latest_frame() != nullptr; }, 5.0));
+  auto goal = robot.latest_frame()->image;
+  for (float& v : goal.data) v = 1.0f - v;
+  svc.call([&](Navigator& n, double) { n.set_goal(goal); });
+  svc.call([](Navigator& n, double now) { n.start(now); });
+  ASSERT_TRUE(eventually([&] { return svc.status().plans >= 1; }, 20.0));
+  auto pose = [&] { return robot.latest_pose()->first; };
+  auto moved = [](const engine::Pose2& a, const engine::Pose2& b) { return std::hypot(b.x - a.x, b.y - a.y); };
+
+  // 1.5 s of commands at 10 Hz, 0.3 m/s straight on
+  svc.drive({0.3, 0.0, 0.0}, 0.3);
+  ASSERT_TRUE(eventually([&] { return svc.status().mode == NavMode::paused; }, 2.0)) << config::enum_name(svc.status().mode);
+  EXPECT_EQ(svc.status().reason, "paused: driving by hand");
+  const int plans = svc.status().plans;
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));  // at speed after 0.3 s (1 m/s² from rest)
+  const engine::Pose2 a = pose();
+  const auto ta = Clock::now();
+  for (int i = 0; i < 10; ++i) {
+    svc.drive({0.3, 0.0, 0.0}, 0.3);
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  const double pace = moved(a, pose()) / std::chrono::duration<double>(Clock::now() - ta).count();
+  EXPECT_NEAR(pace, 0.3, 0.06) << "m/s while the commands keep coming";
+  EXPECT_TRUE(svc.drive_status().active);
+  EXPECT_EQ(svc.status().plans, plans) << "a paused navigator plans nothing";
+
+  // the commands stop: the dead-man ends it within its hold (+ one 20 Hz tick), the robot stands
+  const auto stopped = Clock::now();
+  ASSERT_TRUE(eventually([&] { return !svc.drive_status().active; }, 1.0));
+  EXPECT_LT(std::chrono::duration<double>(Clock::now() - stopped).count(), 0.3 + 0.1);
+  EXPECT_NE(svc.drive_status().ended.find("dead-man"), std::string::npos) << svc.drive_status().ended;
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));  // the simulated base brakes at 1 m/s²
+  const engine::Pose2 b = pose();
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  EXPECT_LT(moved(b, pose()), 0.005) << "standing after the dead-man";
+  EXPECT_EQ(svc.status().mode, NavMode::paused);  // navigation stays paused until the operator resumes
+
+  // a zero command is a stop at once
+  for (int i = 0; i < 6; ++i) {
+    svc.drive({0.0, 0.0, 0.5}, 0.3);  // turning on the spot
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  svc.drive({}, 0.3);
+  EXPECT_FALSE(svc.drive_status().active);
+  EXPECT_EQ(svc.drive_status().ended, "stopped by the operator");
+  std::this_thread::sleep_for(std::chrono::milliseconds(400));  // the simulated base brakes at 2 rad/s²
+  const double yaw = pose().theta;
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  EXPECT_NEAR(pose().theta, yaw, 0.005);
+
+  // the e-stop wins: it ends driving and refuses it until released
+  svc.drive({0.3, 0.0, 0.0}, 0.3);
+  svc.estop();
+  EXPECT_FALSE(svc.drive_status().active);
+  EXPECT_EQ(svc.drive_status().ended, "e-stop");
+  EXPECT_THROW(svc.drive({0.3, 0.0, 0.0}, 0.3), Error);
+  ASSERT_TRUE(eventually([&] { return svc.status().estop; }, 2.0));
+  EXPECT_THROW(svc.drive({0.3, 0.0, 0.0}, 0.3), Error);
+  svc.call([](Navigator& n, double) { n.release_estop(); });
+  svc.drive({0.3, 0.0, 0.0}, 0.3);
+  EXPECT_TRUE(svc.drive_status().active);
+  EXPECT_TRUE(svc.stop_driving("done"));
+  EXPECT_FALSE(svc.stop_driving("again"));
+  svc.stop();
+  EXPECT_THROW(svc.drive({0.3, 0.0, 0.0}, 0.3), Error);  // stopping: refused
+  robot.stop();
+}
+
 // A caller never waits forever on a navigator that does not answer: the command is withdrawn and
 // never runs late (a start the client was told had failed must not move the robot afterwards).
 TEST(NavigatorService, ACallThatTimesOutIsWithdrawn) {
