@@ -194,7 +194,8 @@ add_test(NAME layering COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_layering.s
 # against the real `relnwm serve` in sim mode. Screenshots land in test-artifacts/web.
 find_program(NODE_EXECUTABLE node)
 if(NODE_EXECUTABLE)
-  add_test(NAME web.unit COMMAND ${NODE_EXECUTABLE} --test ${CMAKE_CURRENT_SOURCE_DIR}/web/topdown.test.mjs)
+  add_test(NAME web.unit COMMAND ${NODE_EXECUTABLE} --test ${CMAKE_CURRENT_SOURCE_DIR}/web/topdown.test.mjs
+    ${CMAKE_CURRENT_SOURCE_DIR}/web/drive.test.mjs)
   if(RELNWM_WITH_SIM AND EXISTS /usr/bin/chromium)
     add_test(NAME web.e2e COMMAND ${NODE_EXECUTABLE} --test ${CMAKE_CURRENT_SOURCE_DIR}/web/e2e.test.mjs)
     # RUN_SERIAL: the sim renders and encodes in real time; beside another heavy test on two cores

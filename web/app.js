@@ -5,6 +5,7 @@ import { Api, ApiError, takeTokenFromLocation } from './api.js';
 import { Socket } from './ws.js';
 import { drawTopDown } from './topdown.js';
 import { drawEnergyChart } from './chart.js';
+import { DriveController, KEYMAP } from './drive.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -161,6 +162,7 @@ function renderState() {
   behind.title = `a plan takes ${fmt(rt.plan_latency_s, 2)} s until its waypoints are sent, longer than the steps it ` +
     `executes: the path being followed is extended while it thinks (${rt.plan_extensions ?? 0} times)`;
   $('estop-latched').hidden = !s.estop;
+  renderDrive();
   $('estop-release').hidden = !s.estop;
   document.body.dataset.mode = s.mode;
   document.body.dataset.estop = String(!!s.estop);
@@ -240,6 +242,7 @@ for (const [op, path] of Object.entries(OPS)) {
 document.addEventListener('keydown', (ev) => { if (ev.key === 'Escape' && !ev.repeat) $('estop').click(); });
 
 $('estop').addEventListener('click', async () => {
+  drive.clear();   // held keys stop sending (the e-stop ends driving on the server anyway)
   // Both paths at once, so that either one being up stops the robot. No lock needed.
   const viaWs = socket.isOpen ? socket.command('estop').then((r) => { if (!r.ok) throw new Error(r.detail || r.error); })
     : Promise.reject(new Error('socket closed'));
@@ -264,6 +267,60 @@ $('force-control').addEventListener('click', () => act(async () => {
   await api.takeControl(true);
 }));
 $('release-control').addEventListener('click', () => act(() => api.releaseControl()));
+
+// ---- driving by hand ----------------------------------------------------------------------------
+
+const drive = new DriveController({
+  send: async (v) => {
+    await ensureControl();
+    return socket.command('drive', api.lease, v);
+  },
+  stop: () => (socket.isOpen ? socket.command('drive_stop', api.lease) : Promise.resolve()),
+  limits: () => state?.drive?.limits ?? null,
+  onRefused: (r) => say(`Driving refused: ${r.error || 'error'}${r.detail ? ': ' + r.detail : ''}`),
+  onChange: (driving) => {
+    document.body.dataset.driving = String(driving);
+    for (const b of document.querySelectorAll('#drive-pad button')) b.classList.toggle('held', drive.held.has(b.dataset.drive));
+  },
+});
+
+function renderDrive() {
+  const d = state?.drive;
+  $('driving').hidden = !d?.active;
+  const el = $('drive-status');
+  el.dataset.active = String(!!d?.active);
+  const v = d?.velocity;
+  el.textContent = d?.active ? `driving: ${fmt(v.vx)} m/s forward, ${fmt(v.vy)} m/s left, ${fmt(v.omega)} rad/s — navigation paused`
+    : `not driving${d?.ended ? ` (last drive ended: ${d.ended})` : ''}`;
+}
+
+const typing = (ev) => ev.target instanceof HTMLInputElement && ev.target.type !== 'range';
+document.addEventListener('keydown', (ev) => {
+  const action = KEYMAP[ev.key.toLowerCase()];
+  if (!action || typing(ev) || ev.ctrlKey || ev.metaKey || ev.altKey) return;
+  ev.preventDefault();   // arrows would scroll the page
+  if (!ev.repeat) drive.press(action);
+});
+document.addEventListener('keyup', (ev) => {
+  const action = KEYMAP[ev.key.toLowerCase()];
+  if (action) drive.release(action);
+});
+// a key released while the page is not looking would never be heard: stop instead
+window.addEventListener('blur', () => drive.clear());
+document.addEventListener('visibilitychange', () => { if (document.hidden) drive.clear(); });
+socket.addEventListener('status', (ev) => { if (ev.detail.state !== 'open') drive.clear(); });
+window.addEventListener('gamepadconnected', () => drive.gamepadConnected(1));
+window.addEventListener('gamepaddisconnected', () => drive.gamepadConnected(-1));
+for (const b of document.querySelectorAll('#drive-pad button')) {
+  const action = b.dataset.drive;
+  b.addEventListener('pointerdown', (ev) => { ev.preventDefault(); b.setPointerCapture?.(ev.pointerId); drive.press(action); });
+  for (const end of ['pointerup', 'pointercancel', 'lostpointercapture']) b.addEventListener(end, () => drive.release(action));
+  b.addEventListener('contextmenu', (ev) => ev.preventDefault());   // a long press on touch
+}
+$('drive-speed').addEventListener('input', (ev) => {
+  drive.speed = Number(ev.target.value) / 100;
+  $('drive-speed-value').textContent = `${ev.target.value} %`;
+});
 
 // ---- goals ------------------------------------------------------------------------------------
 

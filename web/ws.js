@@ -66,11 +66,12 @@ export class Socket extends EventTarget {
     this.ws = null;
   }
 
-  /** Sends a command; resolves with the reply ({ok, state} or {ok:false, error, detail}). */
-  command(op, lease) {
+  /** Sends a command (with `fields`, e.g. a drive's velocity); resolves with the reply ({ok, state}
+   *  or {ok:false, error, detail}). */
+  command(op, lease, fields = {}) {
     if (!this.isOpen) return Promise.reject(new Error('not connected'));
     const id = this.nextId++;
-    const msg = { type: 'command', id, op };
+    const msg = { ...fields, type: 'command', id, op };
     if (lease) msg.lease = lease;
     return new Promise((resolve, reject) => {
       const timer = setTimeout(() => { this.pending.delete(id); reject(new Error('no reply')); },

@@ -392,6 +392,44 @@ TEST(Serve, EstopLatchesForAnyClientAndIsReleasedByTheController) {
   EXPECT_NE(s.get("/metrics").body.find("relnwm_estops_total 1"), std::string::npos);
 }
 
+// Driving by hand over HTTP (scripts; the UI drives over the WebSocket, tests/web/e2e.test.mjs):
+// the velocity within the limits, the dead-man, the lock, hostile bodies, the e-stop.
+TEST(Serve, DrivingByHandOverHttpHoldsForTheDeadManUnderTheLock) {
+  Serve s;
+  s.camera();
+  auto drive = [&](const std::string& body, Headers h = {}) { return s.call("POST", "/api/v1/drive", body, h); };
+  const auto r = drive(R"({"omega": 9})");
+  ASSERT_EQ(r.status, 200) << r.body;
+  EXPECT_EQ(r.json()["drive"]["omega"], 1.0) << "clamped to max_yaw_rate_rps";
+  EXPECT_EQ(r.json()["drive"]["hold_s"], 0.3);
+  EXPECT_TRUE(s.state()["drive"]["active"]);
+  ASSERT_TRUE(poll([&] { return !s.state()["drive"]["active"].get<bool>(); }, 2s));
+  EXPECT_NE(s.state()["drive"]["ended"].get<std::string>().find("dead-man"), std::string::npos) << s.state()["drive"];
+  // hostile or mistaken bodies: refused, nothing moves
+  EXPECT_EQ(drive(R"({"vx": "fast"})").status, 400);
+  EXPECT_EQ(drive(R"({"vx": 1e999})").status, 400);
+  EXPECT_EQ(drive(R"({"speed": 1})").status, 400);
+  EXPECT_EQ(drive("{nope").status, 400);
+  EXPECT_EQ(drive("[1, 2]").status, 400);
+  EXPECT_FALSE(s.state()["drive"]["active"]);
+  // under the lock: alice drives, bob cannot, anyone may stop it
+  const auto lease = s.call("POST", "/api/v1/control", R"({"name": "alice"})").json()["lease"].get<std::string>();
+  EXPECT_EQ(drive(R"({"vx": 0.2})").status, 409);
+  ASSERT_EQ(drive(R"({"vx": 0.2})", {{"X-Relnwm-Lease", lease}}).status, 200);
+  EXPECT_EQ(s.state()["drive"]["velocity"]["vx"], 0.2);
+  ASSERT_EQ(s.call("POST", "/api/v1/drive/stop").status, 200);
+  EXPECT_FALSE(s.state()["drive"]["active"]);
+  EXPECT_EQ(s.state()["drive"]["ended"], "stopped by the operator");
+  // the e-stop ends driving and refuses it until released
+  ASSERT_EQ(drive(R"({"vx": 0.2})", {{"X-Relnwm-Lease", lease}}).status, 200);
+  ASSERT_EQ(s.call("POST", "/api/v1/estop").status, 200);
+  EXPECT_FALSE(s.state()["drive"]["active"]);
+  const auto refused = drive(R"({"vx": 0.2})", {{"X-Relnwm-Lease", lease}});
+  EXPECT_EQ(refused.status, 409);
+  EXPECT_NE(refused.json()["detail"].get<std::string>().find("e-stop"), std::string::npos) << refused.body;
+  EXPECT_NE(s.get("/metrics").body.find("relnwm_drive_commands_total 3"), std::string::npos);
+}
+
 // The holder letting go of the lock while the robot navigates stops it (no dead-man is left).
 TEST(Serve, ReleasingTheLockWhileNavigatingStopsTheRobot) {
   Serve s;

@@ -384,3 +384,124 @@ test('the /ws protocol from node (ws): token message, auth, state, an e-stop com
     ws.close();
   }
 });
+
+test('driving by hand: a held key drives and pauses navigation, its release stops at once; a hidden tab, a dropped socket and a silent link stop it', async (t) => {
+  const context = await browser.newContext({ viewport: { width: 1280, height: 900 } });
+  const state = async () => (await api('/api/v1/state')).json();
+  const wrap = (a) => Math.atan2(Math.sin(a), Math.cos(a));
+  try {
+    const page = await context.newPage();
+    const routes = [];   // every socket of the page, through a proxy that can drop it or go silent
+    await page.routeWebSocket(/\/ws$/, (ws) => {
+      const server = ws.connectToServer();
+      const route = { ws, server, forward: true };
+      ws.onMessage((m) => { if (route.forward) server.send(m); });
+      routes.push(route);
+    });
+    await page.goto(`${baseUrl}/#token=${TOKEN}`);
+    await until('connected', async () => (await page.getAttribute('#conn', 'data-state')) === 'open', { timeoutMs: 30000 });
+    await until('the lock free', async () => (await state()).control?.held === false, { timeoutMs: 30000 });
+    // navigating toward a sampled goal
+    const g = await api('/api/v1/goal/sample', { method: 'POST' });
+    assert.equal(g.status, 201, await g.text());
+    await until('a goal in the UI', async () => !(await page.isDisabled('#start')), { timeoutMs: 15000 });
+    await page.click('#start');
+    await until('navigating', async () => (await state()).mode === 'navigating', { timeoutMs: 30000 });
+
+    // Q held: turning left on the spot, navigation paused visibly
+    await page.keyboard.down('q');
+    const s1 = await until('driving, navigation paused', async () => {
+      const s = await state();
+      return s.drive.active && s.mode === 'paused' && s.reason === 'paused: driving by hand' && s;
+    }, { timeoutMs: 5000 });
+    await until('the driving badge', async () => page.isVisible('#driving'), { timeoutMs: 5000 });
+    const speed = s1.drive.limits.max_yaw_rate_rps * 0.5;   // the pad's default speed: 50 %
+    await new Promise((r) => setTimeout(r, 600));           // at speed (2 rad/s² from rest)
+    const a = await state();
+    await new Promise((r) => setTimeout(r, 1500));
+    const b = await state();
+    const rate = wrap(b.pose.yaw - a.pose.yaw) / (b.time - a.time);
+    t.diagnostic(`turning at ${rate.toFixed(3)} rad/s (commanded ${speed})`);
+    assert.ok(Math.abs(rate - speed) < 0.15, `turns at ${rate} rad/s, commanded ${speed}`);
+    assert.equal(b.plans, a.plans, 'no plan while driving');
+    assert.equal(b.mode, 'paused');
+    await page.screenshot({ path: path.join(artifacts, 'driving.png') });
+
+    // released: the drive ends at once (the UI's drive_stop), the base brakes and stands
+    const released = Date.now();
+    await page.keyboard.up('q');
+    const ended = await until('the drive ended', async () => { const s = await state(); return !s.drive.active && s; },
+      { timeoutMs: 2000, everyMs: 20 });
+    const endMs = Date.now() - released;
+    t.diagnostic(`drive ended ${endMs} ms after the release: ${ended.drive.ended}`);
+    assert.ok(endMs < 300, `ended ${endMs} ms after the release`);
+    assert.equal(ended.drive.ended, 'stopped by the operator');
+    const brakeS = speed / 2.0;   // the simulated base's yaw deceleration (sim robot: 2 rad/s²)
+    await new Promise((r) => setTimeout(r, 1000 * brakeS + 100));
+    const c = await state();
+    await new Promise((r) => setTimeout(r, 300));
+    const d = await state();
+    assert.ok(Math.abs(wrap(d.pose.yaw - c.pose.yaw)) < 0.01, `standing ${brakeS + 0.1} s after the release`);
+    assert.equal(d.mode, 'paused', 'navigation stays paused until the operator resumes');
+
+    // the on-screen pad (a pointer held on a button, as a finger on a phone)
+    await page.hover('#drive-pad [data-drive="turn_right"]');
+    await page.mouse.down();
+    const p = await until('driving from the pad', async () => { const s = await state(); return s.drive.active && s; }, { timeoutMs: 5000 });
+    assert.ok(p.drive.velocity.omega < 0, `the right-turn button turns right (omega ${p.drive.velocity.omega})`);
+    await page.mouse.up();
+    await until('the pad released', async () => !(await state()).drive.active, { timeoutMs: 2000, everyMs: 20 });
+
+    // a hidden tab stops it (the UI drops its keys: a release there would never be heard)
+    await page.keyboard.down('e');
+    await until('driving again', async () => (await state()).drive.active, { timeoutMs: 5000 });
+    const hidden = Date.now();
+    await page.evaluate(() => {
+      Object.defineProperty(document, 'hidden', { value: true, configurable: true });
+      document.dispatchEvent(new Event('visibilitychange'));
+    });
+    const h = await until('stopped by the hidden tab', async () => { const s = await state(); return !s.drive.active && s; },
+      { timeoutMs: 2000, everyMs: 20 });
+    assert.ok(Date.now() - hidden < 300);
+    assert.equal(h.drive.ended, 'stopped by the operator');
+    await page.keyboard.up('e');
+    await page.evaluate(() => { delete document.hidden; });
+
+    // navigation resumed: the drive is over; a key pauses it again
+    await page.click('#resume');
+    await until('navigating again', async () => (await state()).mode === 'navigating', { timeoutMs: 15000 });
+    await page.keyboard.down('q');
+    await until('paused again by driving', async () => { const s = await state(); return s.drive.active && s.mode === 'paused'; },
+      { timeoutMs: 5000 });
+
+    // the socket dropped under a held key: the server stops its driver
+    const dropped = Date.now();
+    await routes.at(-1).ws.close({ code: 4000, reason: 'test: link cut' });   // the page's side; the proxy closes the server's
+    const x = await until("stopped by the dropped socket", async () => { const s = await state(); return !s.drive.active && s; },
+      { timeoutMs: 2000, everyMs: 20 });
+    t.diagnostic(`drive ended ${Date.now() - dropped} ms after the socket dropped: ${x.drive.ended}`);
+    assert.equal(x.drive.ended, "the driver's connection closed");
+    await page.keyboard.up('q');
+    await until('connected again', async () => routes.length >= 2 && (await page.getAttribute('#conn', 'data-state')) === 'open',
+      { timeoutMs: 30000 });
+
+    // a silent link (commands stop arriving, the socket stays up): the dead-man stops it
+    await page.keyboard.down('q');
+    await until('driving over the new socket', async () => (await state()).drive.active, { timeoutMs: 5000 });
+    const silent = Date.now();
+    routes.at(-1).forward = false;
+    const y = await until('stopped by the dead-man', async () => { const s = await state(); return !s.drive.active && s; },
+      { timeoutMs: 2000, everyMs: 20 });
+    const silentMs = Date.now() - silent;
+    t.diagnostic(`dead-man after ${silentMs} ms of silence: ${y.drive.ended}`);
+    assert.match(y.drive.ended, /dead-man/);
+    assert.ok(silentMs < 1000 * y.drive.deadman_s + 200, `${silentMs} ms`);
+    await page.keyboard.up('q');
+    routes.at(-1).forward = true;
+    const stop = await api('/api/v1/navigation/stop', { method: 'POST' });
+    assert.ok(stop.status === 200 || stop.status === 409, await stop.text());
+    await page.click('#release-control').catch(() => {});
+  } finally {
+    await context.close();
+  }
+});
