@@ -459,15 +459,18 @@ void DdsLink::control_loop() {
         } else if (follower_.active() && loco_) {
           const bool driving = follower_.driving();
           const Velocity v = clamp_velocity(follower_.step(pose->first, now, dt), config_.follower.limits);
-          if (driving && !follower_.driving()) log::Line(log::Level::info, "dds_drive_lapsed");  // the dead-man: SetVelocity 0 below
-          try {
-            loco_->call_async(loco_api::set_velocity,
-                              LocoClient::velocity_parameter(v.vx, v.vy, v.omega, config_.command_duration_s));
-            moving_ = true;
-            std::lock_guard l(mu_);
-            ++velocity_commands_;
-          } catch (const Error& e) {  // no loco server matched: sensor_fault() reports it
-            log::Line(log::Level::warn, "dds_set_velocity_failed").kv("error", e.what());
+          if (driving && !follower_.driving()) {  // driven by hand, not renewed in time: StopMove, now
+            send_stop("the drive's dead-man");
+          } else {
+            try {
+              loco_->call_async(loco_api::set_velocity,
+                                LocoClient::velocity_parameter(v.vx, v.vy, v.omega, config_.command_duration_s));
+              moving_ = true;
+              std::lock_guard l(mu_);
+              ++velocity_commands_;
+            } catch (const Error& e) {  // no loco server matched: sensor_fault() reports it
+              log::Line(log::Level::warn, "dds_set_velocity_failed").kv("error", e.what());
+            }
           }
         }
         if (config_.ros.enabled && now >= next_ros) {

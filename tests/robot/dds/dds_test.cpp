@@ -440,6 +440,68 @@ TEST(DdsLink, DrivesTheSimulatedG1AndStopsItselfWhenThePeerDies) {
   link.stop();
 }
 
+// Driving by hand through the loco sink: SetVelocity at the commanded velocity (within the
+// limits, reached at the acceleration limit) while renewed, StopMove from the link itself when the
+// renewals stop (its own dead-man, no fault), at once on a zero command; nothing while e-stopped;
+// refused without the loco sink.
+TEST(DdsLink, DrivesByHandWithItsOwnDeadMan) {
+  if (!RELNWM_WITH_SIM) GTEST_SKIP() << "this build has no simulator (relnwm sim serve-dds)";
+  test::TempDir dir;
+  const int domain = test_domain(9);
+  SimPeer sim(dir, domain);
+  auto requests = probe(dir, domain, "request", "rt/api/sport/request");
+  DdsLinkConfig c;
+  c.domain_id = domain;
+  c.cyclone_config = kLoopback;
+  const auto epoch = Clock::now();
+  DdsLink link(c, epoch);
+  link.start();
+  ASSERT_TRUE(eventually([&] { return link.fault().empty(); }, 30s)) << link.fault();
+  link.prepare_motion();
+  const auto start = link.latest_pose()->first;
+  for (int i = 0; i < 10; ++i) {
+    link.drive({0.3, 0.0, 5.0}, 0.3);  // ω beyond the limit
+    std::this_thread::sleep_for(100ms);
+  }
+  const auto moved = link.latest_pose()->first;
+  EXPECT_GT(std::abs(engine::wrap_angle(moved.theta - start.theta)), 0.3);
+  auto velocities = [&] {
+    std::vector<Json> v;
+    for (const auto& s : samples(*requests))
+      if (s["api_id"] == 7105) v.push_back(Json::parse(s["parameter"].get<std::string>()));
+    return v;
+  };
+  ASSERT_GE(velocities().size(), 10u);
+  for (const auto& v : velocities()) EXPECT_LE(std::abs(v["velocity"][2].get<double>()), 1.0 + 1e-9) << v;
+  EXPECT_NEAR(velocities().back()["velocity"][0].get<double>(), 0.3, 1e-9);
+  // no renewal: StopMove within the hold (and a 20 Hz tick), and the link stays healthy
+  const auto last = Clock::now();
+  ASSERT_TRUE(eventually([&] { return velocities().back() == Json::parse(LocoClient::velocity_parameter(0, 0, 0, 1.0)); }, 2s));
+  EXPECT_LT(std::chrono::duration<double>(Clock::now() - last).count(), 0.3 + 0.15);
+  const std::size_t after = velocities().size();
+  std::this_thread::sleep_for(4s);  // longer than waypoint_timeout_s: an ended drive is no stale plan
+  EXPECT_EQ(velocities().size(), after) << "commands after the stop";
+  EXPECT_EQ(link.fault(), "");
+  // a zero command stops at once
+  link.drive({0.2, 0.0, 0.0}, 5.0);
+  std::this_thread::sleep_for(300ms);
+  link.drive({}, 5.0);
+  ASSERT_TRUE(eventually([&] { return velocities().back() == Json::parse(LocoClient::velocity_parameter(0, 0, 0, 1.0)); }, 1s));
+  // e-stopped: ignored
+  link.estop();
+  const std::size_t before = velocities().size();
+  link.drive({0.2, 0.0, 0.0}, 0.3);
+  std::this_thread::sleep_for(300ms);
+  for (std::size_t i = before; i < velocities().size(); ++i) EXPECT_EQ(velocities()[i]["velocity"][0], 0.0);
+  link.stop();
+  // without the loco sink there is no velocity to command
+  DdsLinkConfig ros_only = c;
+  ros_only.loco_velocity = false;
+  ros_only.ros.enabled = true;
+  DdsLink local(ros_only, epoch);
+  EXPECT_THROW(local.drive({0.2, 0.0, 0.0}, 0.3), Error);
+}
+
 TEST(DdsLink, ReadsRosOdometryAndAnOpenCvCamera) {
   test::TempDir dir;
   const std::string video = dir.file("camera.avi");
