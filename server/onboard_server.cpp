@@ -68,6 +68,7 @@ void ServeConfig::validate() const {
   navigator.validate();
   streams.validate();
   teleop.validate();
+  recorder.validate();
   sim.sim.validate();
   if (!(sim.camera_hz > 0) || !(sim.physics_hz > 0)) throw Error("sim.camera_hz and sim.physics_hz must be > 0");
   sim.follower.validate();
@@ -151,6 +152,12 @@ struct OnboardServer::Impl {
   http::Gauge& thread_faults_metric;
   http::Counter& drive_commands;
 
+  // the run recorder (server/recorder.hpp) and its thread
+  std::unique_ptr<Recorder> recorder;
+  std::thread recorder_thread;
+  std::mutex rec_mu;
+  std::condition_variable rec_cv;
+
   // driving by hand: the limits (the planner's and the motion layer's), the client that drives
   robot::VelocityLimits drive_limits;
   std::atomic<http::ClientId> driver{0};
@@ -212,6 +219,12 @@ struct OnboardServer::Impl {
 #if RELNWM_WITH_SIM
     if (cfg.mode == "sim-dds") sim_views = std::make_shared<SimViewRenderer>(cfg.sim.sim, cfg.sim.seed);
 #endif
+    if (!cfg.recorder.dir.empty())  // `relnwm serve` fills in the default; an embedding may leave it out
+      recorder = std::make_unique<Recorder>(
+          cfg.recorder, RecordingInfo{.frame_rate_hz = m.config().frame_rate_hz,
+                                      .metric_waypoint_spacing = m.config().metric_waypoint_spacing,
+                                      .source = "relnwm serve, mode " + cfg.mode +
+                                                (cfg.mode == "sim" ? ", world seed " + std::to_string(cfg.sim.seed) : "")});
     add_routes();
     http.on_ws_message([this](http::ClientId c, std::string_view m) { on_ws(c, m); });
     http.on_ws_close([this](http::ClientId c) {
@@ -277,6 +290,7 @@ struct OnboardServer::Impl {
     }
     driver.store(client);
     drive_commands.inc();
+    rec_log({{"kind", "drive"}, {"vx", v.vx}, {"vy", v.vy}, {"omega", v.omega}, {"hold_s", cfg.teleop.deadman_s}});
     if (!was && (v.vx != 0 || v.vy != 0 || v.omega != 0)) log::info("drive_started").kv("client", client);
     return {{"vx", v.vx}, {"vy", v.vy}, {"omega", v.omega}, {"hold_s", cfg.teleop.deadman_s}};
   }
@@ -330,6 +344,7 @@ struct OnboardServer::Impl {
     const auto c = lock.snapshot(t);
     j["control"] = {{"held", c.held}, {"holder", c.holder}, {"expires_in_s", c.expires_in_s}, {"lease_s", lock.lease_s()}};
     j["drive"] = drive_json();
+    j["recording"] = recording_json();
     std::lock_guard g(mu);
     j["goal"] = {{"id", active_goal.empty() ? Json(nullptr) : Json(active_goal)},
                  {"energy", s.goal_energy ? Json(*s.goal_energy) : Json(nullptr)}};
@@ -373,6 +388,8 @@ struct OnboardServer::Impl {
   }
 
   void on_nav(const NavigatorStatus& s, const std::shared_ptr<const PlanRecord>& p, const std::vector<NavEvent>& events) {
+    for (const auto& e : events)
+      rec_log({{"kind", "navigator"}, {"event", e.event}, {"mode", config::enum_name(s.mode)}, {"reason", s.reason}});
     for (const auto& e : events) {
       http.metrics().counter("relnwm_navigator_events_total", "navigator transitions by event", "event=\"" + e.event + "\"").inc();
       if (e.event == "fault") faults.inc();
@@ -405,12 +422,62 @@ struct OnboardServer::Impl {
         plan_message = msg;
       }
       http.broadcast(http::Channel::plan, *msg);
+      if (recorder && recorder->status().active) {  // the plan as the UI saw it, without its candidates
+        Json r = j;
+        r.erase("candidates");
+        r.erase("type");
+        r["kind"] = "plan";
+        r["t"] = p->stamp;
+        rec_log(std::move(r));
+      }
     }
     record(s);
     http.broadcast(http::Channel::state, http::dump_json(state_json(false)));  // the change; the histories follow at history_hz
   }
   std::atomic<std::uint64_t> sample_seed{0};
   std::shared_ptr<const PlanRecord> last_plan;  // navigator thread only
+
+  // A line of the recording's log (when recording), stamped now unless it says when.
+  void rec_log(Json j) {
+    if (!recorder) return;
+    if (!j.contains("t")) j["t"] = now();
+    recorder->log(j);
+  }
+
+  Json recording_json() const {
+    if (!recorder) return Json{{"available", false}};
+    const auto r = recorder->status();
+    return {{"available", true}, {"active", r.active}, {"name", r.name.empty() ? Json(nullptr) : Json(r.name)},
+            {"path", r.path.empty() ? Json(nullptr) : Json(r.path)}, {"frames", r.frames},
+            {"trajectories", r.trajectories}, {"bytes", r.bytes}, {"ended", r.ended.empty() ? Json(nullptr) : Json(r.ended)},
+            {"dir", recorder->dir()}, {"frame_rate_hz", 1.0 / recorder->frame_period_s()}};
+  }
+
+  // The recorder's thread: the newest camera frame at the model's rate, with its pose and energy
+  // (disk I/O here, never on the navigator's or the streams' threads).
+  void recorder_loop() {
+    const auto period = std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(recorder->frame_period_s()));
+    auto next = Clock::now();
+    double last = -1;
+    std::unique_lock l(rec_mu);
+    while (running) {
+      guarded("recorder", [&] {
+        if (!recorder->status().active) return;
+        const auto f = robot.latest_frame();
+        const auto pose = robot.latest_pose();
+        if (!f || !pose || f->stamp == last) return;
+        last = f->stamp;
+        const int q = cfg.recorder.jpeg_quality;
+        const auto jpeg = f->rgb8.empty() ? robot::encode_jpeg(f->image, q)
+                                          : robot::encode_jpeg_rgb8(f->image.width, f->image.height, f->rgb8, q);
+        const auto e = nav.status().goal_energy;
+        recorder->frame(jpeg, pose->first, f->stamp, e ? std::optional<double>(*e) : std::nullopt);
+      }, [&](const std::string& what) { recorder->stop("internal error on the recorder's thread: " + what); });
+      next += period;
+      if (next < Clock::now()) next = Clock::now();
+      rec_cv.wait_until(l, next);
+    }
+  }
 
   void streams_loop() {
     const auto camera_period = std::chrono::duration<double>(1.0 / cfg.streams.camera_hz);
@@ -768,6 +835,23 @@ struct OnboardServer::Impl {
             nav.stop_driving("stopped by the operator");
             return Response::json(state_json(false));
           });
+    r.add("POST", "/api/v1/recording/start", Access::control,
+          "record the run as a GNM-layout dataset (docs/api.md, \"Recording runs\") → the recording", [this](const Request& q) {
+            require_lock(lease_of(q));
+            if (!recorder) throw HttpError(409, "refused", "this server has no recorder (recorder.dir)");
+            try {
+              recorder->start("api");
+            } catch (const Error& e) {
+              throw HttpError(409, "refused", e.what());
+            }
+            return Response::json(recording_json());
+          });
+    r.add("POST", "/api/v1/recording/stop", Access::control, "end the recording in progress → the recording",
+          [this](const Request& q) {
+            require_lock(lease_of(q));
+            if (recorder) recorder->stop("stopped by the operator");
+            return Response::json(recording_json());
+          });
     r.add("POST", "/api/v1/estop/release", Access::control, "release a latched e-stop", [this](const Request& q) {
       require_lock(lease_of(q));
       navigation("release_estop", lease_of(q));
@@ -974,6 +1058,10 @@ struct OnboardServer::Impl {
     running = true;
     worker_thread = std::thread([this] { worker_loop(); });
     streams_thread = std::thread([this] { streams_loop(); });
+    if (recorder) {
+      recorder_thread = std::thread([this] { recorder_loop(); });
+      if (cfg.recorder.on_start) recorder->start("recorder.on_start");
+    }
     http.start();
   }
 
@@ -991,7 +1079,13 @@ struct OnboardServer::Impl {
       std::lock_guard g(work_mu);  // likewise the worker
     }
     work_cv.notify_all();
+    {
+      std::lock_guard g(rec_mu);
+    }
+    rec_cv.notify_all();
     if (streams_thread.joinable()) streams_thread.join();
+    if (recorder_thread.joinable()) recorder_thread.join();
+    if (recorder) recorder->stop("the server stopped");
     if (worker_thread.joinable()) worker_thread.join();
     robot.stop();
   }

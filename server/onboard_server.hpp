@@ -19,6 +19,7 @@
 #include "server/goal_store.hpp"
 #include "server/http/config.hpp"
 #include "server/navigator.hpp"
+#include "server/recorder.hpp"
 
 namespace relnwm::server {
 
@@ -83,6 +84,7 @@ struct ServeConfig {
   GoalStoreConfig goals;
   StreamsConfig streams;
   TeleopConfig teleop;
+  RecorderConfig recorder;
   SimLinkConfig sim;
   robot::dds::DdsLinkConfig dds;
   robot::dds::SimPeerConfig sim_peer;
@@ -103,6 +105,7 @@ struct ServeConfig {
     v("goals", goals, "goal uploads");
     v("streams", streams, "live streams");
     v("teleop", teleop, "driving by hand");
+    v("recorder", recorder, "recording runs as GNM-layout datasets");
     v("sim", sim, "the simulator (mode sim; and `relnwm sim serve-dds` for mode sim-dds)");
     v("dds", dds, "the DDS robot link (modes g1 and sim-dds)");
     v("sim_peer", sim_peer, "how `relnwm sim serve-dds` plays the G1 (mode sim-dds)");

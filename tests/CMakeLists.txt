@@ -106,7 +106,7 @@ relnwm_gtest(official_weights_tests
 
 # The application's parts below the command line.
 set(_server_test_sources server/control_lock_test.cpp server/cpus_test.cpp server/goal_store_test.cpp
-    server/image_planner_test.cpp server/navigator_test.cpp server/plan_executor_test.cpp)
+    server/image_planner_test.cpp server/navigator_test.cpp server/plan_executor_test.cpp server/recorder_test.cpp)
 if(TARGET relnwm_sim)
   list(APPEND _server_test_sources server/navigate_eval_test.cpp server/navigator_service_test.cpp
        server/shipped_configs_test.cpp)
@@ -137,7 +137,7 @@ add_dependencies(cli_tests relnwm)
 if(RELNWM_WITH_SIM)
   relnwm_gtest(serve_tests PREFIX serve.
     SOURCES server/serve_test.cpp
-    LIBS relnwm_core Boost::boost Threads::Threads)
+    LIBS relnwm_core relnwm_robot Boost::boost Threads::Threads)
   add_dependencies(serve_tests relnwm)
 endif()
 if(RELNWM_WITH_SIM)

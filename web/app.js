@@ -163,6 +163,7 @@ function renderState() {
     `executes: the path being followed is extended while it thinks (${rt.plan_extensions ?? 0} times)`;
   $('estop-latched').hidden = !s.estop;
   renderDrive();
+  renderRecording();
   $('estop-release').hidden = !s.estop;
   document.body.dataset.mode = s.mode;
   document.body.dataset.estop = String(!!s.estop);
@@ -267,6 +268,25 @@ $('force-control').addEventListener('click', () => act(async () => {
   await api.takeControl(true);
 }));
 $('release-control').addEventListener('click', () => act(() => api.releaseControl()));
+
+// ---- recording --------------------------------------------------------------------------------
+
+function renderRecording() {
+  const r = state?.recording;
+  const el = $('recording'), btn = $('record');
+  btn.hidden = !r?.available;
+  el.dataset.active = String(!!r?.active);
+  btn.textContent = r?.active ? 'Stop recording' : 'Record';
+  const mb = (b) => `${((b ?? 0) / 1e6).toFixed(1)} MB`;
+  el.textContent = !r?.available ? 'not available'
+    : r.active ? `${r.name}: ${r.frames} frames, ${r.trajectories} trajectories, ${mb(r.bytes)}`
+      : r.name ? `off (last: ${r.name}, ${r.frames} frames${r.ended ? `, ${r.ended}` : ''})` : 'off';
+}
+
+$('record').addEventListener('click', () => act(async () => {
+  await ensureControl();
+  await api.post(`/api/v1/recording/${state?.recording?.active ? 'stop' : 'start'}`);
+}));
 
 // ---- driving by hand ----------------------------------------------------------------------------
 

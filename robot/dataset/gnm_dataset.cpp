@@ -456,7 +456,9 @@ GnmTrajectory GnmDataset::trajectory(const std::string& name) const {
     throw Error(t.dir + ": frame " + std::to_string(frames) + ".jpg is missing but " + std::to_string(*indices.rbegin()) +
                 ".jpg exists");
   const auto poses = static_cast<long long>(t.poses.size());
-  if (frames != poses) {
+  // More frames than poses is a trajectory as GNM reads it (it indexes by the poses): what a
+  // recording cut between a frame and its pose leaves (GnmTrajectoryAppender). Fewer is an error.
+  if (frames < poses) {
     if (frame_mismatch_ == FrameMismatch::Error)
       throw Error(t.dir + ": trajectory '" + name + "' has " +
                   (frames ? std::to_string(frames) + " frames (0.jpg.." + std::to_string(frames - 1) + ".jpg)"
@@ -536,6 +538,38 @@ void GnmDatasetWriter::add_trajectory(const std::string& name, std::span<const R
   jpegs.reserve(frames.size());
   for (const auto& f : frames) jpegs.push_back(encode_jpeg(f, quality));
   add_trajectory(name, std::span<const std::vector<std::uint8_t>>(jpegs), poses);
+}
+
+GnmTrajectoryAppender::GnmTrajectoryAppender(const GnmDatasetWriter& dataset, std::string name)
+    : name_(std::move(name)), tdir_((fs::path(dataset.dir()) / name_).string()), dataset_dir_(dataset.dir()) {
+  if (!valid_trajectory_name(name_) || name_ == "data_splits")
+    throw Error(dataset_dir_ + ": '" + name_ + "' is not a usable trajectory name");
+  std::error_code ec;
+  if (fs::exists(fs::path(tdir_) / kTrajDataName, ec))
+    throw Error(tdir_ + ": trajectory '" + name_ + "' is already in the dataset");
+  fs::create_directories(tdir_, ec);
+  if (ec) throw Error(tdir_ + ": cannot create: " + ec.message());
+}
+
+void GnmTrajectoryAppender::append(std::span<const std::uint8_t> jpeg, const GnmPose& pose) {
+  const std::size_t i = poses_.size();
+  if (jpeg.size() < 4 || jpeg[0] != 0xFF || jpeg[1] != 0xD8 || jpeg[2] != 0xFF)
+    throw Error(tdir_ + ": frame " + std::to_string(i) + " is not JPEG data (no FF D8 FF start)");
+  if (!std::isfinite(pose.x) || !std::isfinite(pose.y) || !std::isfinite(pose.yaw))
+    throw Error(tdir_ + ": pose " + std::to_string(i) + " is not finite");
+  write_file_atomic((fs::path(tdir_) / (std::to_string(i) + ".jpg")).string(), jpeg);
+  poses_.push_back(pose);
+  const auto pkl = encode_traj_data(poses_);
+  try {
+    write_file_atomic((fs::path(tdir_) / kTrajDataName).string(), pkl);
+  } catch (...) {
+    poses_.pop_back();  // the pkl on disk still lists the frames before this one
+    throw;
+  }
+  sync_dir(tdir_);
+  if (i == 0) sync_dir(dataset_dir_);
+  bytes_ += jpeg.size() + pkl.size() - pkl_bytes_;
+  pkl_bytes_ = pkl.size();
 }
 
 void GnmDatasetWriter::write_splits(const std::map<std::string, std::vector<std::string>>& splits) {

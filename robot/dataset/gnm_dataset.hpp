@@ -72,9 +72,10 @@ struct GnmTrajectory {
   std::string frame_path(int i) const;  // <dir>/<i>.jpg
 };
 
-/// What to do when a trajectory's count of JPEGs differs from its poses. GNM and NWM index frames by
+/// What to do when a trajectory has fewer JPEGs than poses. GNM and NWM index frames by
 /// len(traj_data["position"]) and never count the JPEGs, so a shortfall only shows when a frame is
-/// loaded; here it is an error by default.
+/// loaded; here it is an error by default. More JPEGs than poses is read as GNM reads it (the
+/// poses' frames; the others are ignored): what a recording cut between a frame and its pose leaves.
 enum class FrameMismatch { Error, UseShorter };
 
 struct GnmOpenOptions {
@@ -138,6 +139,27 @@ class GnmDatasetWriter {
  private:
   std::string dir_;
   GnmDatasetInfo info_;
+};
+
+/// A trajectory written frame by frame (a recording, server/recorder): each append() writes
+/// <i>.jpg, then rewrites traj_data.pkl with every pose so far, both atomically and synced, so the
+/// trajectory on disk is readable up to its last complete frame whenever the writer stops (a crash,
+/// SIGKILL, a power loss): a frame whose pose is not in the pkl yet is an extra JPEG, which readers
+/// never index (they count the poses).
+class GnmTrajectoryAppender {
+ public:
+  /// Refuses a name that is already a trajectory of `dataset` (its folder holds traj_data.pkl).
+  GnmTrajectoryAppender(const GnmDatasetWriter& dataset, std::string name);
+  void append(std::span<const std::uint8_t> jpeg, const GnmPose& pose);
+  const std::string& name() const { return name_; }
+  const std::string& dir() const { return tdir_; }
+  int frames() const { return static_cast<int>(poses_.size()); }
+  std::uint64_t bytes() const { return bytes_; }  // JPEGs and the latest pkl
+
+ private:
+  std::string name_, tdir_, dataset_dir_;
+  std::vector<GnmPose> poses_;
+  std::uint64_t bytes_ = 0, pkl_bytes_ = 0;
 };
 
 /// The bytes of traj_data.pkl for `poses`: exactly what Python 3 with numpy writes with

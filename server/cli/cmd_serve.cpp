@@ -102,6 +102,13 @@ int cmd_serve(std::span<const std::string> argv) {
   cfg.recognition_weights = resolve(cfg.recognition_weights, base);
   cfg.http.static_dir = resolve(cfg.http.static_dir, base);
   cfg.dds.cyclone_config = resolve(cfg.dds.cyclone_config, base);
+  // recordings: beside the token file unless the config names a folder
+  if (cfg.recorder.dir.empty()) {
+    const fs::path token_file = cfg.token_file.empty() ? default_token_file() : fs::path(resolve(cfg.token_file, base));
+    cfg.recorder.dir = (token_file.parent_path() / "recordings").string();
+  } else {
+    cfg.recorder.dir = resolve(cfg.recorder.dir, base);
+  }
   std::string token_source;
   bool generated = false;
   cfg.http.token = control_token(a, cfg, base, token_source, generated);

@@ -205,6 +205,10 @@ TEST(GnmDataset, FrameCountsThatDisagreeWithThePosesAreErrorsOrTruncated) {
   EXPECT_EQ(t.frames, 4);
   EXPECT_EQ(t.poses.size(), 4u);
   EXPECT_EQ(t.poses[3], awkward_poses(5, 1)[3]);
+  // more frames than poses: the poses' frames, as GNM reads it (a recording cut between a frame and its pose)
+  w.add_trajectory("cut", jpegs(5), awkward_poses(5, 3));
+  fs::copy_file(dir + "/cut/4.jpg", dir + "/cut/5.jpg");
+  EXPECT_EQ(ds.trajectory("cut").frames, 5);
   // zero-padded or foreign names are not frames
   write_text(dir + "/short/004.jpg", "x");
   write_text(dir + "/short/notes.txt", "x");

@@ -18,6 +18,8 @@
 #include <regex>
 #include <set>
 
+#include "robot/dataset/gnm_dataset.hpp"
+#include "robot/image_io.hpp"
 #include "tests/server/cli_util.hpp"
 #include "tests/server/http/test_client.hpp"
 
@@ -428,6 +430,76 @@ TEST(Serve, DrivingByHandOverHttpHoldsForTheDeadManUnderTheLock) {
   EXPECT_EQ(refused.status, 409);
   EXPECT_NE(refused.json()["detail"].get<std::string>().find("e-stop"), std::string::npos) << refused.body;
   EXPECT_NE(s.get("/metrics").body.find("relnwm_drive_commands_total 3"), std::string::npos);
+}
+
+// Every frame a reader indexes in a recording's trajectories exists and decodes; the split lists them.
+int check_recording(const std::string& path, const std::string& split = "train") {
+  const auto ds = robot::GnmDataset::open(path);
+  EXPECT_EQ(ds.info().frame_rate_hz, 4.0);
+  const auto names = ds.split(split);
+  EXPECT_EQ(names, ds.trajectories());
+  int frames = 0;
+  for (const auto& n : names) {
+    const auto t = ds.trajectory(n);
+    for (int i = 0; i < t.frames; ++i) {
+      const std::string f = slurp(t.frame_path(i));
+      EXPECT_NO_THROW(robot::decode_image({reinterpret_cast<const std::uint8_t*>(f.data()), f.size()}, t.frame_path(i)));
+    }
+    frames += t.frames;
+  }
+  return frames;
+}
+
+// Recording (issue 18): on request, camera frames at the model's 4 Hz with their poses as a
+// GNM-layout dataset (rotating into a new trajectory every recorder.trajectory_frames), a JSON-lines
+// log of the drive commands, plans and frames; `relnwm dataset encode` and `relnwm eval trajectory`
+// read it as it is; a server killed with SIGKILL mid-recording leaves it readable.
+TEST(Serve, RecordsARunAsADatasetThatSurvivesSigkill) {
+  test::TempDir rec;
+  Serve s(Json{{"recorder", {{"dir", rec.path().string()}, {"trajectory_frames", 16}}}});
+  s.camera();
+  EXPECT_EQ(s.state()["recording"]["active"], false);
+  const auto r = s.call("POST", "/api/v1/recording/start");
+  ASSERT_EQ(r.status, 200) << r.body;
+  const std::string path = r.json()["path"];
+  EXPECT_EQ(s.call("POST", "/api/v1/recording/start").status, 409) << "one at a time";
+  for (int i = 0; i < 30; ++i) {  // 3 s of turning by hand
+    s.call("POST", "/api/v1/drive", R"({"omega": 0.5})");
+    std::this_thread::sleep_for(100ms);
+  }
+  ASSERT_TRUE(poll([&] { return s.state()["recording"]["frames"].get<int>() >= 36; }, 30s)) << s.state()["recording"];
+  const auto stopped = s.call("POST", "/api/v1/recording/stop");
+  ASSERT_EQ(stopped.status, 200);
+  EXPECT_EQ(stopped.json()["active"], false);
+  const int frames = stopped.json()["frames"];
+  EXPECT_EQ(check_recording(path), frames);
+  EXPECT_GE(robot::GnmDataset::open(path).trajectories().size(), 3u) << "16 frames per trajectory";
+  // the log: every frame, the drive commands, start and end
+  std::ifstream log(path + "/relnwm_log.jsonl");
+  std::map<std::string, int> kinds;
+  for (std::string line; std::getline(log, line);) ++kinds[Json::parse(line)["kind"].get<std::string>()];
+  EXPECT_EQ(kinds["frame"], frames);
+  EXPECT_GE(kinds["drive"], 20);
+  EXPECT_EQ(kinds["recording_started"], 1);
+  EXPECT_EQ(kinds["recording_ended"], 1);
+  // the training and evaluation commands take it as it is
+  const auto enc = run("dataset encode --data " + path + " --weights " + models().encoder + " --out " + rec.file("cache"));
+  EXPECT_EQ(enc.code, 0) << enc.err;
+  const auto ev = run("eval trajectory --data " + path + " --model " + models().model + " --weights " + models().encoder +
+                      " --split train --json " + rec.file("eval.json"));
+  ASSERT_EQ(ev.code, 0) << ev.err;
+  EXPECT_GE(Json::parse(slurp(rec.file("eval.json")))["samples"].size(), 2u) << "a sample per full 16-frame trajectory";
+
+  // killed mid-recording: readable up to its last complete frame
+  const auto again = s.call("POST", "/api/v1/recording/start");
+  ASSERT_EQ(again.status, 200) << again.body;
+  const std::string path2 = again.json()["path"];
+  ASSERT_NE(path2, path);
+  ASSERT_TRUE(poll([&] { return s.state()["recording"]["frames"].get<int>() >= 10; }, 30s));
+  kill(s.pid(), SIGKILL);
+  s.wait_exit();
+  EXPECT_GE(check_recording(path2), 10);
+  EXPECT_EQ(check_recording(path), frames) << "the first recording is untouched";
 }
 
 // The holder letting go of the lock while the robot navigates stops it (no dead-man is left).

@@ -32,6 +32,7 @@ function serverConfig(dir) {
     // 10 Hz, so a loaded 2-core machine keeps the history ring filled (a gap > 2.5 steps empties it)
     sim: { seed: 3, camera_hz: 5 },
     streams: { camera_hz: 5 },
+    recorder: { dir: path.join(dir, 'recordings') },
   };
 }
 const MODEL_CONFIG = { encoder_id: 'dinov3_vits16_random_seed0' };
@@ -385,7 +386,7 @@ test('the /ws protocol from node (ws): token message, auth, state, an e-stop com
   }
 });
 
-test('driving by hand: a held key drives and pauses navigation, its release stops at once; a hidden tab, a dropped socket and a silent link stop it', async (t) => {
+test('driving by hand: a held key drives and pauses navigation, its release stops at once; a hidden tab, a dropped socket and a silent link stop it; the Record button', async (t) => {
   const context = await browser.newContext({ viewport: { width: 1280, height: 900 } });
   const state = async () => (await api('/api/v1/state')).json();
   const wrap = (a) => Math.atan2(Math.sin(a), Math.cos(a));
@@ -498,6 +499,14 @@ test('driving by hand: a held key drives and pauses navigation, its release stop
     assert.ok(silentMs < 1000 * y.drive.deadman_s + 200, `${silentMs} ms`);
     await page.keyboard.up('q');
     routes.at(-1).forward = true;
+    // the Record button: a recording starts and stops (its dataset: tests/server/serve_test.cpp)
+    await page.click('#record');
+    await until('recording', async () => (await state()).recording.active, { timeoutMs: 10000 });
+    await until('frames recorded', async () => (await state()).recording.frames >= 4, { timeoutMs: 15000 });
+    assert.match(await page.textContent('#recording'), /rec-\d{8}-\d{6}.*frames/);
+    await page.click('#record');
+    await until('not recording', async () => !(await state()).recording.active, { timeoutMs: 10000 });
+
     const stop = await api('/api/v1/navigation/stop', { method: 'POST' });
     assert.ok(stop.status === 200 || stop.status === 409, await stop.text());
     await page.click('#release-control').catch(() => {});
