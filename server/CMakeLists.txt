@@ -44,7 +44,8 @@ add_library(relnwm_server
   navigator_service.cpp
   onboard_server.cpp
   plan_executor.cpp
-  recorder.cpp)
+  recorder.cpp
+  replay_link.cpp)
 target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot relnwm_http PRIVATE OpenMP::OpenMP_CXX Boost::boost)
 # Without the simulator, `relnwm sim` and `relnwm bench sim` say so.
 if(TARGET relnwm_sim)

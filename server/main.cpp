@@ -39,6 +39,7 @@ int cmd_encoder(std::span<const std::string> args) {
 
 constexpr relnwm::cli::Command kCommands[] = {
     {"serve", "the onboard server: HTTP API, live streams, web UI (embedded sim by default)", relnwm::cli::cmd_serve},
+    {"replay", "a recording of serve played back in the web UI (camera, path, plans)", relnwm::cli::cmd_replay},
     {"encode", "encode images into DINOv3 features", relnwm::cli::cmd_encode},
     {"encoder", "encoder weights: init (random), train (on posed frames; runs relnwm-train)", cmd_encoder},
     {"model", "manage world-model weights (init)", relnwm::cli::cmd_model},

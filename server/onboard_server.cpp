@@ -54,12 +54,14 @@ void TeleopConfig::validate() const {
 }
 
 void ServeConfig::validate() const {
-  if (mode != "sim" && mode != "sim-dds" && mode != "g1") throw Error("mode: '" + mode + "' is not one of sim, sim-dds, g1");
+  if (mode != "sim" && mode != "sim-dds" && mode != "g1" && mode != "replay")
+    throw Error("mode: '" + mode + "' is not one of sim, sim-dds, g1, replay");
+  if (mode == "replay") replay.validate();
 #if !RELNWM_WITH_DDS
-  if (mode != "sim")
+  if (mode != "sim" && mode != "replay")
     throw Error("mode '" + mode + "': this build has no DDS robot link (install cyclonedds-dev cyclonedds-tools and reconfigure)");
 #endif
-  if (mode != "sim") dds.validate();
+  if (mode == "g1" || mode == "sim-dds") dds.validate();
   sim_peer.validate();
   if (model.empty()) throw Error("model: the world model file is required");
   if (!(control_lease_s > 0)) throw Error("control_lease_s must be > 0");
@@ -126,6 +128,7 @@ struct OnboardServer::Impl {
   const engine::WorldModel& model;
   Clock::time_point epoch = Clock::now();
   SimRobot* sim_robot = nullptr;  // mode sim: the link (set by make_link: declared before `link`)
+  ReplayLink* replay_link = nullptr;  // mode replay: the link (likewise)
   std::unique_ptr<robot::RobotLink> link;
   robot::RobotLink& robot;
   std::shared_ptr<SimViewRenderer> sim_views;  // mode sim-dds: goal views of the peer's world (with the simulator)
@@ -187,7 +190,7 @@ struct OnboardServer::Impl {
       : cfg(std::move(c)),
         encoder(e),
         model(m),
-        link(make_link(cfg, epoch, sim_robot)),
+        link(make_link(cfg, epoch, sim_robot, replay_link)),
         robot(*link),
         nav(cfg.navigator, e, m, robot, epoch, 20.0, &lane, rec),
         goals(cfg.goals),
@@ -238,7 +241,13 @@ struct OnboardServer::Impl {
 
   double now() const { return robot::seconds_since(epoch); }
 
-  static std::unique_ptr<robot::RobotLink> make_link(const ServeConfig& c, Clock::time_point epoch, SimRobot*& sim) {
+  static std::unique_ptr<robot::RobotLink> make_link(const ServeConfig& c, Clock::time_point epoch, SimRobot*& sim,
+                                                     ReplayLink*& replay) {
+    if (c.mode == "replay") {
+      auto r = std::make_unique<ReplayLink>(c.replay, epoch);
+      replay = r.get();
+      return r;
+    }
     if (c.mode == "sim") {
 #if RELNWM_WITH_SIM
       auto r = std::make_unique<SimRobot>(c.sim.sim, c.sim.seed,
@@ -367,7 +376,7 @@ struct OnboardServer::Impl {
       while (static_cast<int>(energy_history.size()) > cfg.streams.energy_history) energy_history.pop_front();
       goal_energy.set(*s.goal_energy);
     }
-    if (s.pose && (s.mode == NavMode::navigating || nav.drive_status().active)) {
+    if (s.pose && (s.mode == NavMode::navigating || nav.drive_status().active || replay_link)) {
       const bool far = path.empty() || std::hypot(s.pose->x - path.back().first, s.pose->y - path.back().second) >=
                                            cfg.streams.path_step_m;
       if (far) path.emplace_back(s.pose->x, s.pose->y);
@@ -505,6 +514,18 @@ struct OnboardServer::Impl {
             camera_frames.inc();
             http.broadcast(http::Channel::camera, *msg);
           }
+          if (replay_link)  // the recording's plans at their recorded times
+            for (Json p : replay_link->take_plans()) {
+              p.erase("kind");
+              p["type"] = "plan";
+              p["replayed"] = true;
+              auto m = std::make_shared<const std::string>(http::dump_json(p));
+              {
+                std::lock_guard g(mu);
+                plan_message = m;
+              }
+              http.broadcast(http::Channel::plan, *m);
+            }
         }
         if (t >= next_state) {
           next_state += std::chrono::duration_cast<Clock::duration>(state_period);

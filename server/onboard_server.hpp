@@ -20,6 +20,7 @@
 #include "server/http/config.hpp"
 #include "server/navigator.hpp"
 #include "server/recorder.hpp"
+#include "server/replay_link.hpp"
 
 namespace relnwm::server {
 
@@ -85,12 +86,14 @@ struct ServeConfig {
   StreamsConfig streams;
   TeleopConfig teleop;
   RecorderConfig recorder;
+  ReplayConfig replay;
   SimLinkConfig sim;
   robot::dds::DdsLinkConfig dds;
   robot::dds::SimPeerConfig sim_peer;
   template <class V>
   void visit(V& v) {
-    v("mode", mode, "robot link: sim (the embedded simulator) | sim-dds (`relnwm sim serve-dds` over DDS) | g1 (a Unitree G1 over DDS)");
+    v("mode", mode, "robot link: sim (the embedded simulator) | sim-dds (`relnwm sim serve-dds` over DDS) | g1 (a Unitree G1 over DDS) "
+      "| replay (a recording played back: `relnwm replay`)");
     v("model", model, "world model (.safetensors); relative to this file's folder");
     v("encoder_weights", encoder_weights,
       "encoder weights (.safetensors); empty: the deterministic random ViT-S/16 of seed 0 (the demo's, not DINOv3)");
@@ -106,6 +109,7 @@ struct ServeConfig {
     v("streams", streams, "live streams");
     v("teleop", teleop, "driving by hand");
     v("recorder", recorder, "recording runs as GNM-layout datasets");
+    v("replay", replay, "mode replay: a recording played back (`relnwm replay`)");
     v("sim", sim, "the simulator (mode sim; and `relnwm sim serve-dds` for mode sim-dds)");
     v("dds", dds, "the DDS robot link (modes g1 and sim-dds)");
     v("sim_peer", sim_peer, "how `relnwm sim serve-dds` plays the G1 (mode sim-dds)");

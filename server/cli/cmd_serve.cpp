@@ -78,7 +78,10 @@ int cmd_serve(std::span<const std::string> argv) {
       .option("port", "P", "TCP port (0: ephemeral; overrides http.port)")
       .option("bind", "ADDR", "address to listen on (overrides http.bind_address; 0.0.0.0: every interface)")
       .option("token", "T", "control token (else RELNWM_TOKEN, http.token, or the token file)")
-      .option("model", "M", "world model (overrides model)");
+      .option("model", "M", "world model (overrides model)")
+      .option("replay", "RECORDING", "play a recording back instead of a robot (mode replay; `relnwm replay`)")
+      .option("speed", "X", "with --replay: playback speed (1: as recorded)")
+      .flag("no-loop", "with --replay: stop at the last frame instead of starting over");
   p.epilog("config fields (--config):\n" + config::describe<server::ServeConfig>(""));
   const ParsedArgs a = p.parse(argv);
   if (a.help()) {
@@ -95,6 +98,16 @@ int cmd_serve(std::span<const std::string> argv) {
   const fs::path base = fs::absolute(config_path).parent_path();
   auto cfg = config::from_json<server::ServeConfig>(config::load_file(config_path), "");
   if (a.has("model")) cfg.model = fs::absolute(a.get("model")).string();
+  if (a.has("replay")) {
+    cfg.mode = "replay";
+    cfg.replay.recording = fs::absolute(a.get("replay")).string();
+    if (a.has("speed")) cfg.replay.speed = a.get_double("speed");
+    if (a.has("no-loop")) cfg.replay.loop = false;
+    cfg.recorder.on_start = false;  // a replay is not a run
+  } else if (a.has("speed") || a.has("no-loop")) {
+    throw UsageError("--speed and --no-loop go with --replay");
+  }
+  cfg.replay.recording = resolve(cfg.replay.recording, base);
   if (a.has("port")) cfg.http.port = static_cast<int>(a.get_int("port", 0, 65535));
   if (a.has("bind")) cfg.http.bind_address = a.get("bind");
   cfg.model = resolve(cfg.model, base);
@@ -154,6 +167,20 @@ int cmd_serve(std::span<const std::string> argv) {
   srv.stop();
   std::printf("serve: stopped\n");
   return 0;
+}
+
+int cmd_replay(std::span<const std::string> argv) {
+  if (argv.empty() || argv[0] == "--help" || argv[0] == "-h") {
+    std::printf("usage: relnwm replay RECORDING [--speed X] [--no-loop] [serve options: --config, --port, --bind, --token, "
+                "--model]\n\n"
+                "Plays a recording of `relnwm serve` (a folder under recorder.dir, docs/api.md \"Recording runs\")\n"
+                "back in the web UI: its camera, its path and its plans at their recorded times, looping. Nothing\n"
+                "moves (navigation and driving are refused). The same as relnwm serve --replay RECORDING.\n");
+    return argv.empty() ? 2 : 0;
+  }
+  std::vector<std::string> args = {"--replay", argv[0]};
+  args.insert(args.end(), argv.begin() + 1, argv.end());
+  return cmd_serve(args);
 }
 
 }  // namespace relnwm::cli

@@ -20,6 +20,7 @@ namespace relnwm::cli {
 class ParsedArgs;
 
 int cmd_serve(std::span<const std::string> args);
+int cmd_replay(std::span<const std::string> args);
 int cmd_encode(std::span<const std::string> args);
 int cmd_encoder(std::span<const std::string> args);
 int cmd_bench(std::span<const std::string> args);

@@ -45,6 +45,19 @@ robot::sim::SimConfig plain_sim() {
   return sc;
 }
 
+// Waits for the first frame, sets a goal unlike the current view (the current view would be arrival
+// at once) and starts navigating; then waits for `plans` plans.
+void start_navigating(SimRobot& robot, NavigatorService& svc, int plans = 1) {
+  ASSERT_TRUE(eventually([&] { return robot.latest_frame() != nullptr; }, 5.0));
+  auto goal = robot.latest_frame()->image;
+  for (float& v : goal.data) v = 1.0f - v;
+  svc.call([&](Navigator& n, double) { n.set_goal(goal); });
+  svc.call([](Navigator& n, double now) { n.start(now); });
+  ASSERT_TRUE(eventually([&] { return svc.status().plans >= plans; }, 20.0))
+      << "mode " << config::enum_name(svc.status().mode) << ", reason " << svc.status().reason << ", history "
+      << svc.status().history_frames << ", plans " << svc.status().plans << ", frame " << svc.status().frame_stamp;
+}
+
 TEST(NavigatorService, PlansMoveTheRobotAndTheEstopHaltsIt) {
   const test::SmallNets nets;
   const auto& enc = nets.encoder;
@@ -106,12 +119,8 @@ TEST(NavigatorService, AThrowOnItsThreadHaltsTheRobotAndTheServiceGoesOn) {
   });
   robot.start();
   svc.start();
-  ASSERT_TRUE(eventually([&] { return robot.latest_frame() != nullptr; }, 5.0));
-  auto goal = robot.latest_frame()->image;
-  for (float& v : goal.data) v = 1.0f - v;
-  svc.call([&](Navigator& n, double) { n.set_goal(goal); });
-  svc.call([](Navigator& n, double now) { n.start(now); });
-  ASSERT_TRUE(eventually([&] { return svc.status().plans >= 1; }, 20.0));
+  start_navigating(robot, svc);
+  if (HasFatalFailure()) return;
   const std::uint64_t faults = thread_faults();
   armed = true;
   ASSERT_TRUE(eventually([&] { return svc.status().mode == NavMode::fault; }, 20.0)) << config::enum_name(svc.status().mode);
@@ -143,12 +152,8 @@ TEST(NavigatorService, DrivingByHandPausesNavigationAndTheDeadManStopsIt) {
   NavigatorService svc(quick_config(), nets.encoder, nets.model, robot, epoch);
   robot.start();
   svc.start();
-  ASSERT_TRUE(eventually([&] { return robot.latest_frame() != nullptr; }, 5.0));
-  auto goal = robot.latest_frame()->image;
-  for (float& v : goal.data) v = 1.0f - v;
-  svc.call([&](Navigator& n, double) { n.set_goal(goal); });
-  svc.call([](Navigator& n, double now) { n.start(now); });
-  ASSERT_TRUE(eventually([&] { return svc.status().plans >= 1; }, 20.0));
+  start_navigating(robot, svc);
+  if (HasFatalFailure()) return;
   auto pose = [&] { return robot.latest_pose()->first; };
   auto moved = [](const engine::Pose2& a, const engine::Pose2& b) { return std::hypot(b.x - a.x, b.y - a.y); };
 

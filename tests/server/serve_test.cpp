@@ -502,6 +502,55 @@ TEST(Serve, RecordsARunAsADatasetThatSurvivesSigkill) {
   EXPECT_EQ(check_recording(path), frames) << "the first recording is untouched";
 }
 
+// `relnwm replay` (mode replay): a recording of a navigated run played back: the link is the
+// recording (its poses, its frames as the camera), its plans stream at their recorded times, and
+// nothing moves: navigation and driving are refused.
+TEST(Serve, ReplaysARecordingWithItsPlansAndMovesNothing) {
+  test::TempDir rec;
+  std::string path;
+  robot::GnmPose first;
+  {
+    Serve s(Json{{"recorder", {{"dir", rec.path().string()}}}});
+    s.camera();
+    ASSERT_EQ(s.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}}).status, 201);
+    const auto r = s.call("POST", "/api/v1/recording/start");
+    ASSERT_EQ(r.status, 200) << r.body;
+    path = r.json()["path"];
+    ASSERT_EQ(s.call("POST", "/api/v1/navigation/start").status, 200);
+    ASSERT_TRUE(poll([&] { return s.state()["plans"].get<int>() >= 2 && s.state()["recording"]["frames"].get<int>() >= 12; }, 60s))
+        << s.state().dump();
+    ASSERT_EQ(s.call("POST", "/api/v1/recording/stop").status, 200);
+    const auto t = robot::GnmDataset::open(path).trajectory(robot::GnmDataset::open(path).trajectories()[0]);
+    first = t.poses[0];
+  }
+  std::ifstream log(path + "/relnwm_log.jsonl");
+  int plans = 0;
+  for (std::string line; std::getline(log, line);) plans += Json::parse(line)["kind"] == "plan";
+  ASSERT_GE(plans, 1) << "the recording holds the plans";
+
+  Serve replay(Json{{"mode", "replay"}, {"replay", {{"recording", path}, {"speed", 2.0}}}});
+  ASSERT_TRUE(poll([&] { return replay.state()["link"]["kind"] == "replay" && !replay.state()["pose"].is_null(); }, 20s));
+  const Json st = replay.state();
+  EXPECT_GE(st["link"]["frames"].get<int>(), 12);
+  EXPECT_EQ(jpeg_header_ok(replay.camera()), "jpeg");
+  ASSERT_TRUE(poll([&] { return replay.get("/api/v1/plan").status == 200; }, 30s)) << "the recorded plans stream";
+  EXPECT_EQ(replay.get("/api/v1/plan").json()["replayed"], true);
+  // the poses are the recording's: back at its first pose on a new lap
+  ASSERT_TRUE(poll([&] {
+    const Json p = replay.state()["pose"];
+    return std::hypot(p["x"].get<double>() - first.x, p["y"].get<double>() - first.y) < 1e-6;
+  }, 30s));
+  // nothing moves
+  ASSERT_EQ(replay.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}}).status, 201);
+  const auto start = replay.call("POST", "/api/v1/navigation/start");
+  EXPECT_EQ(start.status, 409);
+  EXPECT_NE(start.json()["detail"].get<std::string>().find("a replay moves nothing"), std::string::npos) << start.body;
+  const auto drive = replay.call("POST", "/api/v1/drive", R"({"vx": 0.2})");
+  EXPECT_EQ(drive.status, 409);
+  EXPECT_NE(drive.json()["detail"].get<std::string>().find("a replay cannot be driven"), std::string::npos) << drive.body;
+  EXPECT_EQ(replay.stop(), 0);
+}
+
 // The holder letting go of the lock while the robot navigates stops it (no dead-man is left).
 TEST(Serve, ReleasingTheLockWhileNavigatingStopsTheRobot) {
   Serve s;

@@ -379,20 +379,32 @@ TEST(DdsLink, BadSamplesAreDroppedAndTheLinkGoesOn) {
   link.stop();
 }
 
+// The link's config for a test on the loopback interface and its own domain.
+DdsLinkConfig loopback_link(int domain) {
+  DdsLinkConfig c;
+  c.domain_id = domain;
+  c.cyclone_config = kLoopback;
+  return c;
+}
+
+// Starts `link` and brings the simulated G1 into its walk mode once the link is healthy.
+void start_walking(DdsLink& link) {
+  link.start();
+  ASSERT_TRUE(eventually([&] { return link.fault().empty(); }, 30s)) << link.fault();
+  link.prepare_motion();  // lock-stand → Start() → walk
+}
+
 TEST(DdsLink, DrivesTheSimulatedG1AndStopsItselfWhenThePeerDies) {
   if (!RELNWM_WITH_SIM) GTEST_SKIP() << "this build has no simulator (relnwm sim serve-dds)";
   test::TempDir dir;
   const int domain = test_domain(4);
   SimPeer sim(dir, domain);
   auto requests = probe(dir, domain, "request", "rt/api/sport/request");
-  DdsLinkConfig c;
-  c.domain_id = domain;
-  c.cyclone_config = kLoopback;
+  const DdsLinkConfig c = loopback_link(domain);
   const auto epoch = Clock::now();
   DdsLink link(c, epoch);
-  link.start();
-  ASSERT_TRUE(eventually([&] { return link.fault().empty(); }, 30s)) << link.fault();
-  link.prepare_motion();  // lock-stand → Start() → walk
+  start_walking(link);
+  if (HasFatalFailure()) return;
   const auto start = link.latest_pose()->first;
   // A target far beyond the limits: whatever the plan says, the commands stay within them.
   for (int i = 0; i < 5; ++i) {
@@ -450,14 +462,11 @@ TEST(DdsLink, DrivesByHandWithItsOwnDeadMan) {
   const int domain = test_domain(9);
   SimPeer sim(dir, domain);
   auto requests = probe(dir, domain, "request", "rt/api/sport/request");
-  DdsLinkConfig c;
-  c.domain_id = domain;
-  c.cyclone_config = kLoopback;
+  const DdsLinkConfig c = loopback_link(domain);
   const auto epoch = Clock::now();
   DdsLink link(c, epoch);
-  link.start();
-  ASSERT_TRUE(eventually([&] { return link.fault().empty(); }, 30s)) << link.fault();
-  link.prepare_motion();
+  start_walking(link);
+  if (HasFatalFailure()) return;
   const auto start = link.latest_pose()->first;
   for (int i = 0; i < 10; ++i) {
     link.drive({0.3, 0.0, 5.0}, 0.3);  // ω beyond the limit
@@ -561,15 +570,12 @@ TEST(DdsLink, EstopStopsAndDampsWhenConfiguredAndTheFsmIsChecked) {
   const int domain = test_domain(6);
   SimPeer sim(dir, domain);
   auto requests = probe(dir, domain, "request", "rt/api/sport/request");
-  DdsLinkConfig c;
-  c.domain_id = domain;
-  c.cyclone_config = kLoopback;
+  DdsLinkConfig c = loopback_link(domain);
   c.damp_on_estop = true;
   const auto epoch = Clock::now();
   DdsLink link(c, epoch);
-  link.start();
-  ASSERT_TRUE(eventually([&] { return link.fault().empty(); }, 30s)) << link.fault();
-  link.prepare_motion();
+  start_walking(link);
+  if (HasFatalFailure()) return;
   link.follow({{seconds_since(epoch) + 1.0, engine::compose(link.latest_pose()->first, {0.5, 0.0, 0.0})}});
   std::this_thread::sleep_for(300ms);
   ASSERT_TRUE(eventually([&] { return !samples(*requests).empty(); }, 5s));  // the probe hears us
