@@ -229,7 +229,7 @@ struct OnboardServer::Impl {
                                       .source = "relnwm serve, mode " + cfg.mode +
                                                 (cfg.mode == "sim" ? ", world seed " + std::to_string(cfg.sim.seed) : "")});
     add_routes();
-    http.on_ws_message([this](http::ClientId c, std::string_view m) { on_ws(c, m); });
+    http.on_ws_message([this](http::ClientId c, std::string_view m, http::Scope s) { on_ws(c, m, s); });
     http.on_ws_close([this](http::ClientId c) {
       if (driver.load() == c && nav.stop_driving("the driver's connection closed"))
         log::warn("drive_stopped").kv("why", "the driver's connection closed");
@@ -1004,7 +1004,7 @@ struct OnboardServer::Impl {
   }
 
   // ---- WebSocket commands ----
-  void on_ws(http::ClientId client, std::string_view text) {
+  void on_ws(http::ClientId client, std::string_view text, http::Scope scope) {
     Json m;
     try {
       m = http::parse_untrusted_json(text);
@@ -1013,7 +1013,8 @@ struct OnboardServer::Impl {
       return;
     }
     if (m.is_object() && m.size() == 1 && m.contains("token")) {  // already authenticated (cookie): say so again
-      http.send_reply(client, http::dump_json(Json{{"type", "auth"}, {"ok", true}, {"client", client}}));
+      http.send_reply(client, http::dump_json(Json{{"type", "auth"}, {"ok", true}, {"client", client},
+                                                   {"scope", scope == http::Scope::control ? "control" : "view"}}));
       return;
     }
     const Json id = m.is_object() && m.contains("id") ? m["id"] : Json(nullptr);
@@ -1033,6 +1034,8 @@ struct OnboardServer::Impl {
       http.send_reply(client, http::dump_json(Json{{"type", "reply"}, {"id", id}, {"ok", true}, {"time", now()}}));
       return;
     }
+    if (scope != http::Scope::control && op != "drive_stop")  // a watcher may stop, never move or unlatch
+      return fail("forbidden", "a view token watches: '" + op + "' needs the control token");
     if (op == "drive" || op == "drive_stop") {  // on this strand too: ~10 per second while a key is held
       Json reply{{"type", "reply"}, {"id", id}};
       try {

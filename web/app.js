@@ -12,6 +12,7 @@ const $ = (id) => document.getElementById(id);
 const api = new Api(takeTokenFromLocation());
 const socket = new Socket(() => api.token);
 let state = null;
+let watchOnly = false;   // a view token: watch and stop, never control (the server says so at auth)
 let plan = null;
 let goals = { goals: [], active: null };
 const thumbUrls = new Map();   // goal id → object URL of its thumbnail (goals never change)
@@ -79,8 +80,12 @@ socket.addEventListener('status', async (ev) => {
   const { state: s, inMs } = ev.detail;
   if (s === 'open') {
     setConn('open', 'connected');
+    watchOnly = ev.detail.scope === 'view';
+    document.body.dataset.scope = ev.detail.scope;
+    $('watch-only').hidden = !watchOnly;
+    if (watchOnly) drive.clear();
     refreshGoals();
-    if (api.lease) api.renew().catch(() => {});
+    if (api.lease && !watchOnly) api.renew().catch(() => {});
   } else if (s === 'connecting') {
     setConn('connecting', 'connecting…');
   } else if (s === 'reconnecting') {
@@ -317,7 +322,7 @@ function renderDrive() {
 const typing = (ev) => ev.target instanceof HTMLInputElement && ev.target.type !== 'range';
 document.addEventListener('keydown', (ev) => {
   const action = KEYMAP[ev.key.toLowerCase()];
-  if (!action || typing(ev) || ev.ctrlKey || ev.metaKey || ev.altKey) return;
+  if (!action || watchOnly || typing(ev) || ev.ctrlKey || ev.metaKey || ev.altKey) return;
   ev.preventDefault();   // arrows would scroll the page
   if (!ev.repeat) drive.press(action);
 });

@@ -94,7 +94,8 @@ export class Socket extends EventTarget {
         if (msg.ok) {
           this.authed = true;
           this.attempt = 0;
-          this._status('open', { client: msg.client });
+          this.scope = msg.scope || 'control';
+          this._status('open', { client: msg.client, scope: this.scope });
         }
         break;
       case 'state':

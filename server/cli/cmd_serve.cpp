@@ -78,6 +78,7 @@ int cmd_serve(std::span<const std::string> argv) {
       .option("port", "P", "TCP port (0: ephemeral; overrides http.port)")
       .option("bind", "ADDR", "address to listen on (overrides http.bind_address; 0.0.0.0: every interface)")
       .option("token", "T", "control token (else RELNWM_TOKEN, http.token, or the token file)")
+      .option("view-token", "V", "watch-only token: state, streams and the e-stop, never control (else RELNWM_VIEW_TOKEN, http.view_token)")
       .option("model", "M", "world model (overrides model)")
       .option("replay", "RECORDING", "play a recording back instead of a robot (mode replay; `relnwm replay`)")
       .option("speed", "X", "with --replay: playback speed (1: as recorded)")
@@ -125,6 +126,9 @@ int cmd_serve(std::span<const std::string> argv) {
   std::string token_source;
   bool generated = false;
   cfg.http.token = control_token(a, cfg, base, token_source, generated);
+  if (a.has("view-token")) cfg.http.view_token = a.get("view-token");
+  else if (const char* e = std::getenv("RELNWM_VIEW_TOKEN"); e && *e) cfg.http.view_token = e;
+  if (!cfg.http.view_token.empty()) server::http::check_token(cfg.http.view_token, "the view token");
   if (!fs::exists(cfg.model))
     throw Error("model " + cfg.model + " does not exist" +
                 (a.has("model") ? "" : " (config/demo/make-demo-model.sh makes the demo model; or pass --model)"));

@@ -1,4 +1,5 @@
 #include "server/http/config.hpp"
+#include "server/http/token_file.hpp"
 
 #include "engine/core/error.hpp"
 
@@ -6,6 +7,7 @@ namespace relnwm::server::http {
 
 void HttpConfig::validate() const {
   if (bind_address.empty()) throw Error("bind_address: must not be empty");
+  if (!view_token.empty()) check_token(view_token, "http.view_token");
   if (tls_cert_file.empty() != tls_key_file.empty())
     throw Error("tls_cert_file and tls_key_file: give both (HTTPS) or neither (HTTP)");
   if (port < 0 || port > 65535) throw Error("port: must be in [0, 65535]");

@@ -14,6 +14,7 @@ struct HttpConfig {
   int port = 8080;                          // 0: an ephemeral port (HttpServer::port() tells which)
   int threads = 2;                          // I/O threads running the io_context
   std::string token;                        // control token; empty: a random one per start
+  std::string view_token;                   // watch-only token (read routes, streams, e-stop); empty: none
   bool open_read_routes = false;            // read-only routes (Access::read) without the token
   std::string static_dir;                   // the web UI's files; empty: none served
   std::vector<std::string> allowed_origins; // WebSocket Origins allowed besides the server's own
@@ -41,6 +42,8 @@ struct HttpConfig {
     v("port", port, "TCP port for HTTP and WebSocket (0: ephemeral)");
     v("threads", threads, "I/O threads");
     v("token", token, "control token (Authorization: Bearer <token>); empty: a random token per start, logged");
+    v("view_token", view_token,
+      "watch-only token: read routes, the streams and the e-stop, never control (403); empty: none (--view-token, RELNWM_VIEW_TOKEN)");
     v("open_read_routes", open_read_routes, "serve read-only routes (state, metrics, openapi) without the token");
     v("static_dir", static_dir, "directory of the web UI's static files (empty: none)");
     v("allowed_origins", allowed_origins, "WebSocket Origin values allowed besides the server's own host");

@@ -35,7 +35,8 @@ struct Request {
   std::map<std::string, std::string> headers;
   std::string body;
   std::string remote;  // the peer's address
-  bool authenticated = false;
+  bool authenticated = false;  // with the control token or the view token
+  bool control = false;        // with the control token
 
   const std::string* header(std::string_view lower_name) const;
 };

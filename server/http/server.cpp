@@ -126,6 +126,8 @@ struct HttpServer::Impl {
         host_names(own_host_names(cfg.allowed_hosts)),
         token(cfg.token.empty() ? random_token() : cfg.token),
         throttle(seconds(cfg.auth_delay_s), seconds(cfg.auth_delay_max_s)) {
+    if (!cfg.view_token.empty() && constant_time_equal(cfg.view_token, token))
+      throw Error("http.view_token: must differ from the control token");
     static constexpr const char* classes[] = {"1xx", "2xx", "3xx", "4xx", "5xx"};
     for (int i = 0; i < 5; ++i)
       by_class[i] = &metrics.counter("relnwm_http_requests_total", "HTTP responses by status class",
@@ -142,10 +144,21 @@ struct HttpServer::Impl {
   }
 
   bool needs_token(Access a) const { return a == Access::control || (a == Access::read && !cfg.open_read_routes); }
-  // Whether an Authorization header value presents the token (Bearer, compared in constant time).
-  bool presents_token(std::string_view authorization) const {
+  // What a presented token allows (compared in constant time): control, view, or nothing.
+  std::optional<Scope> scope_of(std::string_view presented) const {
+    if (constant_time_equal(presented, token)) return Scope::control;
+    if (!cfg.view_token.empty() && constant_time_equal(presented, cfg.view_token)) return Scope::view;
+    return std::nullopt;
+  }
+  // ... of an Authorization header value (Bearer).
+  std::optional<Scope> presented_scope(std::string_view authorization) const {
     const auto presented = bearer_token(authorization);
-    return presented && constant_time_equal(*presented, token);
+    return presented ? scope_of(*presented) : std::nullopt;
+  }
+  // Whether a route of `access` lets a client in with `scope` (none: no valid token).
+  bool allows(Access a, std::optional<Scope> scope) const {
+    if (a == Access::control) return scope == Scope::control;
+    return !needs_token(a) || scope.has_value();
   }
 
   // DNS rebinding: a page of another site whose name resolves to this machine reaches the server
@@ -199,7 +212,7 @@ struct HttpServer::Impl {
   std::string token;
   Router router;
   MetricsRegistry metrics;
-  std::function<void(ClientId, std::string_view)> ws_handler;
+  std::function<void(ClientId, std::string_view, Scope)> ws_handler;
   std::function<void(ClientId)> ws_close_handler;
   AuthThrottle throttle;
   Counter* by_class[5];
@@ -250,9 +263,10 @@ Response handle_static(const Impl& impl, const Request& req) {
 template <class Stream>
 class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<Stream>> {
  public:
-  WsSession(Impl& impl, Stream&& stream, std::string remote, bool authed)
+  WsSession(Impl& impl, Stream&& stream, std::string remote, bool authed, Scope scope)
       : impl_(impl), ws_(std::move(stream)), auth_timer_(ws_.get_executor()), delay_timer_(ws_.get_executor()),
-        close_timer_(ws_.get_executor()), ping_timer_(ws_.get_executor()), id_(impl.next_id++), remote_(std::move(remote)), authed_(authed) {
+        close_timer_(ws_.get_executor()), ping_timer_(ws_.get_executor()), id_(impl.next_id++), remote_(std::move(remote)),
+        authed_(authed), scope_(scope) {
     authed_stat_ = authed;
   }
   ~WsSession() override {
@@ -341,7 +355,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
 
   void send_auth_ok() {
     queue_reply(std::make_shared<const std::string>(
-        dump_json(Json{{"type", "auth"}, {"ok", true}, {"client", id_}})));
+        dump_json(Json{{"type", "auth"}, {"ok", true}, {"client", id_}, {"scope", scope_ == Scope::control ? "control" : "view"}})));
   }
 
   void do_read() { ws_.async_read(buffer_, beast::bind_front_handler(&WsSession::on_read, this->shared_from_this())); }
@@ -378,8 +392,9 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
             dump_json(Json{{"type", "error"}, {"error", "read-only"}, {"detail", "send {\"token\": \"...\"} to send commands"}})));
         return do_read();
       }
-      if (constant_time_equal(j["token"].get<std::string>(), impl_.token)) {
+      if (const auto sc = impl_.scope_of(j["token"].get<std::string>())) {
         authed_ = true;
+        scope_ = *sc;
         authed_stat_ = true;
         impl_.throttle.on_success(remote_);
         auth_timer_.cancel();
@@ -398,7 +413,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
           dump_json(Json{{"type", "error"}, {"error", "binary messages are not accepted"}})));
     } else if (impl_.ws_handler) {
       try {
-        impl_.ws_handler(id_, msg);
+        impl_.ws_handler(id_, msg, scope_);
       } catch (const std::exception& e) {
         queue_reply(std::make_shared<const std::string>(
             dump_json(Json{{"type", "error"}, {"error", "command failed"}, {"detail", e.what()}})));
@@ -550,6 +565,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   ClientId id_;
   std::string remote_;
   bool authed_;
+  Scope scope_;
   std::array<std::optional<Out>, kChannels> slots_;
   std::deque<Out> replies_;
   std::shared_ptr<const std::string> in_flight_;
@@ -646,7 +662,7 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     const std::string target(req.target());
     const auto m = impl_.router.match(std::string(req.method_string()), target.substr(0, target.find('?')));
     if (!m.route) return true;
-    return impl_.needs_token(m.route->access) && !impl_.presents_token(sv(req[bhttp::field::authorization]));
+    return !impl_.allows(m.route->access, impl_.presented_scope(sv(req[bhttp::field::authorization])));
   }
 
   void read_body() {
@@ -722,8 +738,14 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     }
     const std::string* auth = req.header("authorization");
     const auto presented = auth ? bearer_token(*auth) : std::nullopt;
-    req.authenticated = auth && impl_.presents_token(*auth);
+    const auto scope = auth ? impl_.presented_scope(*auth) : std::nullopt;
+    req.authenticated = scope.has_value();
+    req.control = scope == Scope::control;
     if (req.authenticated) impl_.throttle.on_success(remote_);
+    if (m.route->access == Access::control && scope == Scope::view)  // a right token, not enough for this route
+      return send(Response::error(403, "forbidden",
+                                  "a view token watches: " + req.method + " " + req.path + " needs the control token"),
+                  keep_alive, head);
     if (impl_.needs_token(m.route->access) && !req.authenticated) {
       Response r = Response::error(401, "unauthorized",
                                    presented ? "wrong token" : "this route needs Authorization: Bearer <token>");
@@ -806,8 +828,10 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
       return send(Response::error(403, "forbidden origin", std::string(origin)), false, false);
     bool authed = false;
     const auto cookie = req[bhttp::field::cookie];
+    std::optional<Scope> scope;
     if (const auto t = cookie_value(sv(cookie), "relnwm_token")) {
-      authed = constant_time_equal(*t, impl_.token);
+      scope = impl_.scope_of(*t);
+      authed = scope.has_value();
       if (!authed) {  // a wrong cookie is a guess like any other
         impl_.auth_failures->inc();
         Response r = Response::error(401, "unauthorized", "wrong relnwm_token cookie");
@@ -820,7 +844,8 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
       impl_.throttle.on_success(remote_);
     }
     impl_.by_class[0]->inc();  // 101 Switching Protocols
-    std::make_shared<WsSession<Stream>>(impl_, std::move(stream_), remote_, authed)->run(parser_->release());
+    std::make_shared<WsSession<Stream>>(impl_, std::move(stream_), remote_, authed, scope.value_or(Scope::view))
+        ->run(parser_->release());
   }
 
   void do_close() {
@@ -979,7 +1004,7 @@ HttpServer::~HttpServer() { stop(); }
 
 Router& HttpServer::router() { return impl_->router; }
 MetricsRegistry& HttpServer::metrics() { return impl_->metrics; }
-void HttpServer::on_ws_message(std::function<void(ClientId, std::string_view)> handler) {
+void HttpServer::on_ws_message(std::function<void(ClientId, std::string_view, Scope)> handler) {
   impl_->ws_handler = std::move(handler);
 }
 const std::string& HttpServer::token() const { return impl_->token; }

@@ -6,7 +6,7 @@
 //
 //   HttpServer server(config);
 //   server.router().add("GET", "/api/v1/state", Access::read, "navigator state", handler);
-//   server.on_ws_message([&](ClientId c, std::string_view m) { ...; server.send_reply(c, reply); });
+//   server.on_ws_message([&](ClientId c, std::string_view m, Scope s) { ...; server.send_reply(c, reply); });
 //   server.start();                       // binds, spawns the I/O threads
 //   server.broadcast(Channel::state, json_text);   // from any thread
 //   server.stop();                        // graceful, bounded by shutdown_timeout_s
@@ -32,6 +32,10 @@ std::string_view channel_name(Channel c);
 
 using ClientId = std::uint64_t;
 
+/// What a client's token lets it do: watch (the view token: read routes, the streams, the e-stop)
+/// or control (the control token).
+enum class Scope { view, control };
+
 /// A WebSocket client's queue as the server sees it (for tests and /metrics).
 struct WsClientStats {
   ClientId id = 0;
@@ -52,9 +56,10 @@ class HttpServer {
   /// Register routes before start().
   Router& router();
   MetricsRegistry& metrics();
-  /// Called on the client's I/O strand for every text message of an authenticated client; keep it
-  /// short (post work elsewhere) and answer with send_reply(). Set before start().
-  void on_ws_message(std::function<void(ClientId, std::string_view)> handler);
+  /// Called on the client's I/O strand for every text message of an authenticated client, with
+  /// what its token allows; keep it short (post work elsewhere) and answer with send_reply(). Set
+  /// before start().
+  void on_ws_message(std::function<void(ClientId, std::string_view, Scope)> handler);
 
   /// Called once for every WebSocket client when its connection is gone (closed, cut, timed out),
   /// on an I/O thread; keep it short, it must not throw. Set before start().

@@ -742,6 +742,61 @@ long rss_kb(pid_t pid) {
   return -1;
 }
 
+// Remote watching (issue 18): a view token reads the state and the streams and may stop the robot,
+// but cannot move it, drive it, unlatch it, change its goal or take the lock (403; over the socket a
+// refused reply); the control token still does everything.
+TEST(Serve, AViewTokenWatchesButNeverControls) {
+  constexpr const char* kView = "serve-test-view-token-0123";
+  Serve s(Json::object(), {"--token", kToken, "--view-token", kView});
+  s.camera();
+  auto as_viewer = [&](const std::string& method, const std::string& target, const std::string& body = "",
+                       Headers h = {}) {
+    h.emplace_back("Authorization", std::string("Bearer ") + kView);
+    return s.call(method, target, body, h, false);
+  };
+  EXPECT_EQ(as_viewer("GET", "/api/v1/state").status, 200);
+  EXPECT_EQ(as_viewer("GET", "/api/v1/camera.jpg").status, 200);
+  for (const auto& [method, target] : std::vector<std::pair<std::string, std::string>>{
+           {"POST", "/api/v1/control"}, {"POST", "/api/v1/navigation/start"}, {"POST", "/api/v1/drive"},
+           {"POST", "/api/v1/goal/from-camera"}, {"POST", "/api/v1/estop/release"}, {"POST", "/api/v1/recording/start"},
+           {"DELETE", "/api/v1/control"}}) {
+    const auto r = as_viewer(method, target, "{}");
+    EXPECT_EQ(r.status, 403) << method << " " << target << ": " << r.body;
+    EXPECT_NE(r.body.find("view token"), std::string::npos) << r.body;
+  }
+  EXPECT_EQ(s.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}, {"Authorization", "Bearer wrong-token-0123456789"}},
+                   false).status, 401);
+  // over the socket: watch, stop, nothing else
+  WsClient viewer(s.port());
+  const Json auth = viewer.authenticate(kView);
+  EXPECT_EQ(auth["scope"], "view") << auth.dump();
+  viewer.start_reader();
+  viewer.send(R"({"type": "command", "id": 1, "op": "start"})");
+  viewer.send(R"({"type": "command", "id": 2, "op": "drive", "vx": 0.3})");
+  viewer.send(R"({"type": "command", "id": 3, "op": "estop"})");
+  auto reply_in = [](const std::vector<WsClient::Msg>& ms, int id) -> Json {
+    for (const auto& m : ms)
+      if (!m.binary) {
+        const Json j = Json::parse(m.data);
+        if (j.value("type", "") == "reply" && j["id"] == id) return j;
+      }
+    return nullptr;
+  };
+  auto reply = [&](int id) { return reply_in(viewer.messages(), id); };
+  ASSERT_TRUE(viewer.wait_for([&](const auto& ms) { return !reply_in(ms, 3).is_null(); }, 20s));
+  EXPECT_EQ(reply(1)["error"], "forbidden") << reply(1).dump();
+  EXPECT_EQ(reply(2)["error"], "forbidden") << reply(2).dump();
+  EXPECT_EQ(reply(3)["ok"], true);
+  ASSERT_TRUE(viewer.wait_for([&](const auto& ms) {
+    for (const auto& m : ms)
+      if (!m.binary && Json::parse(m.data).value("type", "") == "state" && Json::parse(m.data)["estop"] == true) return true;
+    return false;
+  }, 20s)) << "the viewer's e-stop latched, and the viewer sees it";
+  EXPECT_FALSE(s.state()["drive"]["active"]);
+  // the control token unlatches
+  EXPECT_EQ(s.call("POST", "/api/v1/estop/release").status, 200);
+}
+
 TEST(Serve, WebSocketStreamsCommandsAndAPausedClient) {
   Serve s(Json{{"streams", {{"camera_hz", 10}}}});
   s.camera();

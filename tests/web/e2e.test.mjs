@@ -14,6 +14,7 @@ import { fileURLToPath } from 'node:url';
 const here = path.dirname(fileURLToPath(import.meta.url));
 const root = path.resolve(here, '../..');
 const TOKEN = 'TESTTOKEN-0123456789';
+const VIEW_TOKEN = 'VIEWTOKEN-0123456789';
 const CHROMIUM = '/usr/bin/chromium';
 const artifacts = path.resolve(process.env.RELNWM_ARTIFACTS_DIR || 'test-artifacts/web');
 
@@ -68,7 +69,7 @@ function startServer() {
     { stdio: ['ignore', 'inherit', 'inherit'] });
   fs.writeFileSync(path.join(tmp, 'config.json'), JSON.stringify(serverConfig(tmp), null, 2));
   const cmd = bin;
-  const args = ['serve', '--config', path.join(tmp, 'config.json'), '--port', '0', '--token', TOKEN];
+  const args = ['serve', '--config', path.join(tmp, 'config.json'), '--port', '0', '--token', TOKEN, '--view-token', VIEW_TOKEN];
   server = spawn(cmd, args, { stdio: ['ignore', 'pipe', 'pipe'], env: { ...process.env, RELNWM_TOKEN: '' } });
   server.stderr.on('data', (d) => { serverLog += d; });
   return new Promise((resolve, reject) => {
@@ -510,6 +511,34 @@ test('driving by hand: a held key drives and pauses navigation, its release stop
     const stop = await api('/api/v1/navigation/stop', { method: 'POST' });
     assert.ok(stop.status === 200 || stop.status === 409, await stop.text());
     await page.click('#release-control').catch(() => {});
+  } finally {
+    await context.close();
+  }
+});
+
+test('a view token opens the UI watch-only: the camera and the state, the e-stop, and no control', async () => {
+  const context = await browser.newContext({ viewport: { width: 1000, height: 800 } });
+  try {
+    const page = await context.newPage();
+    await page.goto(`${baseUrl}/#token=${VIEW_TOKEN}`);
+    await until('connected', async () => (await page.getAttribute('#conn', 'data-state')) === 'open', { timeoutMs: 30000 });
+    await until('the watch-only badge', async () => page.isVisible('#watch-only'), { timeoutMs: 5000 });
+    for (const sel of ['#start', '#take-control', '#drive-pad', '#dropzone', '#goal-from-camera'])
+      assert.equal(await page.isVisible(sel), false, `${sel} is hidden for a viewer`);
+    await until('camera frames', async () => Number(await page.getAttribute('#camera', 'data-frames')) >= 2, { timeoutMs: 30000 });
+    // keys do not drive
+    await page.keyboard.down('w');
+    await new Promise((r) => setTimeout(r, 300));
+    assert.equal((await (await api('/api/v1/state')).json()).drive.active, false);
+    await page.keyboard.up('w');
+    // the e-stop works for a viewer
+    await page.click('#estop');
+    await until('the viewer\'s e-stop', async () => (await (await api('/api/v1/state')).json()).estop === true, { timeoutMs: 15000 });
+    const rel = await api('/api/v1/estop/release', { method: 'POST' });
+    assert.equal(rel.status, 200, await rel.text());
+    // and the API says 403 to the view token's control request
+    const r = await fetch(baseUrl + '/api/v1/navigation/start', { method: 'POST', headers: { Authorization: `Bearer ${VIEW_TOKEN}` } });
+    assert.equal(r.status, 403);
   } finally {
     await context.close();
   }

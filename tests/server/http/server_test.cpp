@@ -78,7 +78,7 @@ class Server : public ::testing::Test {
                           [](const Request& r) { return Response::json({{"got", json_body(r)}}); });
     server_->router().add("GET", "/api/v1/items/{id}", Access::read, "one item",
                           [](const Request& r) { return Response::json({{"id", r.params.at("id")}}); });
-    server_->on_ws_message([this](ClientId c, std::string_view m) {
+    server_->on_ws_message([this](ClientId c, std::string_view m, Scope) {
       server_->send_reply(c, Json{{"type", "reply"}, {"echo", std::string(m)}}.dump());
     });
     server_->start();
