@@ -97,6 +97,7 @@ std::string Recorder::start(const std::string& by) {
                    {"metric_waypoint_spacing", info_.metric_waypoint_spacing}, {"source", info_.source}};
   std::fputs((first.dump() + "\n").c_str(), log_);
   std::fflush(log_);
+  publish_locked();
   log::info("recording_started").kv("name", name).kv("by", by).kv("path", path.string());
   return name;
 }
@@ -125,6 +126,7 @@ void Recorder::end_locked(const std::string& why) {
   writer_.reset();
   status_.active = false;
   status_.ended = why;
+  publish_locked();
   log::info("recording_ended").kv("name", status_.name).kv("why", why).kv("frames", status_.frames);
 }
 
@@ -201,15 +203,21 @@ void Recorder::frame(const std::vector<std::uint8_t>& jpeg, const engine::Pose2&
     std::fflush(log_);
     ::fsync(::fileno(log_));
     ++status_.frames;
+    publish_locked();
   } catch (const Error& e) {
     log::warn("recording_failed").kv("name", status_.name).kv("error", e.what());
     end_locked(std::string("failed: ") + e.what());
   }
 }
 
+void Recorder::publish_locked() {
+  std::lock_guard p(status_mu_);
+  published_ = status_;
+}
+
 Recorder::Status Recorder::status() const {
-  std::lock_guard g(mu_);
-  return status_;
+  std::lock_guard p(status_mu_);
+  return published_;
 }
 
 }  // namespace relnwm::server

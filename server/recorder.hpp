@@ -90,6 +90,7 @@ class Recorder {
     std::uint64_t bytes = 0;
     std::string ended;    // why the last recording ended ("" while recording)
   };
+  /// A snapshot; never waits for a frame being written (the navigator and the streams ask).
   Status status() const;
   /// The folder that holds the recordings.
   const std::string& dir() const { return config_.dir; }
@@ -103,7 +104,10 @@ class Recorder {
   RecorderConfig config_;
   RecordingInfo info_;
   mutable std::mutex mu_;  // the recording: held while a frame is written (disk I/O)
-  Status status_;
+  Status status_;          // under mu_; a copy for status() under status_mu_, which never waits for the disk
+  mutable std::mutex status_mu_;
+  Status published_;
+  void publish_locked();
   std::mutex queue_mu_;    // log lines waiting for the recorder's thread: log() never waits for the disk
   std::deque<nlohmann::json> queue_;
   bool accepting_ = false;  // under queue_mu_: a recording is in progress

@@ -167,6 +167,16 @@ class Serve {
   std::string stdout_;
 };
 
+// The reply to command `id` among a socket's messages (null while none).
+Json ws_reply(const std::vector<WsClient::Msg>& ms, int id) {
+  for (const auto& m : ms)
+    if (!m.binary) {
+      const Json j = Json::parse(m.data);
+      if (j.value("type", "") == "reply" && j["id"] == id) return j;
+    }
+  return nullptr;
+}
+
 std::string jpeg_header_ok(const std::string& b) { return b.substr(0, 2) == "\xff\xd8" ? "jpeg" : "not jpeg"; }
 
 std::string multipart(const std::vector<std::tuple<std::string, std::string, std::string>>& parts,
@@ -774,16 +784,8 @@ TEST(Serve, AViewTokenWatchesButNeverControls) {
   viewer.send(R"({"type": "command", "id": 1, "op": "start"})");
   viewer.send(R"({"type": "command", "id": 2, "op": "drive", "vx": 0.3})");
   viewer.send(R"({"type": "command", "id": 3, "op": "estop"})");
-  auto reply_in = [](const std::vector<WsClient::Msg>& ms, int id) -> Json {
-    for (const auto& m : ms)
-      if (!m.binary) {
-        const Json j = Json::parse(m.data);
-        if (j.value("type", "") == "reply" && j["id"] == id) return j;
-      }
-    return nullptr;
-  };
-  auto reply = [&](int id) { return reply_in(viewer.messages(), id); };
-  ASSERT_TRUE(viewer.wait_for([&](const auto& ms) { return !reply_in(ms, 3).is_null(); }, 20s));
+  auto reply = [&](int id) { return ws_reply(viewer.messages(), id); };
+  ASSERT_TRUE(viewer.wait_for([&](const auto& ms) { return !ws_reply(ms, 3).is_null(); }, 20s));
   EXPECT_EQ(reply(1)["error"], "forbidden") << reply(1).dump();
   EXPECT_EQ(reply(2)["error"], "forbidden") << reply(2).dump();
   EXPECT_EQ(reply(3)["ok"], true);
@@ -822,16 +824,8 @@ TEST(Serve, WebSocketStreamsCommandsAndAPausedClient) {
   live.send(R"({"type": "command", "id": 1, "op": "start"})");
   live.send(R"({"type": "command", "id": 2, "op": "ping"})");
   live.send(R"({"type": "command", "id": 3, "op": "fly"})");
-  auto reply_in = [](const std::vector<WsClient::Msg>& ms, int id) -> Json {
-    for (const auto& m : ms)
-      if (!m.binary) {
-        const Json j = Json::parse(m.data);
-        if (j.value("type", "") == "reply" && j["id"] == id) return j;
-      }
-    return nullptr;
-  };
-  auto reply = [&](int id) { return reply_in(live.messages(), id); };
-  ASSERT_TRUE(live.wait_for([&](const auto& ms) { return !reply_in(ms, 1).is_null() && !reply_in(ms, 3).is_null(); }, 30s));
+  auto reply = [&](int id) { return ws_reply(live.messages(), id); };
+  ASSERT_TRUE(live.wait_for([&](const auto& ms) { return !ws_reply(ms, 1).is_null() && !ws_reply(ms, 3).is_null(); }, 30s));
   EXPECT_EQ(reply(1)["ok"], true) << reply(1).dump();
   EXPECT_EQ(reply(2)["ok"], true);
   EXPECT_EQ(reply(3)["ok"], false);
@@ -851,7 +845,7 @@ TEST(Serve, WebSocketStreamsCommandsAndAPausedClient) {
   EXPECT_NE(metrics.find("relnwm_ws_dropped_messages_total{channel=\"camera\"}"), std::string::npos);
 
   live.send(R"({"type": "command", "id": 4, "op": "estop"})");
-  ASSERT_TRUE(live.wait_for([&](const auto& ms) { return !reply_in(ms, 4).is_null(); }, 10s));
+  ASSERT_TRUE(live.wait_for([&](const auto& ms) { return !ws_reply(ms, 4).is_null(); }, 10s));
   EXPECT_EQ(reply(4)["ok"], true);
   ASSERT_TRUE(poll([&] { return s.state()["estop"] == true; }, 10s));
   EXPECT_EQ(s.state()["mode"], "stopped");
