@@ -497,7 +497,8 @@ test('driving by hand: a held key drives and pauses navigation, its release stop
     const silentMs = Date.now() - silent;
     t.diagnostic(`dead-man after ${silentMs} ms of silence: ${y.drive.ended}`);
     assert.match(y.drive.ended, /dead-man/);
-    assert.ok(silentMs < 1000 * y.drive.deadman_s + 200, `${silentMs} ms`);
+    // the hold from the last command, the navigator's 20 Hz tick, this test's 20 ms polls over HTTP
+    assert.ok(silentMs < 1000 * y.drive.deadman_s + 400, `${silentMs} ms`);
     await page.keyboard.up('q');
     routes.at(-1).forward = true;
     // the Record button: a recording starts and stops (its dataset: tests/server/serve_test.cpp)
