@@ -181,6 +181,7 @@ function renderState() {
     (rt.navigating_s ? `, stood still ${fmt(100 * (rt.still_ratio ?? 0), 0)} % of the time` : '');
   renderTimings();
   const l = s.link || {};
+  document.body.dataset.link = l.kind ?? '';
   const linkEl = $('link');
   linkEl.textContent = `${l.mode ?? l.kind ?? '?'} ${l.ok ? 'ok' : 'NOT OK'}, camera ${fmt(l.camera_age_s)} s, odometry ${fmt(l.odometry_age_s)} s` +
     (l.kind === 'sim' ? `, collisions ${l.collisions ?? 0}` : '') + (l.fault ? ` — ${l.fault}` : '');

@@ -544,3 +544,49 @@ test('a view token opens the UI watch-only: the camera and the state, the e-stop
     await context.close();
   }
 });
+
+test('relnwm replay shows a recording in the UI: its camera, path and plans; no navigation or drive controls', async (t) => {
+  // a recording of this test server's robot navigating (a few seconds)
+  const g = await api('/api/v1/goal/sample', { method: 'POST' });
+  assert.equal(g.status, 201, await g.text());
+  const rec = await (await api('/api/v1/recording/start', { method: 'POST' })).json();
+  assert.ok(rec.active, JSON.stringify(rec));
+  assert.equal((await api('/api/v1/navigation/start', { method: 'POST' })).status, 200);
+  await until('frames and a plan recorded', async () => {
+    const s = await (await api('/api/v1/state')).json();
+    return s.recording.frames >= 16 && s.plans >= 1;
+  }, { timeoutMs: 60000 });
+  await api('/api/v1/recording/stop', { method: 'POST' });
+  await api('/api/v1/navigation/stop', { method: 'POST' });
+  // played back by a second server
+  const replay = spawn(process.env.RELNWM_BINARY, ['replay', rec.path, '--config', path.join(tmp, 'config.json'), '--port', '0',
+    '--token', TOKEN, '--speed', '2'], { stdio: ['ignore', 'pipe', 'pipe'], env: { ...process.env, RELNWM_TOKEN: '' } });
+  let log = '';
+  replay.stderr.on('data', (d) => { log += d; });
+  const context = await browser.newContext({ viewport: { width: 1000, height: 800 } });
+  try {
+    const url = await new Promise((resolve, reject) => {
+      const timer = setTimeout(() => reject(new Error(`replay did not listen in 60 s\n${log}`)), 60000);
+      readline.createInterface({ input: replay.stdout }).on('line', (line) => {
+        const m = line.match(/listening on (http:\/\/127\.0\.0\.1:\d+)\//);
+        if (m) { clearTimeout(timer); resolve(m[1]); }
+      });
+      replay.on('exit', (code) => { clearTimeout(timer); reject(new Error(`replay exited (${code})\n${log}`)); });
+    });
+    const page = await context.newPage();
+    await page.goto(`${url}/#token=${TOKEN}`);
+    await until('connected to the replay', async () => (await page.getAttribute('#conn', 'data-state')) === 'open', { timeoutMs: 30000 });
+    await until('the replayed camera', async () => Number(await page.getAttribute('#camera', 'data-frames')) >= 3, { timeoutMs: 30000 });
+    await until('a replayed plan drawn', async () => (await page.getAttribute('#topdown', 'data-plan-index')) !== null, { timeoutMs: 60000 });
+    assert.equal(await page.getAttribute('body', 'data-link'), 'replay');
+    for (const sel of ['#start', '#drive-pad', '#record']) assert.equal(await page.isVisible(sel), false, `${sel} hidden in a replay`);
+    assert.match(await page.textContent('#link'), /^replay ok/);
+    await page.screenshot({ path: path.join(artifacts, 'replay.png') });
+    const r = await fetch(`${url}/api/v1/navigation/start`, { method: 'POST', headers: { Authorization: `Bearer ${TOKEN}` } });
+    assert.equal(r.status, 409);
+    t.diagnostic(`replay refuses a start: ${(await r.json()).detail}`);
+  } finally {
+    await context.close();
+    replay.kill('SIGTERM');
+  }
+});
