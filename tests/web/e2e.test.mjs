@@ -549,13 +549,14 @@ test('relnwm replay shows a recording in the UI: its camera, path and plans; no 
   // a recording of this test server's robot navigating (a few seconds)
   const g = await api('/api/v1/goal/sample', { method: 'POST' });
   assert.equal(g.status, 201, await g.text());
+  const plans0 = (await (await api('/api/v1/state')).json()).plans;   // the earlier tests' plans
   const rec = await (await api('/api/v1/recording/start', { method: 'POST' })).json();
   assert.ok(rec.active, JSON.stringify(rec));
   assert.equal((await api('/api/v1/navigation/start', { method: 'POST' })).status, 200);
   await until('frames and a plan recorded', async () => {
     const s = await (await api('/api/v1/state')).json();
-    return s.recording.frames >= 16 && s.plans >= 1;
-  }, { timeoutMs: 60000 });
+    return s.recording.frames >= 16 && s.plans > plans0;   // a plan after the look-around, in the recording
+  }, { timeoutMs: 90000 });
   await api('/api/v1/recording/stop', { method: 'POST' });
   await api('/api/v1/navigation/stop', { method: 'POST' });
   // played back by a second server
