@@ -1,6 +1,7 @@
 #include "robot/image_io.hpp"
 
 #include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <fstream>
 #include <iterator>
@@ -122,6 +123,13 @@ void write_png(const std::string& path, int width, int height, std::span<const s
     throw Error(path + ": cannot write PNG: " + e.msg);
   }
   if (!ok) throw Error(path + ": cannot write PNG");
+}
+
+std::vector<std::uint8_t> to_rgb8(const RgbImage& image) {
+  std::vector<std::uint8_t> out(image.data.size());
+  for (std::size_t i = 0; i < out.size(); ++i)
+    out[i] = static_cast<std::uint8_t>(std::lround(std::clamp(image.data[i], 0.0f, 1.0f) * 255.0f));
+  return out;
 }
 
 }  // namespace relnwm::robot

@@ -26,6 +26,8 @@ RgbImage decode_image(std::span<const std::uint8_t> bytes, const std::string& so
 /// Encodes 8-bit RGB as JPEG (quality 1..100).
 std::vector<std::uint8_t> encode_jpeg(const RgbImage& image, int quality = 90);
 /// Encodes 8-bit RGB (interleaved, top row first) as JPEG: the camera streams, without a float copy.
+/// The image as 8-bit RGB (each value clamped to [0, 1], rounded): what the JPEG streams encode.
+std::vector<std::uint8_t> to_rgb8(const RgbImage& image);
 std::vector<std::uint8_t> encode_jpeg_rgb8(int width, int height, std::span<const std::uint8_t> rgb, int quality = 80);
 /// `image` with its longer side at most max_side (area-averaged; the same image when it is smaller).
 RgbImage shrink_to(const RgbImage& image, int max_side);

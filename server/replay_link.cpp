@@ -60,7 +60,7 @@ ReplayLink::ReplayLink(ReplayConfig config, Clock::time_point epoch) : config_(s
     else if (kind == "plan")
       plans.emplace_back(j["t"].get<double>(), j);
   }
-  const double period = 1.0 / ds.info().frame_rate_hz;
+  const double period = period_ = 1.0 / ds.info().frame_rate_hz;
   double t = 0;
   for (const auto& n : names) {
     const auto tr = ds.trajectory(n);
@@ -124,7 +124,7 @@ std::vector<Json> ReplayLink::take_plans() {
 }
 
 void ReplayLink::loop() {
-  const double length = items_.back().t + 0.25;  // a lap: the last frame shows for one frame period
+  const double length = items_.back().t + period_;  // a lap: the last frame shows for one frame period
   const auto begin = Clock::now();
   int shown = -1, lap_shown = -1;
   while (running_.load()) {
@@ -142,9 +142,7 @@ void ReplayLink::loop() {
         std::ifstream in(items_[static_cast<std::size_t>(index)].path, std::ios::binary);
         const std::vector<std::uint8_t> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
         f->image = robot::decode_image(bytes, items_[static_cast<std::size_t>(index)].path);
-        f->rgb8.resize(f->image.data.size());
-        for (std::size_t i = 0; i < f->rgb8.size(); ++i)
-          f->rgb8[i] = static_cast<std::uint8_t>(std::lround(std::clamp(f->image.data[i], 0.0f, 1.0f) * 255.0f));
+        f->rgb8 = robot::to_rgb8(f->image);
       } catch (const Error& e) {
         error = e.what();
         log::warn("replay_frame_failed").kv("error", error);

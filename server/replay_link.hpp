@@ -62,6 +62,7 @@ class ReplayLink final : public robot::RobotLink {
   ReplayConfig config_;
   std::chrono::steady_clock::time_point epoch_;
   std::string name_;
+  double period_ = 0.25;  // one frame of the recording's rate
   std::vector<Item> items_;
   std::vector<std::pair<double, nlohmann::json>> plans_;  // (time from the first frame, plan)
   std::thread thread_;

@@ -175,9 +175,7 @@ void DdsLink::on_image(const sensor_msgs_msg_dds__CompressedImage_& m) {
   } catch (const Error& e) {
     return drop(e.what());
   }
-  f->rgb8.resize(f->image.data.size());
-  for (std::size_t i = 0; i < f->rgb8.size(); ++i)
-    f->rgb8[i] = static_cast<std::uint8_t>(std::lround(std::clamp(f->image.data[i], 0.0f, 1.0f) * 255.0f));
+  f->rgb8 = to_rgb8(f->image);
   f->stamp = seconds_since(epoch_);
   std::lock_guard lock(mu_);
   frame_ = std::move(f);
