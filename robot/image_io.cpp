@@ -77,16 +77,46 @@ std::vector<std::uint8_t> encode_jpeg(const RgbImage& image, int quality) {
   return out;
 }
 
-std::vector<std::uint8_t> encode_jpeg_rgb8(int width, int height, std::span<const std::uint8_t> rgb, int quality) {
+std::vector<std::uint8_t> encode_jpeg_rgb8(int width, int height, std::span<const std::uint8_t> rgb, int quality, int max_side,
+                                           std::string_view comment) {
   if (width < 1 || height < 1 || rgb.size() != static_cast<std::size_t>(width) * height * 3)
     throw Error("encode_jpeg_rgb8: " + std::to_string(rgb.size()) + " bytes are not a " + std::to_string(width) + "x" +
                 std::to_string(height) + " RGB image");
+  if (comment.size() > 65533) throw Error("encode_jpeg_rgb8: a comment of " + std::to_string(comment.size()) + " bytes (at most 65533)");
   const cv::Mat u8(height, width, CV_8UC3, const_cast<std::uint8_t*>(rgb.data()));
   cv::Mat bgr;
   cv::cvtColor(u8, bgr, cv::COLOR_RGB2BGR);
+  if (max_side > 0 && std::max(width, height) > max_side) {
+    const double scale = static_cast<double>(max_side) / std::max(width, height);
+    cv::Mat small;
+    cv::resize(bgr, small, cv::Size(std::max(1, static_cast<int>(width * scale + 0.5)), std::max(1, static_cast<int>(height * scale + 0.5))),
+               0, 0, cv::INTER_AREA);
+    bgr = small;
+  }
   std::vector<std::uint8_t> out;
   if (!cv::imencode(".jpg", bgr, out, {cv::IMWRITE_JPEG_QUALITY, quality})) throw Error("encode_jpeg_rgb8: encoder failed");
+  if (comment.empty()) return out;
+  // after SOI and, where there is one, the JFIF APP0 segment (JFIF wants it first)
+  std::size_t at = 2;
+  if (out.size() > 6 && out[2] == 0xFF && out[3] == 0xE0) at = 4 + (static_cast<std::size_t>(out[4]) << 8 | out[5]);
+  const std::size_t len = comment.size() + 2;
+  std::vector<std::uint8_t> com = {0xFF, 0xFE, static_cast<std::uint8_t>(len >> 8), static_cast<std::uint8_t>(len & 0xFF)};
+  com.insert(com.end(), comment.begin(), comment.end());
+  out.insert(out.begin() + static_cast<std::ptrdiff_t>(at), com.begin(), com.end());
   return out;
+}
+
+std::string jpeg_comment(std::span<const std::uint8_t> j) {
+  if (j.size() < 4 || j[0] != 0xFF || j[1] != 0xD8) return {};
+  std::size_t i = 2;
+  while (i + 4 <= j.size() && j[i] == 0xFF) {
+    const std::uint8_t marker = j[i + 1];
+    const std::size_t len = static_cast<std::size_t>(j[i + 2]) << 8 | j[i + 3];
+    if (marker == 0xDA || len < 2 || i + 2 + len > j.size()) return {};  // the image data, or a cut segment
+    if (marker == 0xFE) return {reinterpret_cast<const char*>(j.data() + i + 4), len - 2};
+    i += 2 + len;
+  }
+  return {};
 }
 
 RgbImage shrink_to(const RgbImage& image, int max_side) {

@@ -7,6 +7,7 @@ add_library(relnwm_http
   http/metrics.cpp
   http/multipart.cpp
   http/openapi.cpp
+  http/pacer.cpp
   http/router.cpp
   http/server.cpp
   http/static_files.cpp)
@@ -45,6 +46,7 @@ add_library(relnwm_server
   onboard_server.cpp
   plan_executor.cpp
   recorder.cpp
+  stream_forms.cpp
   replay_link.cpp)
 target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot relnwm_http PRIVATE OpenMP::OpenMP_CXX Boost::boost)
 # Without the simulator, `relnwm sim` and `relnwm bench sim` say so.

@@ -22,6 +22,7 @@
 #if RELNWM_WITH_SIM
 #include "server/sim_robot.hpp"
 #endif
+#include "server/stream_forms.hpp"
 #if RELNWM_WITH_DDS
 #include "robot/dds/dds_link.hpp"
 #endif
@@ -81,9 +82,14 @@ namespace {
 Json pose_json(const engine::Pose2& p) { return {{"x", p.x}, {"y", p.y}, {"yaw", p.theta}}; }
 Json pose_row(const engine::Pose2& p) { return Json::array({p.x, p.y, p.theta}); }
 
+// Trajectories to 0.1 mm and 1e-4 rad: a plan message's 120 candidates take a third of the bytes.
+double to_1e4(double v) { return std::round(v * 1e4) / 1e4; }
 Json trajectory_json(std::span<const engine::Pose2> poses, const engine::Pose2* origin) {
   Json a = Json::array();
-  for (const auto& p : poses) a.push_back(pose_row(origin ? engine::compose(*origin, p) : p));
+  for (const auto& p : poses) {
+    const engine::Pose2 q = origin ? engine::compose(*origin, p) : p;
+    a.push_back(Json::array({to_1e4(q.x), to_1e4(q.y), to_1e4(q.theta)}));
+  }
   return a;
 }
 
@@ -425,12 +431,12 @@ struct OnboardServer::Impl {
       j["waypoints"] = std::move(wps);
       j["timings"]["encode_ms"] = p->encode_ms;
       j["published"] = now();
-      auto msg = std::make_shared<const std::string>(http::dump_json(j));
+      auto forms = plan_forms(j);
       {
         std::lock_guard g(mu);
-        plan_message = msg;
+        plan_message = forms->form(0);
       }
-      http.broadcast(http::Channel::plan, *msg);
+      http.broadcast(http::Channel::plan, std::move(forms));
       if (recorder && recorder->status().active) {  // the plan as the UI saw it, without its candidates
         Json r = j;
         r.erase("candidates");
@@ -504,27 +510,26 @@ struct OnboardServer::Impl {
           if (next_camera < t) next_camera = t;
           if (const auto f = robot.latest_frame(); f && f->stamp != camera_tried) {
             camera_tried = f->stamp;  // a frame that throws below is not tried again
-            auto jpeg = robot::encode_jpeg_rgb8(f->image.width, f->image.height, f->rgb8, cfg.streams.jpeg_quality);
-            auto msg = std::make_shared<const std::string>(jpeg.begin(), jpeg.end());
+            camera_frames.inc();
+            auto forms = std::make_shared<const CameraForms>(f, camera_frames.value(), cfg.streams.jpeg_quality);
             {
               std::lock_guard g(mu);
-              camera_jpeg = msg;
+              camera_jpeg = forms->form(0);
               camera_stamp = f->stamp;
             }
-            camera_frames.inc();
-            http.broadcast(http::Channel::camera, *msg);
+            http.broadcast(http::Channel::camera, std::move(forms));
           }
           if (replay_link)  // the recording's plans at their recorded times
             for (Json p : replay_link->take_plans()) {
               p.erase("kind");
               p["type"] = "plan";
               p["replayed"] = true;
-              auto m = std::make_shared<const std::string>(http::dump_json(p));
+              auto forms = plan_forms(p);
               {
                 std::lock_guard g(mu);
-                plan_message = m;
+                plan_message = forms->form(0);
               }
-              http.broadcast(http::Channel::plan, *m);
+              http.broadcast(http::Channel::plan, std::move(forms));
             }
         }
         if (t >= next_state) {

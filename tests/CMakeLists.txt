@@ -118,7 +118,8 @@ relnwm_gtest(server_tests
 # The HTTP + WebSocket server core, against the real server on an ephemeral loopback port.
 relnwm_gtest(http_tests PREFIX http.
   SOURCES server/http/auth_test.cpp server/http/config_test.cpp server/http/metrics_test.cpp
-          server/http/multipart_test.cpp server/http/openapi_test.cpp server/http/router_test.cpp server/http/server_test.cpp
+          server/http/multipart_test.cpp server/http/openapi_test.cpp server/http/pacer_test.cpp server/http/router_test.cpp
+          server/http/server_test.cpp
           server/http/static_files_test.cpp server/http/token_file_test.cpp
   LIBS relnwm_http Boost::boost Threads::Threads)
 if(RELNWM_WITH_TLS)

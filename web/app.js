@@ -2,7 +2,7 @@
 // messages over /ws; everything the operator does goes out over HTTP (e-stop over both).
 
 import { Api, ApiError, takeTokenFromLocation } from './api.js';
-import { Socket } from './ws.js';
+import { Socket, jpegComment } from './ws.js';
 import { drawTopDown } from './topdown.js';
 import { drawEnergyChart } from './chart.js';
 import { DriveController, KEYMAP } from './drive.js';
@@ -112,7 +112,12 @@ function connect() {
 // Frames can arrive faster than they decode: every URL that was replaced is revoked once a newer
 // frame has loaded (or failed), so none leaks.
 let replacedUrls = [], cameraUrl = null, cameraFrames = 0, fpsFrames = 0, fpsT0 = performance.now();
+let cameraMeta = null;  // the newest frame's COM segment: its quality, size and stream level
 socket.addEventListener('camera', (ev) => {
+  ev.detail.slice(0, 512).arrayBuffer().then((b) => {
+    try { cameraMeta = JSON.parse(jpegComment(new Uint8Array(b)) ?? 'null'); } catch { cameraMeta = null; }
+    if (cameraMeta) $('camera').dataset.stamp = String(cameraMeta.t);  // the frame's time on the server's clock
+  });
   const img = $('camera');
   if (cameraUrl) replacedUrls.push(cameraUrl);
   cameraUrl = URL.createObjectURL(ev.detail);
@@ -124,7 +129,11 @@ socket.addEventListener('camera', (ev) => {
   img.dataset.frames = String(++cameraFrames);
   const now = performance.now();
   if (now - fpsT0 > 2000) {
-    $('camera-info').textContent = `${((cameraFrames - fpsFrames) / ((now - fpsT0) / 1000)).toFixed(1)} fps`;
+    // a slow link is sent smaller frames (the server measures each viewer's link): say so
+    const reduced = cameraMeta && cameraMeta.level > 0
+      ? ` · reduced for this link (quality ${cameraMeta.quality}, ${cameraMeta.width}×${cameraMeta.height})` : '';
+    $('camera-info').textContent = `${((cameraFrames - fpsFrames) / ((now - fpsT0) / 1000)).toFixed(1)} fps${reduced}`;
+    $('camera-info').dataset.level = String(cameraMeta?.level ?? 0);
     fpsFrames = cameraFrames;
     fpsT0 = now;
   }

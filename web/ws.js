@@ -14,6 +14,21 @@ export function backoffMs(n, rand = Math.random) {
 }
 
 /**
+ * The first COM segment of a JPEG (bytes: Uint8Array) as text, or null: the server's camera frames
+ * carry {"seq", "t", "quality", "width", "height", "level"} there (docs/api.md, "Slow links").
+ */
+export function jpegComment(bytes) {
+  if (bytes.length < 4 || bytes[0] !== 0xff || bytes[1] !== 0xd8) return null;
+  for (let i = 2; i + 4 <= bytes.length && bytes[i] === 0xff;) {
+    const marker = bytes[i + 1], len = (bytes[i + 2] << 8) | bytes[i + 3];
+    if (marker === 0xda || len < 2 || i + 2 + len > bytes.length) return null;
+    if (marker === 0xfe) return new TextDecoder().decode(bytes.subarray(i + 4, i + 2 + len));
+    i += 2 + len;
+  }
+  return null;
+}
+
+/**
  * Events: 'status' (detail: {state: 'connecting'|'open'|'reconnecting'|'unauthorized', inMs?}),
  * 'camera' (detail: Blob), 'state', 'plan' (detail: the object).
  */

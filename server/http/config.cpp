@@ -28,6 +28,8 @@ void HttpConfig::validate() const {
   positive(ws_auth_timeout_s, "ws_auth_timeout_s");
   positive(ws_idle_timeout_s, "ws_idle_timeout_s");
   positive(shutdown_timeout_s, "shutdown_timeout_s");
+  positive(ws_max_delay_s, "ws_max_delay_s");
+  positive(ws_level_period_s, "ws_level_period_s");
   if (auth_delay_s < 0) throw Error("auth_delay_s: must be >= 0");
   if (auth_delay_max_s < auth_delay_s) throw Error("auth_delay_max_s: must be >= auth_delay_s");
   if (ws_message_max < 64) throw Error("ws_message_max: must be >= 64");

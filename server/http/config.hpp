@@ -32,6 +32,8 @@ struct HttpConfig {
   int ws_reply_queue_max = 256;   // queued replies per client; one more closes that client
   double ws_auth_timeout_s = 10;  // a WebSocket client must authenticate within this time
   double ws_idle_timeout_s = 30;  // a ping every this often; a peer silent for twice as long is closed
+  double ws_max_delay_s = 0.3;    // broadcasts one client's link may hold beyond its round trip (pacer.hpp)
+  double ws_level_period_s = 2;   // a client's stream level (full .. smallest form) is reconsidered this often
   double shutdown_timeout_s = 3;  // stop(): sessions still open after this are cut
   std::string tls_cert_file;      // PEM certificate chain; with tls_key_file: HTTPS and WSS only
   std::string tls_key_file;       // PEM private key
@@ -62,6 +64,10 @@ struct HttpConfig {
     v("ws_reply_queue_max", ws_reply_queue_max, "replies queued per WebSocket client; overflow closes the client");
     v("ws_auth_timeout_s", ws_auth_timeout_s, "a WebSocket client must authenticate within this time (s)");
     v("ws_idle_timeout_s", ws_idle_timeout_s, "WebSocket keep-alive: a ping every this often; a client silent for twice as long is closed (s)");
+    v("ws_max_delay_s", ws_max_delay_s,
+      "slow links: a WebSocket client is sent no more broadcasts than its link delivers in this long beyond its round trip (s)");
+    v("ws_level_period_s", ws_level_period_s,
+      "slow links: how often a client's stream level is reconsidered (smaller forms when broadcasts wait for its link) (s)");
     v("shutdown_timeout_s", shutdown_timeout_s, "graceful shutdown deadline (s)");
     v("tls_cert_file", tls_cert_file, "PEM certificate chain: serve HTTPS and WSS only (needs a build with OpenSSL)");
     v("tls_key_file", tls_key_file, "PEM private key of tls_cert_file");

@@ -28,6 +28,7 @@
 #include "engine/core/log.hpp"
 #include "server/http/auth.hpp"
 #include "server/http/openapi.hpp"
+#include "server/http/pacer.hpp"
 #include "server/http/static_files.hpp"
 
 namespace relnwm::server::http {
@@ -37,6 +38,14 @@ namespace bhttp = beast::http;
 namespace websocket = beast::websocket;
 namespace net = boost::asio;
 using tcp = net::ip::tcp;
+
+FixedForms::FixedForms(std::vector<std::shared_ptr<const std::string>> forms) : forms_(std::move(forms)) {
+  if (forms_.empty()) throw Error("FixedForms: no form");
+}
+FixedForms::FixedForms(std::string only) : forms_{std::make_shared<const std::string>(std::move(only))} {}
+std::shared_ptr<const std::string> FixedForms::form(int level) const {
+  return forms_[static_cast<std::size_t>(std::clamp(level, 0, static_cast<int>(forms_.size()) - 1))];
+}
 
 std::string_view channel_name(Channel c) {
   switch (c) {
@@ -99,7 +108,7 @@ struct SessionBase {
 // A WebSocket session as the server's tables see it, whatever its stream (TCP or TLS).
 struct WsBase : SessionBase {
   virtual ClientId id() const = 0;
-  virtual void post_broadcast(int channel, std::shared_ptr<const std::string> data) = 0;
+  virtual void post_broadcast(int channel, std::shared_ptr<const StreamMessage> message) = 0;
   virtual void post_reply(std::shared_ptr<const std::string> data) = 0;
   virtual WsClientStats stats() const = 0;
 };
@@ -266,7 +275,8 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   WsSession(Impl& impl, Stream&& stream, std::string remote, bool authed, Scope scope)
       : impl_(impl), ws_(std::move(stream)), auth_timer_(ws_.get_executor()), delay_timer_(ws_.get_executor()),
         close_timer_(ws_.get_executor()), ping_timer_(ws_.get_executor()), id_(impl.next_id++), remote_(std::move(remote)),
-        authed_(authed), scope_(scope) {
+        authed_(authed), scope_(scope),
+        pacer_(PacerConfig{.max_delay_s = impl.cfg.ws_max_delay_s, .period_s = impl.cfg.ws_level_period_s, .levels = kLevels}) {
     authed_stat_ = authed;
   }
   ~WsSession() override {
@@ -300,7 +310,23 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     t.idle_timeout = websocket::stream_base::none();
     t.keep_alive_pings = false;
     ws_.set_option(t);
-    ws_.control_callback([this](websocket::frame_type, beast::string_view) { heard_ = std::chrono::steady_clock::now(); });
+    // Every frame is a sign of life; the pong of a probe (a ping carrying "p<id>", sent after each
+    // broadcast) says the viewer has everything up to that broadcast: the pacer's measure of its link.
+    ws_.control_callback([this](websocket::frame_type kind, beast::string_view payload) {
+      heard_ = std::chrono::steady_clock::now();
+      if (kind != websocket::frame_type::pong || payload.size() < 2 || payload[0] != 'p') return;
+      std::uint64_t id = 0;
+      for (std::size_t i = 1; i < payload.size(); ++i) {
+        if (payload[i] < '0' || payload[i] > '9') return;
+        id = id * 10 + static_cast<std::uint64_t>(payload[i] - '0');
+      }
+      // not from inside the callback: the stream is in the middle of a read
+      net::post(ws_.get_executor(), [self = this->shared_from_this(), id] {
+        self->pacer_.acked(id, std::chrono::steady_clock::now());
+        self->pacer_stats();
+        self->do_write();
+      });
+    });
     ws_.set_option(websocket::stream_base::decorator(
         [](websocket::response_type& res) { res.set(bhttp::field::server, "relnwm"); }));
     ws_.read_message_max(impl_.cfg.ws_message_max);
@@ -313,9 +339,9 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     });
   }
 
-  void post_broadcast(int channel, std::shared_ptr<const std::string> data) override {
-    net::post(ws_.get_executor(), [self = this->shared_from_this(), channel, data = std::move(data)]() mutable {
-      self->queue_broadcast(channel, std::move(data));
+  void post_broadcast(int channel, std::shared_ptr<const StreamMessage> message) override {
+    net::post(ws_.get_executor(), [self = this->shared_from_this(), channel, message = std::move(message)]() mutable {
+      self->queue_broadcast(channel, std::move(message));
     });
   }
   void post_reply(std::shared_ptr<const std::string> data) override {
@@ -325,7 +351,8 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   }
 
   WsClientStats stats() const override {
-    return {id_, authed_stat_.load(), queued_msgs_.load(), queued_bytes_.load(), sent_.load(), dropped_.load()};
+    return {id_,          authed_stat_.load(),   queued_msgs_.load(), queued_bytes_.load(), sent_.load(), dropped_.load(),
+            level_stat_.load(), inflight_stat_.load(), rate_stat_.load()};
   }
 
  private:
@@ -333,6 +360,16 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     std::shared_ptr<const std::string> data;
     bool binary = false;
   };
+  struct Pending {  // a broadcast waiting in its channel's slot
+    std::shared_ptr<const StreamMessage> message;
+    std::size_t bytes = 0;  // of its full form (the queue statistics)
+  };
+
+  void pacer_stats() {
+    level_stat_ = pacer_.level();
+    inflight_stat_ = pacer_.inflight_bytes();
+    rate_stat_ = pacer_.rate(std::chrono::steady_clock::now());
+  }
 
   void on_accept(beast::error_code ec) {
     if (ec) return;
@@ -424,18 +461,23 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     do_read();
   }
 
-  void queue_broadcast(int channel, std::shared_ptr<const std::string> data) {
+  void queue_broadcast(int channel, std::shared_ptr<const StreamMessage> message) {
     if ((!authed_ && !impl_.cfg.open_read_routes) || closing_) return;
+    const auto now = std::chrono::steady_clock::now();
+    pacer_.offered(now);
     auto& slot = slots_[channel];
     if (slot) {  // newest wins: the pending one is dropped
-      queued_bytes_ -= slot->data->size();
+      queued_bytes_ -= slot->bytes;
       --queued_msgs_;
       ++dropped_;
       impl_.dropped[channel]->inc();
+      pacer_.replaced(now);
     }
-    queued_bytes_ += data->size();
+    const std::size_t bytes = message->form(0)->size();
+    queued_bytes_ += bytes;
     ++queued_msgs_;
-    slot = Out{std::move(data), channel == static_cast<int>(Channel::camera)};
+    slot = Pending{std::move(message), bytes};
+    pacer_stats();
     do_write();
   }
 
@@ -470,10 +512,16 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
 
   void do_write() {
     if (writing_ || closing_) return;
-    if (ping_due_) {  // a control frame, in turn with the messages
+    if (probe_ || ping_due_) {  // a control frame, in turn with the messages; a probe is a ping too
+      websocket::ping_data payload;
+      if (probe_) {
+        const std::string p = "p" + std::to_string(probe_);
+        payload.assign(p.data(), p.size());
+      }
+      probe_ = 0;
       ping_due_ = false;
       writing_ = true;
-      ws_.async_ping({}, [self = this->shared_from_this()](beast::error_code e) {
+      ws_.async_ping(payload, [self = this->shared_from_this()](beast::error_code e) {
         self->writing_ = false;
         if (e) {
           self->closing_ = true;
@@ -489,19 +537,23 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     if (!replies_.empty()) {  // replies first: they are few and the client waits for them
       next = std::move(replies_.front());
       replies_.pop_front();
+      queued_bytes_ -= next.data->size();
     } else {
-      for (int k = 0; k < kChannels; ++k) {  // round robin, so a busy channel cannot starve another
-        const int c = (next_channel_ + k) % kChannels;
-        if (slots_[c]) {
-          next = std::move(*slots_[c]);
-          slots_[c].reset();
-          next_channel_ = (c + 1) % kChannels;
-          break;
-        }
-      }
-      if (!next.data) return;
+      // round robin, so a busy channel cannot starve another; paced: no more than the link delivers
+      int c = -1;
+      for (int k = 0; k < kChannels && c < 0; ++k)
+        if (slots_[(next_channel_ + k) % kChannels]) c = (next_channel_ + k) % kChannels;
+      if (c < 0) return;
+      const auto now = std::chrono::steady_clock::now();
+      auto data = slots_[c]->message->form(pacer_.level());
+      if (!pacer_.may_send(data->size(), now)) return;  // a pong will call again
+      queued_bytes_ -= slots_[c]->bytes;
+      slots_[c].reset();
+      next_channel_ = (c + 1) % kChannels;
+      probe_ = pacer_.sent(data->size(), now);
+      pacer_stats();
+      next = Out{std::move(data), c == static_cast<int>(Channel::camera)};
     }
-    queued_bytes_ -= next.data->size();
     --queued_msgs_;
     writing_ = true;
     in_flight_ = std::move(next.data);
@@ -524,6 +576,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
 
   void drop_queues() {
     for (auto& s : slots_) s.reset();
+    probe_ = 0;
     replies_.clear();
     queued_msgs_ = 0;
     queued_bytes_ = 0;
@@ -566,15 +619,19 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   std::string remote_;
   bool authed_;
   Scope scope_;
-  std::array<std::optional<Out>, kChannels> slots_;
+  std::array<std::optional<Pending>, kChannels> slots_;
   std::deque<Out> replies_;
   std::shared_ptr<const std::string> in_flight_;
   int next_channel_ = 0;
   bool accepted_ = false, writing_ = false, closing_ = false, close_sent_ = false, ping_due_ = false;
+  ViewerPacer pacer_;
+  std::uint64_t probe_ = 0;  // the probe due after the broadcast just written (0: none)
   std::chrono::steady_clock::time_point heard_ = std::chrono::steady_clock::now();  // the peer's last frame
   websocket::close_reason close_reason_;
   std::atomic<bool> authed_stat_{false};
-  std::atomic<std::uint64_t> queued_msgs_{0}, queued_bytes_{0}, sent_{0}, dropped_{0};
+  std::atomic<std::uint64_t> queued_msgs_{0}, queued_bytes_{0}, sent_{0}, dropped_{0}, inflight_stat_{0};
+  std::atomic<int> level_stat_{0};
+  std::atomic<double> rate_stat_{0};
 };
 
 // ---- HTTP session ---------------------------------------------------------------------------
@@ -1063,8 +1120,11 @@ void HttpServer::stop() {
 }
 
 void HttpServer::broadcast(Channel channel, std::string message) {
-  auto data = std::make_shared<const std::string>(std::move(message));
-  for (auto& s : impl_->ws_snapshot()) s->post_broadcast(static_cast<int>(channel), data);
+  broadcast(channel, std::make_shared<const FixedForms>(std::move(message)));
+}
+
+void HttpServer::broadcast(Channel channel, std::shared_ptr<const StreamMessage> message) {
+  for (auto& s : impl_->ws_snapshot()) s->post_broadcast(static_cast<int>(channel), message);
 }
 
 bool HttpServer::send_reply(ClientId client, std::string message) {

@@ -2,7 +2,8 @@
 // run one io_context; every connection has its own strand. Routes come from the Router (built-in:
 // /healthz, /metrics, /api/v1/openapi.json, /ws); static files are the fallback for GET.
 // WebSocket clients get the broadcast channels (newest wins, at most one pending message per
-// channel) and a lossless, bounded reply queue. See docs/design/http-server.md.
+// channel, paced to what each client's link delivers, in smaller forms for a slow one) and a
+// lossless, bounded reply queue. See docs/design/http-server.md.
 //
 //   HttpServer server(config);
 //   server.router().add("GET", "/api/v1/state", Access::read, "navigator state", handler);
@@ -32,6 +33,29 @@ std::string_view channel_name(Channel c);
 
 using ClientId = std::uint64_t;
 
+/// A broadcast message in forms for links of different speeds: form 0 is the full message, each
+/// later one smaller (a camera frame at a lower JPEG quality, a plan without its candidates). A
+/// viewer whose link cannot carry the full stream is sent a later form (server/http/pacer.hpp).
+class StreamMessage {
+ public:
+  virtual ~StreamMessage() = default;
+  /// The bytes of form `level` (0 .. kLevels-1; a message with fewer forms repeats its last);
+  /// thread-safe, may be made on first use (on an I/O thread: keep it to a JPEG encode).
+  virtual std::shared_ptr<const std::string> form(int level) const = 0;
+};
+constexpr int kLevels = 4;
+
+/// A message whose forms are given (one: the same to every viewer).
+class FixedForms final : public StreamMessage {
+ public:
+  explicit FixedForms(std::vector<std::shared_ptr<const std::string>> forms);
+  explicit FixedForms(std::string only);
+  std::shared_ptr<const std::string> form(int level) const override;
+
+ private:
+  std::vector<std::shared_ptr<const std::string>> forms_;
+};
+
 /// What a client's token lets it do: watch (the view token: read routes, the streams, the e-stop)
 /// or control (the control token).
 enum class Scope { view, control };
@@ -44,6 +68,9 @@ struct WsClientStats {
   std::uint64_t queued_bytes = 0;
   std::uint64_t sent_messages = 0;
   std::uint64_t dropped_messages = 0;  // replaced by a newer one before it was sent
+  int level = 0;                        // the form of the broadcasts it is sent (0: full)
+  std::uint64_t inflight_bytes = 0;     // broadcasts written whose probe has not come back
+  double rate_bytes_per_s = 0;          // its link's measured delivery rate (0: none yet)
 };
 
 class HttpServer {
@@ -83,6 +110,8 @@ class HttpServer {
   /// Sends `message` to every authenticated WebSocket client: camera as binary frames, plan and
   /// state as text. Thread-safe, never blocks on a client.
   void broadcast(Channel channel, std::string message);
+  /// The same with forms for slow links: each client is sent the form of its level.
+  void broadcast(Channel channel, std::shared_ptr<const StreamMessage> message);
   /// Queues a reply (text) to one client, losslessly; a full queue closes that client. False when
   /// the client is gone. Thread-safe.
   bool send_reply(ClientId client, std::string message);

@@ -44,6 +44,28 @@ TEST(ImageIo, JpegRoundTrip) {
   EXPECT_LT(mean_err / img.data.size(), 0.01);
 }
 
+TEST(ImageIo, StreamJpegsCarryAReadableCommentAndShrink) {
+  const auto img = load_image(kRoom);
+  const auto rgb = to_rgb8(img);
+  const auto plain = encode_jpeg_rgb8(img.width, img.height, rgb, 80);
+  EXPECT_EQ(jpeg_comment(plain), "");
+  const std::string meta = R"({"seq":7,"t":12.5,"quality":30})";
+  const auto small = encode_jpeg_rgb8(img.width, img.height, rgb, 30, 320, meta);
+  EXPECT_EQ(jpeg_comment(small), meta);
+  EXPECT_LT(small.size(), plain.size() / 2);
+  const auto back = decode_image(small, "small.jpg");  // a decoder skips the comment
+  EXPECT_EQ(back.width, 320);
+  EXPECT_EQ(back.height, 240);
+  cv::Mat m = cv::imdecode(cv::Mat(1, static_cast<int>(small.size()), CV_8U, const_cast<std::uint8_t*>(small.data())), cv::IMREAD_COLOR);
+  EXPECT_EQ(m.cols, 320);
+  // the comment follows the JFIF header, which stays first
+  ASSERT_GT(small.size(), 12u);
+  EXPECT_EQ(small[2], 0xFF);
+  EXPECT_EQ(small[3], 0xE0);
+  EXPECT_EQ(jpeg_comment(std::span(small).first(30)), "") << "a cut segment is no comment";
+  EXPECT_EQ(jpeg_comment(std::vector<std::uint8_t>{1, 2, 3, 4, 5}), "");
+}
+
 TEST(ImageIo, GreyAndAlphaBecomeRgb) {
   cv::Mat grey(8, 8, CV_8UC1, cv::Scalar(128)), bgra(8, 8, CV_8UC4, cv::Scalar(255, 0, 0, 10));
   std::vector<std::uint8_t> a, b;

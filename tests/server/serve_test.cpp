@@ -22,6 +22,7 @@
 #include "robot/image_io.hpp"
 #include "tests/server/cli_util.hpp"
 #include "tests/server/http/test_client.hpp"
+#include "tests/server/http/throttled_proxy.hpp"
 
 namespace relnwm {
 namespace {
@@ -755,6 +756,75 @@ long rss_kb(pid_t pid) {
 // Remote watching (issue 18): a view token reads the state and the streams and may stop the robot,
 // but cannot move it, drive it, unlatch it, change its goal or take the lock (403; over the socket a
 // refused reply); the control token still does everything.
+// A viewer behind a 1 Mbit/s link (a throttling proxy, tests/server/http/throttled_proxy.hpp)
+// while the camera stream needs more (JPEG quality 100: about 20 kB a frame at 10 Hz): its frames
+// stay live (at most 1 s old, on the server's clock) in a smaller form, while the two viewers on
+// the loopback keep every frame at full quality. Each frame's COM segment says what it is.
+TEST(Serve, ASlowViewerKeepsALiveCameraWhileTheOthersKeepTheirs) {
+  Serve s(Json{{"streams", {{"jpeg_quality", 100}}}});
+  s.camera();
+  test::ThrottledProxy link(s.port(), 125000);
+  WsClient fast(s.port()), fast2(s.port()), slow(link.port());
+  for (WsClient* c : {&fast, &fast2, &slow}) {
+    ASSERT_EQ(c->authenticate(kToken)["ok"], true);
+    c->start_reader();
+  }
+  const auto t0 = test::Clock::now();
+  constexpr double kWarmUp = 4, kEnd = 14;
+  std::this_thread::sleep_for(std::chrono::duration<double>(kEnd));
+  auto local = [&](test::Clock::time_point t) { return std::chrono::duration<double>(t - t0).count(); };
+  // the server's clock on ours: the state messages reach the loopback viewer at once
+  double offset = 1e9;
+  for (const auto& m : fast.messages())
+    if (!m.binary) {
+      const Json j = Json::parse(m.data);
+      if (j.value("type", "") == "state") offset = std::min(offset, local(m.at) - j["time"].get<double>());
+    }
+  ASSERT_LT(offset, 1e8) << "no state on the loopback viewer";
+  struct Figures {
+    int frames = 0, full = 0;
+    double worst_age = 0, bytes = 0;
+    std::set<int> qualities;
+  };
+  auto figures = [&](WsClient& c) {
+    Figures f;
+    for (const auto& m : c.messages()) {
+      if (!m.binary || local(m.at) < kWarmUp) continue;
+      const std::string com = robot::jpeg_comment(std::span(reinterpret_cast<const std::uint8_t*>(m.data.data()), m.data.size()));
+      EXPECT_FALSE(com.empty()) << "a camera frame without its COM segment";
+      if (com.empty()) continue;
+      const Json meta = Json::parse(com);
+      ++f.frames;
+      f.bytes += static_cast<double>(m.data.size());
+      f.qualities.insert(meta["quality"].get<int>());
+      if (meta["quality"] == 100) ++f.full;
+      f.worst_age = std::max(f.worst_age, local(m.at) - offset - meta["t"].get<double>());
+    }
+    return f;
+  };
+  const double window = kEnd - kWarmUp;
+  const Figures a = figures(fast), b = figures(fast2), c = figures(slow);
+  auto line = [&](const char* who, const Figures& f) {
+    std::string q;
+    for (int x : f.qualities) q += " " + std::to_string(x);
+    std::printf("%s: %.1f frames/s, %.0f kB/s, worst age %.2f s, qualities%s\n", who, f.frames / window, f.bytes / window / 1000,
+                f.worst_age, q.c_str());
+    return std::string(who);
+  };
+  line("loopback viewer 1", a);
+  line("loopback viewer 2", b);
+  line("1 Mbit/s viewer", c);
+  for (const Figures* f : {&a, &b}) {
+    EXPECT_GE(f->frames, 9 * window);
+    EXPECT_EQ(f->full, f->frames) << "a loopback viewer got a reduced frame";
+    EXPECT_LT(f->worst_age, 0.5);
+  }
+  EXPECT_GE(c.frames, 2 * window) << "the slow viewer's camera nearly stopped";
+  EXPECT_LE(c.worst_age, 1.0) << "the slow viewer's camera fell behind";
+  EXPECT_LT(c.full, c.frames / 2) << "the slow viewer was mostly sent the full form";
+  EXPECT_LE(c.bytes / window, 125000) << "more than the link carries";
+}
+
 TEST(Serve, AViewTokenWatchesButNeverControls) {
   constexpr const char* kView = "serve-test-view-token-0123";
   Serve s(Json::object(), {"--token", kToken, "--view-token", kView});

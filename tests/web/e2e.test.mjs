@@ -6,6 +6,7 @@ import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
 import { spawn, execFileSync } from 'node:child_process';
 import fs from 'node:fs';
+import net from 'node:net';
 import os from 'node:os';
 import path from 'node:path';
 import readline from 'node:readline';
@@ -91,6 +92,44 @@ async function stopServer() {
   const timer = setTimeout(() => server.kill('SIGKILL'), 10000);
   await exited;
   clearTimeout(timer);
+}
+
+/**
+ * A slow link: a TCP proxy whose server-to-browser direction carries `bytesPerS` (what does not
+ * fit yet waits in the server's socket buffer, as before a real bottleneck). Resolves to the server.
+ */
+function throttledProxy(targetUrl, bytesPerS) {
+  const target = new URL(targetUrl);
+  const proxy = net.createServer((browserSide) => {
+    const serverSide = net.connect(Number(target.port), target.hostname);
+    browserSide.pipe(serverSide);
+    const queue = [];
+    let queued = 0, last = Date.now(), budget = 0, timer = null;
+    const pump = () => {
+      timer = null;
+      const now = Date.now();
+      budget = Math.min(4096, budget + (bytesPerS * (now - last)) / 1000);
+      last = now;
+      while (queue.length && budget >= 1) {
+        const n = Math.min(queue[0].length, Math.floor(budget));
+        browserSide.write(queue[0].subarray(0, n));
+        budget -= n;
+        queued -= n;
+        if (n === queue[0].length) queue.shift(); else queue[0] = queue[0].subarray(n);
+      }
+      if (queued < 16384) serverSide.resume();
+      if (queue.length) timer = setTimeout(pump, 10);
+    };
+    serverSide.on('data', (d) => {
+      queue.push(d);
+      queued += d.length;
+      if (queued >= 16384) serverSide.pause();
+      if (!timer) timer = setTimeout(pump, 10);
+    });
+    const end = () => { browserSide.destroy(); serverSide.destroy(); };
+    for (const s of [browserSide, serverSide]) { s.on('close', end); s.on('error', end); }
+  });
+  return new Promise((resolve) => proxy.listen(0, '127.0.0.1', () => resolve(proxy)));
 }
 
 /** GET/POST the API from node with the token. */
@@ -589,5 +628,43 @@ test('relnwm replay shows a recording in the UI: its camera, path and plans; no 
   } finally {
     await context.close();
     replay.kill('SIGTERM');
+  }
+});
+
+test('a slow link: the UI says its frames are reduced and keeps them live; a direct viewer keeps the full ones', async () => {
+  // 120 kbit/s: the camera at full quality alone needs more (5 Hz, about 4 kB a frame), and the state
+  const proxy = await throttledProxy(baseUrl, 15000);
+  const slowUrl = `http://127.0.0.1:${proxy.address().port}`;
+  const context = await browser.newContext({ viewport: { width: 1000, height: 800 } });
+  try {
+    const slow = await context.newPage();
+    const direct = await context.newPage();
+    await slow.goto(`${slowUrl}/#token=${VIEW_TOKEN}`);
+    await direct.goto(`${baseUrl}/#token=${VIEW_TOKEN}`);
+    for (const p of [slow, direct])
+      await until('connected', async () => (await p.getAttribute('#conn', 'data-state')) === 'open', { timeoutMs: 30000 });
+    const level = async (p) => Number(await p.getAttribute('#camera-info', 'data-level'));
+    await until('the slow page\'s reduced frames', async () => (await level(slow)) >= 1, { timeoutMs: 40000 });
+    assert.match(await slow.textContent('#camera-info'), /reduced for this link \(quality \d+/);
+    // live: the frame on screen is at most 1.5 s older than the server's clock (as the API says
+    // it now, over the direct loopback), sampled while frames keep coming
+    const framesBefore = Number(await slow.getAttribute('#camera', 'data-frames'));
+    const ages = [];
+    for (let i = 0; i < 10; ++i) {
+      const stamp = Number(await slow.getAttribute('#camera', 'data-stamp'));
+      const now = (await (await api('/api/v1/state')).json()).time;
+      ages.push(now - stamp);
+      await new Promise((r) => setTimeout(r, 300));
+    }
+    const framesAfter = Number(await slow.getAttribute('#camera', 'data-frames'));
+    console.log(`slow link: frame ages ${ages.map((a) => a.toFixed(2)).join(' ')} s; ${framesAfter - framesBefore} frames in 3 s;`,
+      await slow.textContent('#camera-info'));
+    assert.ok(framesAfter - framesBefore >= 3, `the slow page's camera nearly stopped (${framesAfter - framesBefore} frames in 3 s)`);
+    assert.ok(Math.max(...ages) <= 1.5, `the slow page's camera fell behind: ages ${ages}`);
+    assert.equal(await level(direct), 0, 'the direct page was sent reduced frames');
+    await slow.screenshot({ path: path.join(artifacts, 'slow-link.png') });
+  } finally {
+    await context.close();
+    proxy.close();
   }
 });

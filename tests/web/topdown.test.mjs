@@ -5,7 +5,7 @@ import {
   niceHalfSpan, fitView, worldToCanvas, canvasToWorld, gridStep, energyColor, energyRange, scenePoints,
 } from '../../web/topdown.js';
 import { chartRanges } from '../../web/chart.js';
-import { backoffMs } from '../../web/ws.js';
+import { backoffMs, jpegComment } from '../../web/ws.js';
 
 const close = (a, b, eps = 1e-9) => assert.ok(Math.abs(a - b) <= eps, `${a} ≈ ${b}`);
 
@@ -90,4 +90,15 @@ test('chartRanges and reconnect backoff', () => {
   assert.deepEqual([0, 1, 2, 3, 4, 5, 10].map((n) => backoffMs(n, mid)), [500, 1000, 2000, 4000, 8000, 10000, 10000]);
   assert.equal(backoffMs(0, () => 0), 400);
   assert.equal(backoffMs(0, () => 1), 600);
+});
+
+test('a camera frame\'s COM segment is read after the JFIF header; anything else is no comment', () => {
+  const text = '{"seq":3,"level":1}';
+  const com = [0xff, 0xfe, 0, text.length + 2, ...new TextEncoder().encode(text)];
+  const jfif = [0xff, 0xe0, 0, 4, 0x4a, 0x46];
+  const jpeg = new Uint8Array([0xff, 0xd8, ...jfif, ...com, 0xff, 0xda, 0, 2]);
+  assert.equal(jpegComment(jpeg), text);
+  assert.equal(jpegComment(new Uint8Array([0xff, 0xd8, ...jfif, 0xff, 0xda, 0, 2, ...com])), null);  // after the scan: image data
+  assert.equal(jpegComment(jpeg.subarray(0, 12)), null);  // cut
+  assert.equal(jpegComment(new Uint8Array([0x89, 0x50, 0x4e, 0x47])), null);
 });

@@ -97,6 +97,7 @@ class WsClient {
   struct Msg {
     std::string data;
     bool binary = false;
+    Clock::time_point at{};  // when the reader got it (start_reader)
   };
 
   WsClient(int port, std::vector<std::pair<std::string, std::string>> headers = {}) : ws_(ioc_) {
@@ -146,6 +147,7 @@ class WsClient {
       try {
         for (;;) {
           auto m = read();
+          m.at = Clock::now();
           std::lock_guard lock(mutex_);
           msgs_.push_back(std::move(m));
           cv_.notify_all();
