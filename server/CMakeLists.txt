@@ -46,6 +46,7 @@ add_library(relnwm_server
   onboard_server.cpp
   plan_executor.cpp
   recorder.cpp
+  foxglove.cpp
   stream_forms.cpp
   replay_link.cpp)
 target_link_libraries(relnwm_server PUBLIC relnwm_engine relnwm_robot relnwm_http PRIVATE OpenMP::OpenMP_CXX Boost::boost)

@@ -22,6 +22,7 @@
 #if RELNWM_WITH_SIM
 #include "server/sim_robot.hpp"
 #endif
+#include "server/foxglove.hpp"
 #include "server/stream_forms.hpp"
 #if RELNWM_WITH_DDS
 #include "robot/dds/dds_link.hpp"
@@ -133,6 +134,8 @@ struct OnboardServer::Impl {
   const engine::VitEncoder& encoder;
   const engine::WorldModel& model;
   Clock::time_point epoch = Clock::now();
+  // the epoch on the wall clock (Unix seconds): Foxglove's times
+  double unix_epoch = std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
   SimRobot* sim_robot = nullptr;  // mode sim: the link (set by make_link: declared before `link`)
   ReplayLink* replay_link = nullptr;  // mode replay: the link (likewise)
   std::unique_ptr<robot::RobotLink> link;
@@ -235,6 +238,7 @@ struct OnboardServer::Impl {
                                       .source = "relnwm serve, mode " + cfg.mode +
                                                 (cfg.mode == "sim" ? ", world seed " + std::to_string(cfg.sim.seed) : "")});
     add_routes();
+    http.foxglove_channels(foxglove::channels());
     http.on_ws_message([this](http::ClientId c, std::string_view m, http::Scope s) { on_ws(c, m, s); });
     http.on_ws_close([this](http::ClientId c) {
       if (driver.load() == c && nav.stop_driving("the driver's connection closed"))
@@ -246,6 +250,16 @@ struct OnboardServer::Impl {
   }
 
   double now() const { return robot::seconds_since(epoch); }
+  double unix_time(double t) const { return unix_epoch + t; }
+
+  // A plan message (odometry frame) to the Foxglove clients that want it.
+  void publish_plan_foxglove(const Json& plan, double stamp) {
+    const auto ns = foxglove::ns(unix_time(stamp));
+    if (http.foxglove_wanted(foxglove::trajectory))
+      http.foxglove_publish(foxglove::trajectory, ns, std::make_shared<const http::FixedForms>(foxglove::trajectory_message(plan, unix_time(stamp))));
+    if (http.foxglove_wanted(foxglove::candidates))
+      http.foxglove_publish(foxglove::candidates, ns, foxglove::candidates_message(plan, unix_time(stamp)));
+  }
 
   static std::unique_ptr<robot::RobotLink> make_link(const ServeConfig& c, Clock::time_point epoch, SimRobot*& sim,
                                                      ReplayLink*& replay) {
@@ -437,6 +451,7 @@ struct OnboardServer::Impl {
         plan_message = forms->form(0);
       }
       http.broadcast(http::Channel::plan, std::move(forms));
+      publish_plan_foxglove(j, p->stamp);
       if (recorder && recorder->status().active) {  // the plan as the UI saw it, without its candidates
         Json r = j;
         r.erase("candidates");
@@ -517,8 +532,13 @@ struct OnboardServer::Impl {
               camera_jpeg = forms->form(0);
               camera_stamp = f->stamp;
             }
+            if (http.foxglove_wanted(foxglove::camera))
+              http.foxglove_publish(foxglove::camera, foxglove::ns(unix_time(f->stamp)), foxglove::camera_message(forms, unix_time(f->stamp)));
             http.broadcast(http::Channel::camera, std::move(forms));
           }
+          if (const auto pose = robot.latest_pose(); pose && http.foxglove_wanted(foxglove::odom))
+            http.foxglove_publish(foxglove::odom, foxglove::ns(unix_time(pose->second)),
+                                  std::make_shared<const http::FixedForms>(foxglove::odom_message(pose->first, unix_time(pose->second))));
           if (replay_link)  // the recording's plans at their recorded times
             for (Json p : replay_link->take_plans()) {
               p.erase("kind");
@@ -530,6 +550,7 @@ struct OnboardServer::Impl {
                 plan_message = forms->form(0);
               }
               http.broadcast(http::Channel::plan, std::move(forms));
+              if (p.contains("origin") && p.contains("trajectory")) publish_plan_foxglove(p, p.value("time", now()));
             }
         }
         if (t >= next_state) {
@@ -539,7 +560,13 @@ struct OnboardServer::Impl {
           thread_faults_metric.set(static_cast<double>(thread_faults()));
           const bool histories = t >= next_history;
           if (histories) next_history = std::max(next_history + history_period, t);
-          http.broadcast(http::Channel::state, http::dump_json(state_json(histories)));
+          const Json st = state_json(histories);
+          http.broadcast(http::Channel::state, http::dump_json(st));
+          const double ut = unix_time(st["time"].get<double>());
+          if (http.foxglove_wanted(foxglove::state))
+            http.foxglove_publish(foxglove::state, foxglove::ns(ut), std::make_shared<const http::FixedForms>(foxglove::state_message(st, ut)));
+          if (const auto e = nav.status().goal_energy; e && http.foxglove_wanted(foxglove::energy))
+            http.foxglove_publish(foxglove::energy, foxglove::ns(ut), std::make_shared<const http::FixedForms>(foxglove::energy_message(*e, ut)));
           if (lock.take_expired(now())) post([this] { lease_lapsed(); });
         }
       }, [&](const std::string& what) { nav.fault("internal error on the streams thread: " + what); });

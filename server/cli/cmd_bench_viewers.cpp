@@ -90,12 +90,14 @@ struct Viewer {
 #endif
 
 int bench_viewers(std::span<const std::string> argv) {
-  ArgParser p("bench viewers [--viewers N] [--camera-hz F] [--seconds S] [--config FILE] [--model M]",
+  ArgParser p("bench viewers [--viewers N] [--foxglove N] [--camera-hz F] [--seconds S] [--config FILE] [--model M]",
               "The onboard server (in this process, on loopback) planning continuously, first with no viewer and\n"
-              "then with N WebSocket viewers: plan time in both phases (median), the delay from a plan's publication\n"
-              "to each viewer (p50 / p99 / max), the camera frames each viewer got per second, and the memory of\n"
-              "the process over the viewer phase (start, end, max).");
+              "then with N WebSocket viewers (and Foxglove clients subscribed to every channel): plan time in both\n"
+              "phases (median), the delay from a plan's publication to each viewer (p50 / p99 / max), the camera\n"
+              "frames each viewer and Foxglove client got per second, and the memory of the process over the\n"
+              "viewer phase (start, end, max).");
   p.option("viewers", "N", "WebSocket viewers", "20")
+      .option("foxglove", "N", "Foxglove clients (/foxglove, every channel subscribed)", "0")
       .option("camera-hz", "F", "camera frames streamed per second", "10")
       .option("seconds", "S", "length of each phase (the memory figure needs a long one, e.g. 600)", "60")
       .option("config", "FILE", "server config (default: config/default.json)")
@@ -109,6 +111,7 @@ int bench_viewers(std::span<const std::string> argv) {
   throw Error("this build has no simulator (install libmujoco-dev libosmesa6-dev and reconfigure)");
 #else
   const int viewers = static_cast<int>(a.get_int("viewers", 0, 1000));
+  const int foxgloves = static_cast<int>(a.get_int("foxglove", 0, 1000));
   const double camera_hz = a.get_double("camera-hz"), seconds = a.get_double("seconds");
   if (!(camera_hz > 0 && camera_hz <= 60)) throw UsageError("--camera-hz must be in (0, 60]");
   if (!(seconds >= 1)) throw UsageError("--seconds must be >= 1");
@@ -120,10 +123,12 @@ int bench_viewers(std::span<const std::string> argv) {
   const auto& mc = bench.model_config;
   const int port = bench.port;
   const std::string& token = bench.token();
+  cfg.http.max_ws_clients = std::max(cfg.http.max_ws_clients, viewers + foxgloves + 4);
+  cfg.http.max_connections = std::max(cfg.http.max_connections, cfg.http.max_ws_clients + 16);
   std::printf("bench viewers: model %s (D %d, depth %d), planner %d samples x %d iterations x %d steps, %d viewers, "
-              "camera %.0f Hz, %.0f s per phase\n",
+              "%d Foxglove clients, camera %.0f Hz, %.0f s per phase\n",
               cfg.model.c_str(), mc.dim, mc.depth, cfg.navigator.planner.samples, cfg.navigator.planner.iterations,
-              cfg.navigator.planner.horizon, viewers, camera_hz, seconds);
+              cfg.navigator.planner.horizon, viewers, foxgloves, camera_hz, seconds);
   std::fflush(stdout);
   // a goal the robot never reaches (arrival_energy 0): the current view mirrored
   std::string jpeg;
@@ -149,7 +154,7 @@ int bench_viewers(std::span<const std::string> argv) {
   std::vector<std::unique_ptr<Viewer>> stats;
   std::vector<std::thread> threads;
   std::atomic<bool> stop{false};
-  std::vector<int> sockets(viewers, -1);
+  std::vector<int> sockets(viewers + foxgloves, -1);
   for (int v = 0; v < viewers; ++v) {
     stats.push_back(std::make_unique<Viewer>());
     threads.emplace_back([&, v] {
@@ -184,6 +189,47 @@ int bench_viewers(std::span<const std::string> argv) {
       }
     });
   }
+  // Foxglove clients: subscribe to every advertised channel, count the camera's messages
+  for (int v = viewers; v < viewers + foxgloves; ++v) {
+    stats.push_back(std::make_unique<Viewer>());
+    threads.emplace_back([&, v] {
+      Viewer& st = *stats[v];
+      try {
+        net::io_context ioc;
+        websocket::stream<beast::tcp_stream> ws(ioc);
+        beast::get_lowest_layer(ws).connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)});
+        ws.read_message_max(64 << 20);
+        ws.set_option(websocket::stream_base::decorator(
+            [](websocket::request_type& req) { req.set(beast::http::field::sec_websocket_protocol, "foxglove.websocket.v1"); }));
+        ws.handshake("127.0.0.1:" + std::to_string(port), "/foxglove?token=" + token);
+        sockets[v] = beast::get_lowest_layer(ws).socket().native_handle();
+        beast::flat_buffer b;
+        std::uint32_t camera_sub = 0;
+        while (!stop.load()) {
+          b.clear();
+          ws.read(b);
+          st.bytes += static_cast<long>(b.size());
+          const std::string m = beast::buffers_to_string(b.data());
+          if (ws.got_text()) {
+            const Json j = Json::parse(m);
+            if (j.value("op", "") != "advertise") continue;
+            Json subs = Json::array();
+            for (const auto& ch : j["channels"]) {
+              subs.push_back({{"id", ch["id"]}, {"channelId", ch["id"]}});
+              if (ch["topic"] == "/camera") camera_sub = ch["id"].get<std::uint32_t>();
+            }
+            ws.text(true);
+            ws.write(net::buffer(Json{{"op", "subscribe"}, {"subscriptions", subs}}.dump()));
+          } else if (m.size() >= 5) {
+            std::uint32_t sub = 0;
+            for (int k = 3; k >= 0; --k) sub = sub << 8 | static_cast<std::uint8_t>(m[1 + k]);
+            if (sub == camera_sub) ++st.frames;
+          }
+        }
+      } catch (const std::exception&) {  // closed at the end
+      }
+    });
+  }
   const long rss_start = rss_kb();
   long rss_max = rss_start;
   std::atomic<bool> sampling{true};
@@ -193,11 +239,8 @@ int bench_viewers(std::span<const std::string> argv) {
       std::this_thread::sleep_for(std::chrono::milliseconds(500));
     }
   });
-  const long frames0 = [&] {
-    long n = 0;
-    for (const auto& s : stats) n += s->frames.load();
-    return n;
-  }();
+  std::vector<long> frames0;
+  for (const auto& st : stats) frames0.push_back(st->frames.load());
   const auto t0 = Clock::now();
   const auto watched = plan_times(port, token, seconds);
   const double elapsed = std::chrono::duration<double>(Clock::now() - t0).count();
@@ -210,28 +253,31 @@ int bench_viewers(std::span<const std::string> argv) {
   for (auto& t : threads) t.join();
 
   std::vector<double> latency;
-  long frames = -frames0, plans = 0;
-  double min_fps = 1e9;
-  for (const auto& s : stats) {
-    frames += s->frames.load();
-    plans += s->plans.load();
-    latency.insert(latency.end(), s->latency_ms.begin(), s->latency_ms.end());
-    min_fps = std::min(min_fps, s->frames.load() / elapsed);
+  double ui_fps = 0, ui_min = 1e9, fox_fps = 0, fox_min = 1e9;  // camera frames per second in the viewer phase
+  for (std::size_t i = 0; i < stats.size(); ++i) {
+    const double fps = (stats[i]->frames.load() - frames0[i]) / elapsed;
+    const bool fox = static_cast<int>(i) >= viewers;
+    (fox ? fox_fps : ui_fps) += fps;
+    double& slowest = fox ? fox_min : ui_min;
+    slowest = std::min(slowest, fps);
+    latency.insert(latency.end(), stats[i]->latency_ms.begin(), stats[i]->latency_ms.end());
   }
+  ui_fps = viewers ? ui_fps / viewers : 0;
+  fox_fps = foxgloves ? fox_fps / foxgloves : 0;
   const double m0 = percentile(alone, 0.5), m1 = percentile(watched, 0.5);
   std::printf("no viewers: %zu plans, plan median %.0f ms\n", alone.size(), m0);
-  std::printf("%d viewers: %zu plans, plan median %.0f ms (%+.1f %%); plan -> viewer delay p50 %.1f ms, p99 %.1f ms, "
-              "max %.1f ms over %zu deliveries; camera %.1f frames/s per viewer (slowest %.1f)\n",
-              viewers, watched.size(), m1, 100 * (m1 / m0 - 1), percentile(latency, 0.5), percentile(latency, 0.99),
-              percentile(latency, 1.0), latency.size(), viewers ? frames / elapsed / viewers : 0.0, viewers ? min_fps : 0.0);
+  std::printf("%d viewers and %d Foxglove clients: %zu plans, plan median %.0f ms (%+.1f %%); plan -> viewer delay p50 %.1f ms, "
+              "p99 %.1f ms, max %.1f ms over %zu deliveries; camera %.1f frames/s per viewer (slowest %.1f), %.1f per Foxglove "
+              "client (slowest %.1f)\n",
+              viewers, foxgloves, watched.size(), m1, 100 * (m1 / m0 - 1), percentile(latency, 0.5), percentile(latency, 0.99),
+              percentile(latency, 1.0), latency.size(), ui_fps, viewers ? ui_min : 0.0, fox_fps, foxgloves ? fox_min : 0.0);
   std::printf("memory over the viewer phase: RSS %.1f MB at its start, %.1f MB at its end, %.1f MB max\n", rss_start / 1024.0,
               rss_end / 1024.0, rss_max / 1024.0);
-  std::printf("bench viewers: viewers=%d camera_hz=%.0f seconds=%.0f plan_ms_alone=%.0f plan_ms_watched=%.0f "
-              "plan_rise_pct=%.1f delay_ms_p50=%.1f delay_ms_p99=%.1f camera_fps=%.1f rss_mb_start=%.1f rss_mb_end=%.1f "
-              "rss_mb_max=%.1f\n",
-              viewers, camera_hz, seconds, m0, m1, 100 * (m1 / m0 - 1), percentile(latency, 0.5), percentile(latency, 0.99),
-              viewers ? frames / elapsed / viewers : 0.0, rss_start / 1024.0, rss_end / 1024.0, rss_max / 1024.0);
-  (void)plans;
+  std::printf("bench viewers: viewers=%d foxglove=%d camera_hz=%.0f seconds=%.0f plan_ms_alone=%.0f plan_ms_watched=%.0f "
+              "plan_rise_pct=%.1f delay_ms_p50=%.1f delay_ms_p99=%.1f camera_fps=%.1f foxglove_camera_fps=%.1f rss_mb_start=%.1f "
+              "rss_mb_end=%.1f rss_mb_max=%.1f\n",
+              viewers, foxgloves, camera_hz, seconds, m0, m1, 100 * (m1 / m0 - 1), percentile(latency, 0.5), percentile(latency, 0.99),
+              ui_fps, fox_fps, rss_start / 1024.0, rss_end / 1024.0, rss_max / 1024.0);
   return 0;
 #endif
 }

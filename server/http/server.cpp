@@ -109,6 +109,8 @@ struct SessionBase {
 struct WsBase : SessionBase {
   virtual ClientId id() const = 0;
   virtual void post_broadcast(int channel, std::shared_ptr<const StreamMessage> message) = 0;
+  virtual void post_publish(int channel, std::uint64_t log_time_ns, std::shared_ptr<const StreamMessage> message) = 0;
+  virtual bool foxglove() const = 0;
   virtual void post_reply(std::shared_ptr<const std::string> data) = 0;
   virtual WsClientStats stats() const = 0;
 };
@@ -222,6 +224,9 @@ struct HttpServer::Impl {
   Router router;
   MetricsRegistry metrics;
   std::function<void(ClientId, std::string_view, Scope)> ws_handler;
+  std::vector<FoxgloveChannel> fox_channels;               // /foxglove's, ids = index + 1
+  std::vector<std::unique_ptr<std::atomic<int>>> fox_wanted;  // subscriptions per channel
+  std::string fox_session = random_token().substr(0, 16);  // serverInfo.sessionId: new per start
   std::function<void(ClientId)> ws_close_handler;
   AuthThrottle throttle;
   Counter* by_class[5];
@@ -272,14 +277,18 @@ Response handle_static(const Impl& impl, const Request& req) {
 template <class Stream>
 class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<Stream>> {
  public:
-  WsSession(Impl& impl, Stream&& stream, std::string remote, bool authed, Scope scope)
+  // `subprotocol`: empty for /ws, the Foxglove one the client offered for /foxglove.
+  WsSession(Impl& impl, Stream&& stream, std::string remote, bool authed, Scope scope, std::string subprotocol = {})
       : impl_(impl), ws_(std::move(stream)), auth_timer_(ws_.get_executor()), delay_timer_(ws_.get_executor()),
         close_timer_(ws_.get_executor()), ping_timer_(ws_.get_executor()), id_(impl.next_id++), remote_(std::move(remote)),
-        authed_(authed), scope_(scope),
+        authed_(authed), scope_(scope), subprotocol_(std::move(subprotocol)), fox_(!subprotocol_.empty()),
+        slots_(fox_ ? impl.fox_channels.size() : kChannels), subs_(fox_ ? impl.fox_channels.size() : 0),
         pacer_(PacerConfig{.max_delay_s = impl.cfg.ws_max_delay_s, .period_s = impl.cfg.ws_level_period_s, .levels = kLevels}) {
     authed_stat_ = authed;
   }
   ~WsSession() override {
+    for (std::size_t c = 0; c < subs_.size(); ++c)
+      if (subs_[c]) --*impl_.fox_wanted[c];
     impl_.ws_gauge->add(-1);
     impl_.remove_session(id_);
     if (impl_.ws_close_handler) {
@@ -291,6 +300,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   }
 
   ClientId id() const override { return id_; }
+  bool foxglove() const override { return fox_; }
   net::any_io_executor executor() { return ws_.get_executor(); }
 
   template <class Req>
@@ -327,8 +337,10 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
         self->do_write();
       });
     });
-    ws_.set_option(websocket::stream_base::decorator(
-        [](websocket::response_type& res) { res.set(bhttp::field::server, "relnwm"); }));
+    ws_.set_option(websocket::stream_base::decorator([sub = subprotocol_](websocket::response_type& res) {
+      res.set(bhttp::field::server, "relnwm");
+      if (!sub.empty()) res.set(bhttp::field::sec_websocket_protocol, sub);
+    }));
     ws_.read_message_max(impl_.cfg.ws_message_max);
     ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, this->shared_from_this()));
   }
@@ -344,6 +356,11 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
       self->queue_broadcast(channel, std::move(message));
     });
   }
+  void post_publish(int channel, std::uint64_t log_time_ns, std::shared_ptr<const StreamMessage> message) override {
+    net::post(ws_.get_executor(), [self = this->shared_from_this(), channel, log_time_ns, message = std::move(message)]() mutable {
+      if (self->subs_[static_cast<std::size_t>(channel)]) self->queue_broadcast(channel, std::move(message), log_time_ns);
+    });
+  }
   void post_reply(std::shared_ptr<const std::string> data) override {
     net::post(ws_.get_executor(), [self = this->shared_from_this(), data = std::move(data)]() mutable {
       self->queue_reply(std::move(data));
@@ -351,8 +368,8 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   }
 
   WsClientStats stats() const override {
-    return {id_,          authed_stat_.load(),   queued_msgs_.load(), queued_bytes_.load(), sent_.load(), dropped_.load(),
-            level_stat_.load(), inflight_stat_.load(), rate_stat_.load()};
+    return {id_,          authed_stat_.load(), fox_,         queued_msgs_.load(), queued_bytes_.load(), sent_.load(),
+            dropped_.load(), level_stat_.load(), inflight_stat_.load(), rate_stat_.load()};
   }
 
  private:
@@ -363,6 +380,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   struct Pending {  // a broadcast waiting in its channel's slot
     std::shared_ptr<const StreamMessage> message;
     std::size_t bytes = 0;  // of its full form (the queue statistics)
+    std::uint64_t log_time_ns = 0;  // Foxglove's
   };
 
   void pacer_stats() {
@@ -376,6 +394,26 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     accepted_ = true;
     arm_ping();
     if (closing_) return send_close();  // stop() came during the handshake
+    if (fox_) {  // authenticated at the upgrade; the protocol opens with serverInfo and advertise
+      send_foxglove(Json{{"op", "serverInfo"},
+                         {"name", "relnwm"},
+                         {"capabilities", Json::array()},
+                         {"supportedEncodings", Json::array()},
+                         {"metadata", {{"scope", scope_ == Scope::control ? "control" : "view"}}},
+                         {"sessionId", impl_.fox_session}});
+      Json channels = Json::array();
+      for (std::size_t c = 0; c < impl_.fox_channels.size(); ++c) {
+        const auto& ch = impl_.fox_channels[c];
+        channels.push_back({{"id", c + 1},
+                            {"topic", ch.topic},
+                            {"encoding", "json"},
+                            {"schemaName", ch.schema_name},
+                            {"schema", ch.schema},
+                            {"schemaEncoding", "jsonschema"}});
+      }
+      send_foxglove(Json{{"op", "advertise"}, {"channels", std::move(channels)}});
+      return do_read();
+    }
     if (authed_) {
       send_auth_ok();
     } else if (impl_.cfg.open_read_routes) {  // a read-only viewer: broadcasts now, commands after a token
@@ -412,6 +450,10 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     buffer_.consume(buffer_.size());
     const bool text = ws_.got_text();
     if (closing_) return;
+    if (fox_) {
+      on_foxglove(msg, text);
+      return do_read();
+    }
     if (!authed_) {
       // Until authenticated only {"token": "..."} is accepted; anything else closes the client.
       Json j;
@@ -461,7 +503,62 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     do_read();
   }
 
-  void queue_broadcast(int channel, std::shared_ptr<const StreamMessage> message) {
+  void send_foxglove(const Json& j) { queue_reply(std::make_shared<const std::string>(dump_json(j))); }
+  void foxglove_status(int level, const std::string& message) {  // 0 info, 1 warning, 2 error
+    send_foxglove(Json{{"op", "status"}, {"level", level}, {"message", message}});
+  }
+
+  // A Foxglove client's message: subscribe and unsubscribe; anything else is answered with an
+  // error status (this server advertises no capabilities: no publishing, services or parameters).
+  void on_foxglove(const std::string& msg, bool text) {
+    if (!text) return foxglove_status(2, "binary client messages need capabilities this server does not have");
+    Json j;
+    try {
+      j = parse_untrusted_json(msg);
+    } catch (const std::exception& e) {
+      return foxglove_status(2, std::string("malformed JSON: ") + e.what());
+    }
+    const std::string op = j.is_object() && j.contains("op") && j["op"].is_string() ? j["op"].get<std::string>() : "";
+    if (op == "subscribe" && j.contains("subscriptions") && j["subscriptions"].is_array()) {
+      for (const auto& sub : j["subscriptions"]) {
+        if (!sub.is_object() || !sub.contains("id") || !sub["id"].is_number_unsigned() || !sub.contains("channelId") ||
+            !sub["channelId"].is_number_unsigned() || sub["id"].get<std::uint64_t>() > 0xFFFFFFFFu) {
+          foxglove_status(2, "subscribe: each subscription needs an id (uint32) and a channelId");
+          continue;
+        }
+        const auto id = sub["id"].get<std::uint32_t>();
+        const auto ch = sub["channelId"].get<std::uint64_t>();
+        if (ch < 1 || ch > subs_.size()) {
+          foxglove_status(2, "subscribe: no channel " + std::to_string(ch));
+          continue;
+        }
+        bool taken = false;
+        for (const auto& s : subs_) taken = taken || (s && *s == id);
+        if (taken || subs_[ch - 1]) {
+          foxglove_status(2, "subscribe: subscription " + std::to_string(id) + " or channel " + std::to_string(ch) + " is taken");
+          continue;
+        }
+        subs_[ch - 1] = id;
+        ++*impl_.fox_wanted[ch - 1];
+      }
+    } else if (op == "unsubscribe" && j.contains("subscriptionIds") && j["subscriptionIds"].is_array()) {
+      for (const auto& id : j["subscriptionIds"])
+        for (std::size_t c = 0; c < subs_.size(); ++c)
+          if (subs_[c] && id.is_number_unsigned() && id.get<std::uint64_t>() == *subs_[c]) {
+            subs_[c].reset();
+            --*impl_.fox_wanted[c];
+            if (slots_[c]) {  // what waited for it is not sent
+              queued_bytes_ -= slots_[c]->bytes;
+              --queued_msgs_;
+              slots_[c].reset();
+            }
+          }
+    } else {
+      foxglove_status(2, op.empty() ? "a message needs an op" : "unsupported op '" + op + "' (this server only publishes)");
+    }
+  }
+
+  void queue_broadcast(int channel, std::shared_ptr<const StreamMessage> message, std::uint64_t log_time_ns = 0) {
     if ((!authed_ && !impl_.cfg.open_read_routes) || closing_) return;
     const auto now = std::chrono::steady_clock::now();
     pacer_.offered(now);
@@ -476,7 +573,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     const std::size_t bytes = message->form(0)->size();
     queued_bytes_ += bytes;
     ++queued_msgs_;
-    slot = Pending{std::move(message), bytes};
+    slot = Pending{std::move(message), bytes, log_time_ns};
     pacer_stats();
     do_write();
   }
@@ -534,31 +631,47 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
       return;
     }
     Out next;
+    bool framed = false;  // a Foxglove MessageData: fox_header_, then the payload
     if (!replies_.empty()) {  // replies first: they are few and the client waits for them
       next = std::move(replies_.front());
       replies_.pop_front();
       queued_bytes_ -= next.data->size();
     } else {
       // round robin, so a busy channel cannot starve another; paced: no more than the link delivers
+      const int n = static_cast<int>(slots_.size());
       int c = -1;
-      for (int k = 0; k < kChannels && c < 0; ++k)
-        if (slots_[(next_channel_ + k) % kChannels]) c = (next_channel_ + k) % kChannels;
+      for (int k = 0; k < n && c < 0; ++k)
+        if (slots_[(next_channel_ + k) % n]) c = (next_channel_ + k) % n;
       if (c < 0) return;
       const auto now = std::chrono::steady_clock::now();
       auto data = slots_[c]->message->form(pacer_.level());
-      if (!pacer_.may_send(data->size(), now)) return;  // a pong will call again
+      const std::size_t framing = fox_ ? fox_header_.size() : 0;
+      if (!pacer_.may_send(data->size() + framing, now)) return;  // a pong will call again
+      if (fox_) {  // MessageData: op 0x01, u32 subscription id, u64 log time (ns), little-endian
+        const std::uint32_t sub = *subs_[c];
+        const std::uint64_t ns = slots_[c]->log_time_ns;
+        fox_header_[0] = 0x01;
+        for (int b = 0; b < 4; ++b) fox_header_[1 + b] = static_cast<std::uint8_t>(sub >> (8 * b));
+        for (int b = 0; b < 8; ++b) fox_header_[5 + b] = static_cast<std::uint8_t>(ns >> (8 * b));
+      }
       queued_bytes_ -= slots_[c]->bytes;
       slots_[c].reset();
-      next_channel_ = (c + 1) % kChannels;
-      probe_ = pacer_.sent(data->size(), now);
+      next_channel_ = (c + 1) % n;
+      probe_ = pacer_.sent(data->size() + framing, now);
       pacer_stats();
-      next = Out{std::move(data), c == static_cast<int>(Channel::camera)};
+      next = Out{std::move(data), fox_ || c == static_cast<int>(Channel::camera)};
+      framed = fox_;
     }
     --queued_msgs_;
     writing_ = true;
     in_flight_ = std::move(next.data);
     ws_.binary(next.binary);
-    ws_.async_write(net::buffer(*in_flight_), beast::bind_front_handler(&WsSession::on_write, this->shared_from_this()));
+    if (framed) {
+      const std::array<net::const_buffer, 2> parts = {net::buffer(fox_header_), net::buffer(*in_flight_)};
+      ws_.async_write(parts, beast::bind_front_handler(&WsSession::on_write, this->shared_from_this()));
+    } else {
+      ws_.async_write(net::buffer(*in_flight_), beast::bind_front_handler(&WsSession::on_write, this->shared_from_this()));
+    }
   }
 
   void on_write(beast::error_code ec, std::size_t) {
@@ -619,7 +732,11 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   std::string remote_;
   bool authed_;
   Scope scope_;
-  std::array<std::optional<Pending>, kChannels> slots_;
+  std::string subprotocol_;  // the Foxglove one (empty: a /ws client)
+  bool fox_;
+  std::vector<std::optional<Pending>> slots_;          // per channel: the UI's three, or Foxglove's
+  std::vector<std::optional<std::uint32_t>> subs_;     // Foxglove: the client's subscription id per channel
+  std::array<std::uint8_t, 13> fox_header_{};
   std::deque<Out> replies_;
   std::shared_ptr<const std::string> in_flight_;
   int next_channel_ = 0;
@@ -873,8 +990,9 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
   void upgrade() {
     auto& req = parser_->get();
     const std::string target(req.target());
-    if (target.substr(0, target.find('?')) != "/ws")
-      return send(Response::error(404, "not found", "no WebSocket at " + target), false, false);
+    const std::string path = target.substr(0, target.find('?'));
+    if (path == "/foxglove" && !impl_.fox_channels.empty()) return upgrade_foxglove();
+    if (path != "/ws") return send(Response::error(404, "not found", "no WebSocket at " + target), false, false);
     if (impl_.stopping) return send(Response::error(503, "shutting down"), false, false);
     if (impl_.ws_count() >= static_cast<std::size_t>(impl_.cfg.max_ws_clients))
       return send(Response::error(503, "too many WebSocket clients",
@@ -902,6 +1020,54 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     }
     impl_.by_class[0]->inc();  // 101 Switching Protocols
     std::make_shared<WsSession<Stream>>(impl_, std::move(stream_), remote_, authed, scope.value_or(Scope::view))
+        ->run(parser_->release());
+  }
+
+  // /foxglove: the Foxglove WebSocket protocol (the subprotocol the client offers, echoed). The
+  // token comes with the upgrade, as `?token=` (the Foxglove app cannot set headers) or a Bearer
+  // header; never from a cookie, so any Origin may connect (nothing ambient to hijack).
+  void upgrade_foxglove() {
+    auto& req = parser_->get();
+    if (impl_.stopping) return send(Response::error(503, "shutting down"), false, false);
+    if (impl_.ws_count() >= static_cast<std::size_t>(impl_.cfg.max_ws_clients))
+      return send(Response::error(503, "too many WebSocket clients",
+                                  std::to_string(impl_.cfg.max_ws_clients) + " are connected (http.max_ws_clients)"),
+                  false, false);
+    std::string sub;
+    for (std::string_view offered = sv(req[bhttp::field::sec_websocket_protocol]); !offered.empty();) {
+      const auto comma = offered.find(',');
+      std::string_view p = offered.substr(0, comma);
+      while (!p.empty() && p.front() == ' ') p.remove_prefix(1);
+      while (!p.empty() && p.back() == ' ') p.remove_suffix(1);
+      if ((p == "foxglove.websocket.v1" || p == "foxglove.sdk.v1") && sub != "foxglove.websocket.v1") sub = std::string(p);
+      if (comma == std::string_view::npos) break;
+      offered.remove_prefix(comma + 1);
+    }
+    if (sub.empty())
+      return send(Response::error(400, "subprotocol required", "/foxglove speaks foxglove.websocket.v1 (Sec-WebSocket-Protocol)"),
+                  false, false);
+    const Request r = make_request();
+    std::optional<std::string> presented;
+    if (const auto it = r.query.find("token"); it != r.query.end()) presented = it->second;
+    else if (const auto b = bearer_token(sv(req[bhttp::field::authorization]))) presented = std::string(*b);
+    std::optional<Scope> scope;
+    if (presented) {
+      scope = impl_.scope_of(*presented);
+      if (!scope) {
+        impl_.auth_failures->inc();
+        Response e = Response::error(401, "unauthorized", "wrong token");
+        delay_timer_.expires_after(impl_.throttle.on_failure(remote_));
+        delay_timer_.async_wait([self = this->shared_from_this(), e = std::move(e)](beast::error_code) mutable {
+          self->send(std::move(e), false, false);
+        });
+        return;
+      }
+      impl_.throttle.on_success(remote_);
+    } else if (!impl_.cfg.open_read_routes) {
+      return send(Response::error(401, "unauthorized", "/foxglove needs ?token=<token> (or Authorization: Bearer)"), false, false);
+    }
+    impl_.by_class[0]->inc();
+    std::make_shared<WsSession<Stream>>(impl_, std::move(stream_), remote_, scope.has_value(), scope.value_or(Scope::view), sub)
         ->run(parser_->release());
   }
 
@@ -1050,6 +1216,11 @@ HttpServer::HttpServer(HttpConfig config) : impl_(std::make_unique<Impl>(std::mo
   impl.router.add("GET", "/api/v1/openapi.json", Access::read, "this API's OpenAPI 3 document", [&impl](const Request&) {
     return Response::json(openapi_document(impl.router, impl.cfg.open_read_routes, "1"));
   });
+  impl.router.add("GET", "/foxglove", Access::open,
+                  "Foxglove WebSocket (upgrade, subprotocol foxglove.websocket.v1); the token as ?token=... or a Bearer header",
+                  [](const Request&) -> Response {
+                    throw HttpError(426, "upgrade required", "/foxglove is a WebSocket endpoint (foxglove.websocket.v1)");
+                  });
   impl.router.add("GET", "/ws", Access::open,
                   "WebSocket (upgrade); authenticate with the first message {\"token\": \"...\"} or cookie relnwm_token",
                   [](const Request&) -> Response {
@@ -1124,7 +1295,27 @@ void HttpServer::broadcast(Channel channel, std::string message) {
 }
 
 void HttpServer::broadcast(Channel channel, std::shared_ptr<const StreamMessage> message) {
-  for (auto& s : impl_->ws_snapshot()) s->post_broadcast(static_cast<int>(channel), message);
+  for (auto& s : impl_->ws_snapshot())
+    if (!s->foxglove()) s->post_broadcast(static_cast<int>(channel), message);
+}
+
+void HttpServer::foxglove_channels(std::vector<FoxgloveChannel> channels) {
+  if (impl_->started) throw Error("HttpServer::foxglove_channels: after start()");
+  impl_->fox_channels = std::move(channels);
+  impl_->fox_wanted.clear();
+  for (std::size_t i = 0; i < impl_->fox_channels.size(); ++i) impl_->fox_wanted.push_back(std::make_unique<std::atomic<int>>(0));
+}
+
+bool HttpServer::foxglove_wanted(int id) const {
+  return id >= 1 && static_cast<std::size_t>(id) <= impl_->fox_wanted.size() && impl_->fox_wanted[id - 1]->load() > 0;
+}
+
+void HttpServer::foxglove_publish(int id, std::uint64_t log_time_ns, std::shared_ptr<const StreamMessage> message) {
+  if (id < 1 || static_cast<std::size_t>(id) > impl_->fox_channels.size())
+    throw Error("HttpServer::foxglove_publish: no channel " + std::to_string(id));
+  if (!foxglove_wanted(id)) return;
+  for (auto& s : impl_->ws_snapshot())
+    if (s->foxglove()) s->post_publish(id - 1, log_time_ns, message);
 }
 
 bool HttpServer::send_reply(ClientId client, std::string message) {

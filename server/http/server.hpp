@@ -56,6 +56,14 @@ class FixedForms final : public StreamMessage {
   std::vector<std::shared_ptr<const std::string>> forms_;
 };
 
+/// A channel of the Foxglove WebSocket endpoint (`/foxglove`, subprotocol foxglove.websocket.v1):
+/// JSON messages described by a JSON Schema (docs/api.md, "Foxglove").
+struct FoxgloveChannel {
+  std::string topic;        // "/camera"
+  std::string schema_name;  // "foxglove.CompressedImage"
+  std::string schema;       // the JSON Schema, as text
+};
+
 /// What a client's token lets it do: watch (the view token: read routes, the streams, the e-stop)
 /// or control (the control token).
 enum class Scope { view, control };
@@ -64,6 +72,7 @@ enum class Scope { view, control };
 struct WsClientStats {
   ClientId id = 0;
   bool authenticated = false;
+  bool foxglove = false;  // a /foxglove client (else /ws)
   std::uint64_t queued_messages = 0;  // waiting, not counting the one being written
   std::uint64_t queued_bytes = 0;
   std::uint64_t sent_messages = 0;
@@ -112,6 +121,14 @@ class HttpServer {
   void broadcast(Channel channel, std::string message);
   /// The same with forms for slow links: each client is sent the form of its level.
   void broadcast(Channel channel, std::shared_ptr<const StreamMessage> message);
+  /// Before start(): the channels /foxglove advertises (ids: their index + 1). None: /foxglove is 404.
+  void foxglove_channels(std::vector<FoxgloveChannel> channels);
+  /// Whether a Foxglove client is subscribed to channel `id` (make no message nobody takes).
+  bool foxglove_wanted(int id) const;
+  /// Sends `message` on Foxglove channel `id`, logged at `log_time_ns` (ns since the Unix epoch), to
+  /// every client subscribed to it: newest wins per channel and paced per client, like broadcast().
+  void foxglove_publish(int id, std::uint64_t log_time_ns, std::shared_ptr<const StreamMessage> message);
+
   /// Queues a reply (text) to one client, losslessly; a full queue closes that client. False when
   /// the client is gone. Thread-safe.
   bool send_reply(ClientId client, std::string message);

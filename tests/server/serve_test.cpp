@@ -13,6 +13,7 @@
 
 #include <gtest/gtest.h>
 
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <regex>
@@ -823,6 +824,135 @@ TEST(Serve, ASlowViewerKeepsALiveCameraWhileTheOthersKeepTheirs) {
   EXPECT_LE(c.worst_age, 1.0) << "the slow viewer's camera fell behind";
   EXPECT_LT(c.full, c.frames / 2) << "the slow viewer was mostly sent the full form";
   EXPECT_LE(c.bytes / window, 125000) << "more than the link carries";
+}
+
+// What a JSON Schema (the subset the Foxglove channels use: type, properties, required, items)
+// finds wrong with `v`; "" when nothing.
+std::string schema_violation(const Json& schema, const Json& v, const std::string& at = "$") {
+  const std::string type = schema.value("type", "");
+  const bool ok = type == "object"    ? v.is_object()
+                  : type == "array"   ? v.is_array()
+                  : type == "integer" ? v.is_number_integer()
+                  : type == "number"  ? v.is_number()
+                  : type == "string"  ? v.is_string()
+                  : type == "boolean" ? v.is_boolean()
+                                      : true;
+  if (!ok) return at + " is not " + type + ": " + v.dump().substr(0, 80);
+  if (type == "object") {
+    const Json required = schema.value("required", Json::array());
+    for (const auto& r : required)
+      if (!v.contains(r.get<std::string>())) return at + " lacks " + r.get<std::string>();
+    const Json props = schema.value("properties", Json::object());
+    for (const auto& [k, sub] : props.items())
+      if (v.contains(k))
+        if (auto e = schema_violation(sub, v[k], at + "." + k); !e.empty()) return e;
+  }
+  if (type == "array" && schema.contains("items"))
+    for (std::size_t i = 0; i < v.size(); ++i)
+      if (auto e = schema_violation(schema["items"], v[i], at + "[" + std::to_string(i) + "]"); !e.empty()) return e;
+  return "";
+}
+
+std::string unbase64(const std::string& in) {
+  std::string out;
+  int bits = 0;
+  std::uint32_t acc = 0;
+  for (char c : in) {
+    const char* a = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    const char* p = c ? std::strchr(a, c) : nullptr;
+    if (!p) continue;  // '=' and anything else
+    acc = acc << 6 | static_cast<std::uint32_t>(p - a);
+    if ((bits += 6) >= 8) out.push_back(static_cast<char>((acc >> (bits -= 8)) & 0xFF));
+  }
+  return out;
+}
+
+// A client of the Foxglove WebSocket protocol (written from its specification): connects to
+// /foxglove with the view token in the URL, as the Foxglove app would, reads serverInfo and
+// advertise, subscribes to every channel and decodes at least one message of each against the
+// schema the channel advertised (the camera's JPEG decoded too). The layout file in config/
+// names only advertised topics.
+TEST(Serve, FoxgloveClientsGetEveryChannelInItsSchema) {
+  constexpr const char* kView = "serve-test-view-token-0123";
+  Serve s(Json::object(), {"--token", kToken, "--view-token", kView});
+  s.camera();
+  ASSERT_EQ(s.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}}).status, 201);
+  ASSERT_EQ(s.call("POST", "/api/v1/navigation/start").status, 200);
+  WsClient fox(s.port(), {{"Sec-WebSocket-Protocol", "foxglove.websocket.v1"}}, std::string("/foxglove?token=") + kView);
+  EXPECT_EQ(fox.response()[test::beast::http::field::sec_websocket_protocol], "foxglove.websocket.v1");
+  const Json info = Json::parse(fox.read().data);
+  ASSERT_EQ(info["op"], "serverInfo") << info.dump();
+  EXPECT_EQ(info["metadata"]["scope"], "view");
+  const Json adv = Json::parse(fox.read().data);
+  ASSERT_EQ(adv["op"], "advertise");
+  std::map<std::uint32_t, Json> by_sub;  // subscription id -> channel
+  Json subs = Json::array();
+  for (const auto& ch : adv["channels"]) {
+    const std::uint32_t sub = 100 + ch["id"].get<std::uint32_t>();
+    by_sub[sub] = ch;
+    subs.push_back({{"id", sub}, {"channelId", ch["id"]}});
+  }
+  std::set<std::string> topics;
+  for (const auto& [sub, ch] : by_sub) topics.insert(ch["topic"].get<std::string>());
+  EXPECT_EQ(topics, (std::set<std::string>{"/camera", "/odom", "/plan/trajectory", "/plan/candidates", "/navigator/energy",
+                                           "/navigator/state"}));
+  fox.start_reader();
+  fox.send(Json{{"op", "subscribe"}, {"subscriptions", subs}}.dump());
+  const double wall_now = std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+  std::map<std::uint32_t, int> decoded;
+  std::size_t seen = 0;
+  auto decode_new = [&](const std::vector<WsClient::Msg>& ms) {
+    for (; seen < ms.size(); ++seen) {
+      const auto& m = ms[seen];
+      if (!m.binary) {
+        ADD_FAILURE() << "unexpected text: " << m.data;
+        continue;
+      }
+      ASSERT_GE(m.data.size(), 13u);
+      ASSERT_EQ(static_cast<std::uint8_t>(m.data[0]), 0x01) << "MessageData";
+      std::uint32_t sub = 0;
+      std::uint64_t ns = 0;
+      for (int b = 3; b >= 0; --b) sub = sub << 8 | static_cast<std::uint8_t>(m.data[1 + b]);
+      for (int b = 7; b >= 0; --b) ns = ns << 8 | static_cast<std::uint8_t>(m.data[5 + b]);
+      ASSERT_TRUE(by_sub.count(sub)) << "subscription " << sub;
+      EXPECT_NEAR(static_cast<double>(ns) * 1e-9, wall_now, 120) << "log time is Unix time";
+      const Json& ch = by_sub[sub];
+      const Json payload = Json::parse(m.data.substr(13));
+      try {
+        EXPECT_EQ(schema_violation(Json::parse(ch["schema"].get<std::string>()), payload), "") << ch["topic"];
+      } catch (const std::exception& e) {
+        ADD_FAILURE() << ch["topic"] << ": " << e.what() << "\nschema " << ch["schema"] << "\npayload " << payload.dump().substr(0, 400);
+      }
+      if (ch["topic"] == "/camera" && !decoded[sub]) {
+        EXPECT_EQ(payload["format"], "jpeg");
+        const std::string jpeg = unbase64(payload["data"].get<std::string>());
+        const auto img = robot::decode_image(std::span(reinterpret_cast<const std::uint8_t*>(jpeg.data()), jpeg.size()), "camera");
+        EXPECT_EQ(img.width, 224);
+      }
+      if (ch["topic"] == "/plan/candidates" && !decoded[sub]) {
+        ASSERT_EQ(payload["entities"].size(), 1u);
+        EXPECT_EQ(payload["entities"][0]["frame_id"], "odom");
+        EXPECT_EQ(payload["entities"][0]["lines"].size(), 16u + 1) << "the candidates (16 samples here) and the chosen one";
+      }
+      ++decoded[sub];
+    }
+  };
+  const bool all = fox.wait_for(
+      [&](const auto& ms) {
+        decode_new(ms);
+        return decoded.size() == by_sub.size();
+      },
+      90s);
+  for (const auto& [sub, ch] : by_sub) EXPECT_GT(decoded[sub], 0) << "nothing on " << ch["topic"];
+  ASSERT_TRUE(all);
+  // the layout names only advertised topics
+  const Json layout = Json::parse(slurp(std::string(RELNWM_SOURCE_DIR) + "/config/foxglove-layout.json"));
+  const std::string text = layout.dump();
+  const std::regex topic_re("\"(/[a-z/]+)(\\.[a-z_]+)?\"");
+  int named = 0;
+  for (auto it = std::sregex_iterator(text.begin(), text.end(), topic_re); it != std::sregex_iterator(); ++it, ++named)
+    EXPECT_TRUE(topics.count((*it)[1].str())) << "the layout names " << (*it)[1] << ", which is not advertised";
+  EXPECT_GE(named, 4);
 }
 
 TEST(Serve, AViewTokenWatchesButNeverControls) {

@@ -38,6 +38,7 @@ using namespace std::chrono_literals;
 
 constexpr const char* kToken = "test-token-0123456789";
 
+using test::Headers;
 using test::HttpConn;
 using test::poll;
 using test::Reply;
@@ -81,6 +82,7 @@ class Server : public ::testing::Test {
     server_->on_ws_message([this](ClientId c, std::string_view m, Scope) {
       server_->send_reply(c, Json{{"type", "reply"}, {"echo", std::string(m)}}.dump());
     });
+    if (!fox_.empty()) server_->foxglove_channels(fox_);
     server_->start();
     port_ = server_->port();
     ASSERT_GT(port_, 0);
@@ -100,6 +102,7 @@ class Server : public ::testing::Test {
 
   fs::path base_;
   HttpConfig cfg_;
+  std::vector<FoxgloveChannel> fox_;
   std::unique_ptr<HttpServer> server_;
   int port_ = 0;
 };
@@ -613,6 +616,112 @@ TEST_F(Server, WsWithoutOpenReadRoutesGetsNothingBeforeAuth) {
   server_->broadcast(Channel::state, R"({"type":"state"})");
   c.send(R"({"type": "command"})");
   EXPECT_EQ(c.read_until_closed(), 1008);
+}
+
+// A raw WebSocket upgrade request (no client library's checks): the status the server answers.
+int upgrade_status(int port, const std::string& target, Headers extra) {
+  HttpConn c(port);
+  Headers h = {{"Upgrade", "websocket"}, {"Connection", "Upgrade"}, {"Sec-WebSocket-Key", "dGhlIHNhbXBsZSBub25jZQ=="},
+               {"Sec-WebSocket-Version", "13"}};
+  h.insert(h.end(), extra.begin(), extra.end());
+  return c.request("GET", target, "", h).status;
+}
+
+// The Foxglove WebSocket protocol at /foxglove (foxglove.websocket.v1, as its specification
+// says): the subprotocol echoed, serverInfo then advertise, subscriptions by the client's ids,
+// MessageData framing (op 1, u32 subscription id, u64 log time, little-endian), unsubscribe, error
+// statuses; the token with the upgrade; /ws and /foxglove never see each other's messages.
+TEST_F(Server, FoxgloveSubscribeFramingUnsubscribeAndErrors) {
+  const std::string schema = R"({"type":"object","properties":{"n":{"type":"integer"}},"required":["n"]})";
+  fox_ = {{"/a", "relnwm.A", schema}, {"/b", "relnwm.B", schema}};
+  start();
+  const Headers v1 = {{"Sec-WebSocket-Protocol", "foxglove.websocket.v1"}};
+  EXPECT_EQ(upgrade_status(port_, "/foxglove?token=" + std::string(kToken), {}), 400) << "no subprotocol";
+  EXPECT_EQ(upgrade_status(port_, "/foxglove", v1), 401) << "no token";
+  EXPECT_EQ(upgrade_status(port_, "/foxglove?token=wrong-token-wrong-token", v1), 401);
+  EXPECT_EQ(upgrade_status(port_, "/foxglove?token=" + std::string(kToken), v1), 101);
+  EXPECT_EQ(get(port_, "/foxglove").status, 426);
+
+  WsClient fox(port_, {{"Sec-WebSocket-Protocol", "json, foxglove.websocket.v1"}, {"Origin", "https://app.foxglove.dev"}},
+               "/foxglove?token=" + std::string(kToken));
+  EXPECT_EQ(fox.response()[beast::http::field::sec_websocket_protocol], "foxglove.websocket.v1");
+  const Json info = Json::parse(fox.read().data);
+  EXPECT_EQ(info["op"], "serverInfo");
+  EXPECT_EQ(info["name"], "relnwm");
+  EXPECT_TRUE(info["capabilities"].is_array() && info["capabilities"].empty());
+  EXPECT_FALSE(info["sessionId"].get<std::string>().empty());
+  const Json adv = Json::parse(fox.read().data);
+  ASSERT_EQ(adv["op"], "advertise");
+  ASSERT_EQ(adv["channels"].size(), 2u);
+  EXPECT_EQ(adv["channels"][1]["id"], 2);
+  EXPECT_EQ(adv["channels"][1]["topic"], "/b");
+  EXPECT_EQ(adv["channels"][1]["encoding"], "json");
+  EXPECT_EQ(adv["channels"][1]["schemaName"], "relnwm.B");
+  EXPECT_EQ(adv["channels"][1]["schemaEncoding"], "jsonschema");
+  EXPECT_EQ(adv["channels"][1]["schema"], schema);
+  fox.start_reader();
+  WsClient ui(port_);
+  ASSERT_EQ(ui.authenticate(kToken)["ok"], true);
+  ui.start_reader();
+
+  EXPECT_FALSE(server_->foxglove_wanted(2));
+  fox.send(R"({"op":"subscribe","subscriptions":[{"id":7,"channelId":2}]})");
+  ASSERT_TRUE(poll([&] { return server_->foxglove_wanted(2); }));
+  EXPECT_FALSE(server_->foxglove_wanted(1));
+  const std::uint64_t ns = 1766300000123456789ull;
+  server_->foxglove_publish(1, ns, std::make_shared<const FixedForms>(R"({"n":1})"));
+  server_->foxglove_publish(2, ns, std::make_shared<const FixedForms>(R"({"n":2})"));
+  server_->broadcast(Channel::state, R"({"type":"state"})");
+  auto binaries = [](const std::vector<WsClient::Msg>& ms) {
+    int n = 0;
+    for (const auto& m : ms) n += m.binary;
+    return n;
+  };
+  ASSERT_TRUE(fox.wait_for([&](const auto& ms) { return binaries(ms) >= 1; }));
+  ASSERT_TRUE(ui.wait_for([](const auto& ms) { return !ms.empty(); }));
+  std::this_thread::sleep_for(200ms);  // nothing else arrives
+  std::string frame;
+  for (const auto& m : fox.messages()) {
+    if (m.binary) frame = m.data;
+    EXPECT_TRUE(m.binary) << "a /ws broadcast reached the Foxglove client: " << m.data;
+  }
+  ASSERT_EQ(binaries(fox.messages()), 1) << "only the subscribed channel";
+  ASSERT_EQ(frame.size(), 13u + 7);
+  auto le = [&](std::size_t at, int bytes) {
+    std::uint64_t v = 0;
+    for (int b = bytes - 1; b >= 0; --b) v = v << 8 | static_cast<std::uint8_t>(frame[at + b]);
+    return v;
+  };
+  EXPECT_EQ(static_cast<std::uint8_t>(frame[0]), 0x01);
+  EXPECT_EQ(le(1, 4), 7u);
+  EXPECT_EQ(le(5, 8), ns);
+  EXPECT_EQ(frame.substr(13), R"({"n":2})");
+  for (const auto& m : ui.messages()) EXPECT_FALSE(m.binary) << "a Foxglove message reached the /ws client";
+
+  // errors are statuses, the connection stays
+  auto statuses = [](const std::vector<WsClient::Msg>& ms) {
+    std::vector<Json> out;
+    for (const auto& m : ms)
+      if (!m.binary && Json::parse(m.data).value("op", "") == "status") out.push_back(Json::parse(m.data));
+    return out;
+  };
+  fox.send(R"({"op":"subscribe","subscriptions":[{"id":8,"channelId":9},{"id":7,"channelId":1}]})");
+  fox.send(R"({"op":"advertise","channels":[]})");
+  fox.send("not json");
+  ASSERT_TRUE(fox.wait_for([&](const auto& ms) { return statuses(ms).size() >= 4; }));
+  for (const auto& st : statuses(fox.messages())) EXPECT_EQ(st["level"], 2) << st.dump();
+  EXPECT_FALSE(server_->foxglove_wanted(1)) << "subscription id 7 is taken";
+  fox.send(R"({"op":"unsubscribe","subscriptionIds":[7]})");
+  ASSERT_TRUE(poll([&] { return !server_->foxglove_wanted(2); }));
+  const auto stats = server_->ws_clients();
+  ASSERT_EQ(stats.size(), 2u);
+  EXPECT_EQ(stats[0].foxglove + stats[1].foxglove, 1);
+
+  // the newer name of the subprotocol is echoed as offered; a Bearer header is a token too
+  WsClient sdk(port_, {{"Sec-WebSocket-Protocol", "foxglove.sdk.v1"}, {"Authorization", std::string("Bearer ") + kToken}},
+               "/foxglove");
+  EXPECT_EQ(sdk.response()[beast::http::field::sec_websocket_protocol], "foxglove.sdk.v1");
+  EXPECT_EQ(Json::parse(sdk.read().data)["op"], "serverInfo");
 }
 
 TEST_F(Server, WsBroadcastReachesEveryClient) {

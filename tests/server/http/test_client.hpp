@@ -100,7 +100,7 @@ class WsClient {
     Clock::time_point at{};  // when the reader got it (start_reader)
   };
 
-  WsClient(int port, std::vector<std::pair<std::string, std::string>> headers = {}) : ws_(ioc_) {
+  WsClient(int port, std::vector<std::pair<std::string, std::string>> headers = {}, const std::string& target = "/ws") : ws_(ioc_) {
     beast::get_lowest_layer(ws_).connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)});
     ws_.set_option(websocket::stream_base::decorator([headers](websocket::request_type& req) {
       for (const auto& [k, v] : headers) req.set(k, v);
@@ -109,7 +109,7 @@ class WsClient {
     ws_.control_callback([this](websocket::frame_type kind, beast::string_view) {
       if (kind == websocket::frame_type::ping) ++pings_;
     });
-    ws_.handshake(response_, "127.0.0.1:" + std::to_string(port), "/ws");
+    ws_.handshake(response_, "127.0.0.1:" + std::to_string(port), target);
   }
   ~WsClient() {
     ::shutdown(beast::get_lowest_layer(ws_).socket().native_handle(), SHUT_RDWR);
