@@ -90,7 +90,7 @@ struct Viewer {
 #endif
 
 int bench_viewers(std::span<const std::string> argv) {
-  ArgParser p("bench viewers [--viewers N] [--foxglove N] [--camera-hz F] [--seconds S] [--config FILE] [--model M]",
+  ArgParser p("bench viewers [--viewers N] [--foxglove N] [--rounds R] [--camera-hz F] [--seconds S] [--config FILE] [--model M]",
               "The onboard server (in this process, on loopback) planning continuously, first with no viewer and\n"
               "then with N WebSocket viewers (and Foxglove clients subscribed to every channel): plan time in both\n"
               "phases (median), the delay from a plan's publication to each viewer (p50 / p99 / max), the camera\n"
@@ -98,6 +98,7 @@ int bench_viewers(std::span<const std::string> argv) {
               "viewer phase (start, end, max).");
   p.option("viewers", "N", "WebSocket viewers", "20")
       .option("foxglove", "N", "Foxglove clients (/foxglove, every channel subscribed)", "0")
+      .option("rounds", "R", "phases without and with viewers, alternating, R times each", "1")
       .option("camera-hz", "F", "camera frames streamed per second", "10")
       .option("seconds", "S", "length of each phase (the memory figure needs a long one, e.g. 600)", "60")
       .option("config", "FILE", "server config (default: config/default.json)")
@@ -112,6 +113,7 @@ int bench_viewers(std::span<const std::string> argv) {
 #else
   const int viewers = static_cast<int>(a.get_int("viewers", 0, 1000));
   const int foxgloves = static_cast<int>(a.get_int("foxglove", 0, 1000));
+  const int rounds = static_cast<int>(a.get_int("rounds", 1, 100));
   const double camera_hz = a.get_double("camera-hz"), seconds = a.get_double("seconds");
   if (!(camera_hz > 0 && camera_hz <= 60)) throw UsageError("--camera-hz must be in (0, 60]");
   if (!(seconds >= 1)) throw UsageError("--seconds must be >= 1");
@@ -149,113 +151,119 @@ int bench_viewers(std::span<const std::string> argv) {
   http_call(port, "POST", "/api/v1/goal", token, std::string(mirrored.begin(), mirrored.end()), "image/jpeg");
   http_call(port, "POST", "/api/v1/navigation/start", token);
   plan_times(port, token, std::min(10.0, seconds / 4));  // warm-up: the history fills, the first plans
-  const auto alone = plan_times(port, token, seconds);
 
+  // Phases alternate (none, watched) `rounds` times: this machine's speed drifts by more than the
+  // effect measured, so each watched phase has a phase without viewers next to it.
   std::vector<std::unique_ptr<Viewer>> stats;
-  std::vector<std::thread> threads;
-  std::atomic<bool> stop{false};
-  std::vector<int> sockets(viewers + foxgloves, -1);
-  for (int v = 0; v < viewers; ++v) {
-    stats.push_back(std::make_unique<Viewer>());
-    threads.emplace_back([&, v] {
-      Viewer& st = *stats[v];
-      try {
-        net::io_context ioc;
-        websocket::stream<beast::tcp_stream> ws(ioc);
-        beast::get_lowest_layer(ws).connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)});
-        ws.read_message_max(64 << 20);
-        ws.handshake("127.0.0.1:" + std::to_string(port), "/ws");
-        sockets[v] = beast::get_lowest_layer(ws).socket().native_handle();
-        ws.text(true);
-        ws.write(net::buffer(Json{{"token", token}}.dump()));
-        beast::flat_buffer b;
-        while (!stop.load()) {
-          b.clear();
-          ws.read(b);
-          st.bytes += static_cast<long>(b.size());
-          if (ws.got_binary()) {
-            ++st.frames;
-            continue;
-          }
-          const std::string text = beast::buffers_to_string(b.data());
-          if (text.find("\"type\":\"plan\"") == std::string::npos) continue;
-          const Json j = Json::parse(text);
-          const double delay = srv.now() - j["published"].get<double>();
-          ++st.plans;
-          std::lock_guard g(st.mu);
-          st.latency_ms.push_back(1000 * delay);
-        }
-      } catch (const std::exception&) {  // closed at the end
-      }
-    });
-  }
-  // Foxglove clients: subscribe to every advertised channel, count the camera's messages
-  for (int v = viewers; v < viewers + foxgloves; ++v) {
-    stats.push_back(std::make_unique<Viewer>());
-    threads.emplace_back([&, v] {
-      Viewer& st = *stats[v];
-      try {
-        net::io_context ioc;
-        websocket::stream<beast::tcp_stream> ws(ioc);
-        beast::get_lowest_layer(ws).connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)});
-        ws.read_message_max(64 << 20);
-        ws.set_option(websocket::stream_base::decorator(
-            [](websocket::request_type& req) { req.set(beast::http::field::sec_websocket_protocol, "foxglove.websocket.v1"); }));
-        ws.handshake("127.0.0.1:" + std::to_string(port), "/foxglove?token=" + token);
-        sockets[v] = beast::get_lowest_layer(ws).socket().native_handle();
-        beast::flat_buffer b;
-        std::uint32_t camera_sub = 0;
-        while (!stop.load()) {
-          b.clear();
-          ws.read(b);
-          st.bytes += static_cast<long>(b.size());
-          const std::string m = beast::buffers_to_string(b.data());
-          if (ws.got_text()) {
-            const Json j = Json::parse(m);
-            if (j.value("op", "") != "advertise") continue;
-            Json subs = Json::array();
-            for (const auto& ch : j["channels"]) {
-              subs.push_back({{"id", ch["id"]}, {"channelId", ch["id"]}});
-              if (ch["topic"] == "/camera") camera_sub = ch["id"].get<std::uint32_t>();
+  for (int v = 0; v < viewers + foxgloves; ++v) stats.push_back(std::make_unique<Viewer>());
+  std::vector<double> alone, watched;
+  double elapsed = 0;
+  long rss_start = -1, rss_end = -1, rss_max = 0;
+  for (int round = 0; round < rounds; ++round) {
+    const auto none = plan_times(port, token, seconds);
+    alone.insert(alone.end(), none.begin(), none.end());
+    std::vector<std::thread> threads;
+    std::atomic<bool> stop{false};
+    std::vector<int> sockets(viewers + foxgloves, -1);
+    for (int v = 0; v < viewers; ++v) {
+      threads.emplace_back([&, v] {
+        Viewer& st = *stats[v];
+        try {
+          net::io_context ioc;
+          websocket::stream<beast::tcp_stream> ws(ioc);
+          beast::get_lowest_layer(ws).connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)});
+          ws.read_message_max(64 << 20);
+          ws.handshake("127.0.0.1:" + std::to_string(port), "/ws");
+          sockets[v] = beast::get_lowest_layer(ws).socket().native_handle();
+          ws.text(true);
+          ws.write(net::buffer(Json{{"token", token}}.dump()));
+          beast::flat_buffer b;
+          while (!stop.load()) {
+            b.clear();
+            ws.read(b);
+            st.bytes += static_cast<long>(b.size());
+            if (ws.got_binary()) {
+              ++st.frames;
+              continue;
             }
-            ws.text(true);
-            ws.write(net::buffer(Json{{"op", "subscribe"}, {"subscriptions", subs}}.dump()));
-          } else if (m.size() >= 5) {
-            std::uint32_t sub = 0;
-            for (int k = 3; k >= 0; --k) sub = sub << 8 | static_cast<std::uint8_t>(m[1 + k]);
-            if (sub == camera_sub) ++st.frames;
+            const std::string text = beast::buffers_to_string(b.data());
+            if (text.find("\"type\":\"plan\"") == std::string::npos) continue;
+            const Json j = Json::parse(text);
+            const double delay = srv.now() - j["published"].get<double>();
+            ++st.plans;
+            std::lock_guard g(st.mu);
+            st.latency_ms.push_back(1000 * delay);
           }
+        } catch (const std::exception&) {  // closed at the end
         }
-      } catch (const std::exception&) {  // closed at the end
+      });
+    }
+    // Foxglove clients: subscribe to every advertised channel, count the camera's messages
+    for (int v = viewers; v < viewers + foxgloves; ++v) {
+      threads.emplace_back([&, v] {
+        Viewer& st = *stats[v];
+        try {
+          net::io_context ioc;
+          websocket::stream<beast::tcp_stream> ws(ioc);
+          beast::get_lowest_layer(ws).connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)});
+          ws.read_message_max(64 << 20);
+          ws.set_option(websocket::stream_base::decorator(
+              [](websocket::request_type& req) { req.set(beast::http::field::sec_websocket_protocol, "foxglove.websocket.v1"); }));
+          ws.handshake("127.0.0.1:" + std::to_string(port), "/foxglove?token=" + token);
+          sockets[v] = beast::get_lowest_layer(ws).socket().native_handle();
+          beast::flat_buffer b;
+          std::uint32_t camera_sub = 0;
+          while (!stop.load()) {
+            b.clear();
+            ws.read(b);
+            st.bytes += static_cast<long>(b.size());
+            const std::string m = beast::buffers_to_string(b.data());
+            if (ws.got_text()) {
+              const Json j = Json::parse(m);
+              if (j.value("op", "") != "advertise") continue;
+              Json subs = Json::array();
+              for (const auto& ch : j["channels"]) {
+                subs.push_back({{"id", ch["id"]}, {"channelId", ch["id"]}});
+                if (ch["topic"] == "/camera") camera_sub = ch["id"].get<std::uint32_t>();
+              }
+              ws.text(true);
+              ws.write(net::buffer(Json{{"op", "subscribe"}, {"subscriptions", subs}}.dump()));
+            } else if (m.size() >= 5) {
+              std::uint32_t sub = 0;
+              for (int k = 3; k >= 0; --k) sub = sub << 8 | static_cast<std::uint8_t>(m[1 + k]);
+              if (sub == camera_sub) ++st.frames;
+            }
+          }
+        } catch (const std::exception&) {  // closed at the end
+        }
+      });
+    }
+    if (rss_start < 0) rss_start = rss_kb();
+    rss_max = std::max(rss_max, rss_kb());
+    std::atomic<bool> sampling{true};
+    std::thread sampler([&] {
+      while (sampling.load()) {
+        rss_max = std::max(rss_max, rss_kb());
+        std::this_thread::sleep_for(std::chrono::milliseconds(500));
       }
     });
+    const auto t0 = Clock::now();
+    const auto w = plan_times(port, token, seconds);
+    watched.insert(watched.end(), w.begin(), w.end());
+    elapsed += std::chrono::duration<double>(Clock::now() - t0).count();
+    rss_end = rss_kb();
+    sampling = false;
+    sampler.join();
+    stop = true;
+    for (int s : sockets)
+      if (s >= 0) ::shutdown(s, SHUT_RDWR);
+    for (auto& t : threads) t.join();
   }
-  const long rss_start = rss_kb();
-  long rss_max = rss_start;
-  std::atomic<bool> sampling{true};
-  std::thread sampler([&] {
-    while (sampling.load()) {
-      rss_max = std::max(rss_max, rss_kb());
-      std::this_thread::sleep_for(std::chrono::milliseconds(500));
-    }
-  });
-  std::vector<long> frames0;
-  for (const auto& st : stats) frames0.push_back(st->frames.load());
-  const auto t0 = Clock::now();
-  const auto watched = plan_times(port, token, seconds);
-  const double elapsed = std::chrono::duration<double>(Clock::now() - t0).count();
-  const long rss_end = rss_kb();
-  sampling = false;
-  sampler.join();
-  stop = true;
-  for (int s : sockets)
-    if (s >= 0) ::shutdown(s, SHUT_RDWR);
-  for (auto& t : threads) t.join();
 
   std::vector<double> latency;
   double ui_fps = 0, ui_min = 1e9, fox_fps = 0, fox_min = 1e9;  // camera frames per second in the viewer phase
   for (std::size_t i = 0; i < stats.size(); ++i) {
-    const double fps = (stats[i]->frames.load() - frames0[i]) / elapsed;
+    const double fps = stats[i]->frames.load() / elapsed;
     const bool fox = static_cast<int>(i) >= viewers;
     (fox ? fox_fps : ui_fps) += fps;
     double& slowest = fox ? fox_min : ui_min;
@@ -273,11 +281,11 @@ int bench_viewers(std::span<const std::string> argv) {
               percentile(latency, 1.0), latency.size(), ui_fps, viewers ? ui_min : 0.0, fox_fps, foxgloves ? fox_min : 0.0);
   std::printf("memory over the viewer phase: RSS %.1f MB at its start, %.1f MB at its end, %.1f MB max\n", rss_start / 1024.0,
               rss_end / 1024.0, rss_max / 1024.0);
-  std::printf("bench viewers: viewers=%d foxglove=%d camera_hz=%.0f seconds=%.0f plan_ms_alone=%.0f plan_ms_watched=%.0f "
+  std::printf("bench viewers: viewers=%d foxglove=%d rounds=%d camera_hz=%.0f seconds=%.0f plan_ms_alone=%.0f plan_ms_watched=%.0f "
               "plan_rise_pct=%.1f delay_ms_p50=%.1f delay_ms_p99=%.1f camera_fps=%.1f foxglove_camera_fps=%.1f rss_mb_start=%.1f "
               "rss_mb_end=%.1f rss_mb_max=%.1f\n",
-              viewers, foxgloves, camera_hz, seconds, m0, m1, 100 * (m1 / m0 - 1), percentile(latency, 0.5), percentile(latency, 0.99),
-              ui_fps, fox_fps, rss_start / 1024.0, rss_end / 1024.0, rss_max / 1024.0);
+              viewers, foxgloves, rounds, camera_hz, seconds, m0, m1, 100 * (m1 / m0 - 1), percentile(latency, 0.5),
+              percentile(latency, 0.99), ui_fps, fox_fps, rss_start / 1024.0, rss_end / 1024.0, rss_max / 1024.0);
   return 0;
 #endif
 }

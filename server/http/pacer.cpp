@@ -17,7 +17,7 @@ constexpr int kMinOffered = 5;      // fewer broadcasts in a period: no verdict
 
 bool ViewerPacer::may_send(std::size_t bytes, Time now) {
   if (inflight_.empty()) return true;
-  return static_cast<double>(inflight_bytes_ + bytes) <= rate(now) * (cfg_.max_delay_s + min_rtt(now));
+  return static_cast<double>(inflight_bytes_ + bytes) <= cap(now);
 }
 
 std::uint64_t ViewerPacer::sent(std::size_t bytes, Time now) {

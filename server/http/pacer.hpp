@@ -48,6 +48,8 @@ class ViewerPacer {
   /// The form the viewer is sent now: 0 full, higher smaller.
   int level() const { return level_; }
   std::size_t inflight_bytes() const { return inflight_bytes_; }
+  /// What may be in flight now: rate x (max_delay + round trip) (bytes; 0 before any estimate).
+  double cap(Time now) { return rate(now) * (cfg_.max_delay_s + min_rtt(now)); }
   /// The delivery rate measured from the acks (bytes/s: over the last second's), 0 before any.
   double rate(Time now);
   /// The shortest probe round trip of the last 10 s (s), 0 before any.

@@ -280,7 +280,8 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   // `subprotocol`: empty for /ws, the Foxglove one the client offered for /foxglove.
   WsSession(Impl& impl, Stream&& stream, std::string remote, bool authed, Scope scope, std::string subprotocol = {})
       : impl_(impl), ws_(std::move(stream)), auth_timer_(ws_.get_executor()), delay_timer_(ws_.get_executor()),
-        close_timer_(ws_.get_executor()), ping_timer_(ws_.get_executor()), id_(impl.next_id++), remote_(std::move(remote)),
+        close_timer_(ws_.get_executor()), ping_timer_(ws_.get_executor()), probe_timer_(ws_.get_executor()), id_(impl.next_id++),
+        remote_(std::move(remote)),
         authed_(authed), scope_(scope), subprotocol_(std::move(subprotocol)), fox_(!subprotocol_.empty()),
         slots_(fox_ ? impl.fox_channels.size() : kChannels), subs_(fox_ ? impl.fox_channels.size() : 0),
         pacer_(PacerConfig{.max_delay_s = impl.cfg.ws_max_delay_s, .period_s = impl.cfg.ws_level_period_s, .levels = kLevels}) {
@@ -607,6 +608,20 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
     });
   }
 
+  static constexpr auto kProbeEvery = std::chrono::milliseconds(100);
+
+  void arm_probe() {
+    if (probe_armed_) return;
+    probe_armed_ = true;
+    probe_timer_.expires_at(last_probe_ + kProbeEvery);
+    probe_timer_.async_wait([self = this->shared_from_this()](beast::error_code e) {
+      self->probe_armed_ = false;
+      if (e || self->closing_ || !self->owed_) return;
+      self->probe_ = std::exchange(self->owed_, 0);
+      self->do_write();
+    });
+  }
+
   void do_write() {
     if (writing_ || closing_) return;
     if (probe_ || ping_due_) {  // a control frame, in turn with the messages; a probe is a ping too
@@ -614,6 +629,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
       if (probe_) {
         const std::string p = "p" + std::to_string(probe_);
         payload.assign(p.data(), p.size());
+        last_probe_ = std::chrono::steady_clock::now();
       }
       probe_ = 0;
       ping_due_ = false;
@@ -646,7 +662,13 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
       const auto now = std::chrono::steady_clock::now();
       auto data = slots_[c]->message->form(pacer_.level());
       const std::size_t framing = fox_ ? fox_header_.size() : 0;
-      if (!pacer_.may_send(data->size() + framing, now)) return;  // a pong will call again
+      if (!pacer_.may_send(data->size() + framing, now)) {
+        if (owed_) {  // the pacer needs to hear what arrived: the owed probe now
+          probe_ = std::exchange(owed_, 0);
+          return do_write();
+        }
+        return;  // a pong will call again
+      }
       if (fox_) {  // MessageData: op 0x01, u32 subscription id, u64 log time (ns), little-endian
         const std::uint32_t sub = *subs_[c];
         const std::uint64_t ns = slots_[c]->log_time_ns;
@@ -657,7 +679,16 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
       queued_bytes_ -= slots_[c]->bytes;
       slots_[c].reset();
       next_channel_ = (c + 1) % n;
-      probe_ = pacer_.sent(data->size() + framing, now);
+      // A probe follows the broadcast, or, on a link far from full, at most one every
+      // kProbeEvery (a timer sends an owed one): each probe costs a wake-up on both ends.
+      const std::uint64_t id = pacer_.sent(data->size() + framing, now);
+      if (now - last_probe_ >= kProbeEvery || 2 * static_cast<double>(pacer_.inflight_bytes()) >= pacer_.cap(now)) {
+        probe_ = id;
+        owed_ = 0;
+      } else {
+        owed_ = id;
+        arm_probe();
+      }
       pacer_stats();
       next = Out{std::move(data), fox_ || c == static_cast<int>(Channel::camera)};
       framed = fox_;
@@ -689,7 +720,8 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
 
   void drop_queues() {
     for (auto& s : slots_) s.reset();
-    probe_ = 0;
+    probe_ = owed_ = 0;
+    probe_timer_.cancel();
     replies_.clear();
     queued_msgs_ = 0;
     queued_bytes_ = 0;
@@ -727,7 +759,7 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   Impl& impl_;
   websocket::stream<Stream> ws_;
   beast::flat_buffer buffer_;
-  net::steady_timer auth_timer_, delay_timer_, close_timer_, ping_timer_;
+  net::steady_timer auth_timer_, delay_timer_, close_timer_, ping_timer_, probe_timer_;
   ClientId id_;
   std::string remote_;
   bool authed_;
@@ -743,6 +775,9 @@ class WsSession : public WsBase, public std::enable_shared_from_this<WsSession<S
   bool accepted_ = false, writing_ = false, closing_ = false, close_sent_ = false, ping_due_ = false;
   ViewerPacer pacer_;
   std::uint64_t probe_ = 0;  // the probe due after the broadcast just written (0: none)
+  std::uint64_t owed_ = 0;   // a broadcast written without its probe yet (the timer or the next one sends it)
+  std::chrono::steady_clock::time_point last_probe_{};
+  bool probe_armed_ = false;
   std::chrono::steady_clock::time_point heard_ = std::chrono::steady_clock::now();  // the peer's last frame
   websocket::close_reason close_reason_;
   std::atomic<bool> authed_stat_{false};
