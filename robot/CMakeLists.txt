@@ -8,6 +8,7 @@ add_library(relnwm_robot
   plot.cpp
   view_match.cpp
   waypoint_follower.cpp
+  safety_filter.cpp
   sim/sim_config.cpp
   dds/dds_config.cpp)
 target_link_libraries(relnwm_robot PUBLIC relnwm_core Threads::Threads

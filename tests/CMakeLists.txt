@@ -63,7 +63,7 @@ relnwm_gtest(engine_alloc_tests
 relnwm_gtest(robot_tests
   SOURCES robot/camera_source_test.cpp robot/gnm_dataset_test.cpp robot/image_io_test.cpp robot/image_probe_test.cpp
           robot/pickle_reader_test.cpp robot/plot_test.cpp
-          robot/waypoint_follower_test.cpp
+          robot/waypoint_follower_test.cpp robot/safety_filter_test.cpp
   LIBS relnwm_robot relnwm_engine opencv_core opencv_imgcodecs opencv_videoio)
 
 if(RELNWM_WITH_SIM)

@@ -80,6 +80,19 @@ std::vector<double> plan_times(int port, const std::string& token, double second
   return ms;
 }
 
+// A WebSocket client of the server on loopback (a subprotocol offered when given).
+std::unique_ptr<websocket::stream<beast::tcp_stream>> connect_ws(net::io_context& ioc, int port, const std::string& target,
+                                                                 const std::string& subprotocol = "") {
+  auto ws = std::make_unique<websocket::stream<beast::tcp_stream>>(ioc);
+  beast::get_lowest_layer(*ws).connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)});
+  ws->read_message_max(64 << 20);
+  if (!subprotocol.empty())
+    ws->set_option(websocket::stream_base::decorator(
+        [subprotocol](websocket::request_type& req) { req.set(beast::http::field::sec_websocket_protocol, subprotocol); }));
+  ws->handshake("127.0.0.1:" + std::to_string(port), target);
+  return ws;
+}
+
 struct Viewer {
   std::atomic<long> frames{0}, plans{0}, bytes{0};
   std::mutex mu;
@@ -170,10 +183,8 @@ int bench_viewers(std::span<const std::string> argv) {
         Viewer& st = *stats[v];
         try {
           net::io_context ioc;
-          websocket::stream<beast::tcp_stream> ws(ioc);
-          beast::get_lowest_layer(ws).connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)});
-          ws.read_message_max(64 << 20);
-          ws.handshake("127.0.0.1:" + std::to_string(port), "/ws");
+          auto conn = connect_ws(ioc, port, "/ws");
+          auto& ws = *conn;
           sockets[v] = beast::get_lowest_layer(ws).socket().native_handle();
           ws.text(true);
           ws.write(net::buffer(Json{{"token", token}}.dump()));
@@ -204,12 +215,8 @@ int bench_viewers(std::span<const std::string> argv) {
         Viewer& st = *stats[v];
         try {
           net::io_context ioc;
-          websocket::stream<beast::tcp_stream> ws(ioc);
-          beast::get_lowest_layer(ws).connect({net::ip::make_address("127.0.0.1"), static_cast<unsigned short>(port)});
-          ws.read_message_max(64 << 20);
-          ws.set_option(websocket::stream_base::decorator(
-              [](websocket::request_type& req) { req.set(beast::http::field::sec_websocket_protocol, "foxglove.websocket.v1"); }));
-          ws.handshake("127.0.0.1:" + std::to_string(port), "/foxglove?token=" + token);
+          auto conn = connect_ws(ioc, port, "/foxglove?token=" + token, "foxglove.websocket.v1");
+          auto& ws = *conn;
           sockets[v] = beast::get_lowest_layer(ws).socket().native_handle();
           beast::flat_buffer b;
           std::uint32_t camera_sub = 0;

@@ -1042,20 +1042,21 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     if (const auto t = cookie_value(sv(cookie), "relnwm_token")) {
       scope = impl_.scope_of(*t);
       authed = scope.has_value();
-      if (!authed) {  // a wrong cookie is a guess like any other
-        impl_.auth_failures->inc();
-        Response r = Response::error(401, "unauthorized", "wrong relnwm_token cookie");
-        delay_timer_.expires_after(impl_.throttle.on_failure(remote_));
-        delay_timer_.async_wait([self = this->shared_from_this(), r = std::move(r)](beast::error_code) mutable {
-          self->send(std::move(r), false, false);
-        });
-        return;
-      }
+      if (!authed) return refuse_guess("wrong relnwm_token cookie");  // a guess like any other
       impl_.throttle.on_success(remote_);
     }
     impl_.by_class[0]->inc();  // 101 Switching Protocols
     std::make_shared<WsSession<Stream>>(impl_, std::move(stream_), remote_, authed, scope.value_or(Scope::view))
         ->run(parser_->release());
+  }
+
+  // A wrong token at an upgrade: counted, and answered 401 after the address's delay (a timer).
+  void refuse_guess(const std::string& detail) {
+    impl_.auth_failures->inc();
+    delay_timer_.expires_after(impl_.throttle.on_failure(remote_));
+    delay_timer_.async_wait([self = this->shared_from_this(), r = Response::error(401, "unauthorized", detail)](beast::error_code) mutable {
+      self->send(std::move(r), false, false);
+    });
   }
 
   // /foxglove: the Foxglove WebSocket protocol (the subprotocol the client offers, echoed). The
@@ -1088,15 +1089,7 @@ class HttpSession : public SessionBase, public std::enable_shared_from_this<Http
     std::optional<Scope> scope;
     if (presented) {
       scope = impl_.scope_of(*presented);
-      if (!scope) {
-        impl_.auth_failures->inc();
-        Response e = Response::error(401, "unauthorized", "wrong token");
-        delay_timer_.expires_after(impl_.throttle.on_failure(remote_));
-        delay_timer_.async_wait([self = this->shared_from_this(), e = std::move(e)](beast::error_code) mutable {
-          self->send(std::move(e), false, false);
-        });
-        return;
-      }
+      if (!scope) return refuse_guess("wrong token");
       impl_.throttle.on_success(remote_);
     } else if (!impl_.cfg.open_read_routes) {
       return send(Response::error(401, "unauthorized", "/foxglove needs ?token=<token> (or Authorization: Bearer)"), false, false);
