@@ -22,6 +22,18 @@ struct StampedFrame {
   double stamp = 0;
 };
 
+/// A planar range scan in the robot frame (sensor_msgs/LaserScan's fields): beam i looks along
+/// angle_min + i * angle_step (0 ahead, counter-clockwise); a range that is not finite or beyond
+/// range_max saw nothing. The simulator's comes from rays against the world's geometry, a G1's
+/// from its LiDAR (robot/safety_filter.hpp uses it).
+struct Scan {
+  double stamp = 0;  // the link's clock
+  double angle_min = 0;
+  double angle_step = 0;
+  double range_max = 0;
+  std::vector<float> ranges;
+};
+
 /// A pose the robot should reach at time t (seconds, the link's clock), odometry frame.
 struct Waypoint {
   double t = 0;

@@ -36,6 +36,7 @@ double SafetyFilter::clearance(const std::vector<std::pair<double, double>>& poi
 SafetyResult SafetyFilter::filter(const Velocity& v, const Scan* scan, double now) const {
   SafetyResult out;
   out.velocity = v;
+  if (!config_.enabled) return out;
   const double speed = std::hypot(v.vx, v.vy);
   if (!scan || !(now - scan->stamp <= config_.max_scan_age_s)) {
     out.clearance_m = 0;

@@ -15,22 +15,13 @@
 #include <string>
 #include <vector>
 
+#include "robot/frame.hpp"
 #include "robot/waypoint_follower.hpp"
 
 namespace relnwm::robot {
 
-/// A planar range scan in the robot frame (sensor_msgs/LaserScan's fields): beam i looks along
-/// angle_min + i * angle_step (0 ahead, counter-clockwise); a range that is not finite or beyond
-/// range_max saw nothing.
-struct Scan {
-  double stamp = 0;  // the link's clock
-  double angle_min = 0;
-  double angle_step = 0;
-  double range_max = 0;
-  std::vector<float> ranges;
-};
-
 struct SafetyConfig {
+  bool enabled = true;          // off: velocities pass unchanged
   double radius_m = 0.3;        // the footprint's radius around the scan's origin
   double margin_m = 0.1;        // braking ends this far before contact
   double decel_mps2 = 1.0;      // the braking the speed limit assumes
@@ -39,6 +30,7 @@ struct SafetyConfig {
   double max_scan_age_s = 0.3;  // an older scan (or none): no translation
   template <class V>
   void visit(V& v) {
+    v("enabled", enabled, "filter the motion layer's velocity by the range scan (off: unchanged)");
     v("radius_m", radius_m, "footprint radius around the scan's origin (m)");
     v("margin_m", margin_m, "the robot stops this far before contact (m)");
     v("decel_mps2", decel_mps2, "braking deceleration the speed limit assumes (m/s^2)");

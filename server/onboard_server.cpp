@@ -76,6 +76,7 @@ void ServeConfig::validate() const {
   sim.sim.validate();
   if (!(sim.camera_hz > 0) || !(sim.physics_hz > 0)) throw Error("sim.camera_hz and sim.physics_hz must be > 0");
   sim.follower.validate();
+  sim.safety.validate();
 }
 
 namespace {
@@ -271,7 +272,9 @@ struct OnboardServer::Impl {
     if (c.mode == "sim") {
 #if RELNWM_WITH_SIM
       auto r = std::make_unique<SimRobot>(c.sim.sim, c.sim.seed,
-                                          SimRobotOptions{.camera_hz = c.sim.camera_hz, .physics_hz = c.sim.physics_hz, .follower = c.sim.follower}, epoch);
+                                          SimRobotOptions{.camera_hz = c.sim.camera_hz, .physics_hz = c.sim.physics_hz, .follower = c.sim.follower,
+                                                          .safety = c.sim.safety},
+                                          epoch);
       sim = r.get();
       return r;
 #else

@@ -15,6 +15,7 @@
 #include "engine/vit_encoder.hpp"
 #include "engine/world_model.hpp"
 #include "robot/dds/dds_config.hpp"
+#include "robot/safety_filter.hpp"
 #include "robot/sim/simulator.hpp"
 #include "server/goal_store.hpp"
 #include "server/http/config.hpp"
@@ -61,6 +62,7 @@ struct SimLinkConfig {
   double camera_hz = 10;   // rendered frames per second
   double physics_hz = 50;
   robot::FollowerConfig follower;  // the motion layer (the DDS link's, on a G1)
+  robot::SafetyConfig safety;      // the scan-based filter after it (robot/safety_filter.hpp)
   robot::sim::SimConfig sim;
   template <class V>
   void visit(V& v) {
@@ -68,6 +70,7 @@ struct SimLinkConfig {
     v("camera_hz", camera_hz, "camera frames rendered per second");
     v("physics_hz", physics_hz, "control updates per second");
     v("follower", follower, "the waypoint follower that drives the simulated base (the G1 link's motion layer)");
+    v("safety", safety, "the range-scan safety filter between the follower and the base (keeps the robot off walls)");
     sim.visit(v);
   }
 };

@@ -122,6 +122,7 @@ std::pair<engine::Pose2, robot::RgbImage> SimViewRenderer::sample_goal_view(cons
 void SimRobot::loop() {
   const double dt = 1.0 / options_.physics_hz, frame_period = 1.0 / options_.camera_hz;
   robot::WaypointFollower follower(options_.follower);
+  const robot::SafetyFilter safety(options_.safety);
   double next_frame = seconds_since(epoch_);
   auto next_step = Clock::now();
   while (running_.load()) {
@@ -162,7 +163,12 @@ void SimRobot::loop() {
         std::lock_guard lock(mu_);
         frame_ = std::move(f);
       }
-      const robot::Velocity v = follower.step({p.x, p.y, p.yaw}, now, dt);
+      robot::Velocity v = follower.step({p.x, p.y, p.yaw}, now, dt);
+      if (options_.safety.enabled) {  // the scan of this instant (the simulator's rays are cheap: 0.6 ms)
+        robot::Scan scan = sim_->scan();
+        scan.stamp = now;
+        v = safety.filter(v, &scan, now).velocity;
+      }
       sim_->step(dt, {v.vx, v.vy, v.omega});
       collisions_.store(sim_->collisions());
     }, [&](const std::string&) { follower.clear(); });

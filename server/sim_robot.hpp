@@ -22,6 +22,7 @@
 
 #include "robot/image_io.hpp"
 #include "robot/robot_link.hpp"
+#include "robot/safety_filter.hpp"
 #include "robot/sim/simulator.hpp"
 #include "robot/waypoint_follower.hpp"
 #include "server/navigator.hpp"
@@ -35,6 +36,7 @@ struct SimRobotOptions {
   double camera_hz = 10.0;   // frames rendered per second of wall time
   double physics_hz = 50.0;  // control updates per second (each advances the physics by 1/physics_hz)
   robot::FollowerConfig follower;  // the motion layer, as on the G1
+  robot::SafetyConfig safety;      // the scan-based filter after it (robot/safety_filter.hpp)
 };
 
 class SimRobot final : public robot::RobotLink {

@@ -40,6 +40,11 @@ void SimConfig::validate() const {
   camera.validate();
   if (!(timestep >= 0.001 && timestep <= 0.05)) throw Error("timestep: must be in [0.001, 0.05] s");
   if (!(start_clearance >= robot.radius)) throw Error("start_clearance: must be >= robot.radius");
+  if (scan.beams < 8 || scan.beams > 4096) throw Error("scan.beams: must be in [8, 4096]");
+  if (!(scan.range_max > robot.radius)) throw Error("scan.range_max: must be > robot.radius");
+  if (scan.heights.empty()) throw Error("scan.heights: at least one");
+  for (double h : scan.heights)
+    if (!(h >= 0 && h <= robot.body_height)) throw Error("scan.heights: each within the body's height");
 }
 
 }  // namespace relnwm::robot::sim

@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <cstdio>
 #include <cstring>
 
@@ -109,6 +110,7 @@ struct Simulator::Impl {
   mjvCamera cam{};
   bool gl_ready = false, scene_ready = false;
   int robot_geom = -1;
+  int robot_body = -1;
   Command cmd;        // the tracked command after limits
   double pending = 0;  // simulated time requested but not yet stepped
   int collisions = 0;
@@ -152,6 +154,7 @@ struct Simulator::Impl {
     d = mj_makeData(m);
     scratch = mj_makeData(m);
     robot_geom = mj_name2id(m, mjOBJ_GEOM, "robot");
+    robot_body = mj_name2id(m, mjOBJ_BODY, "robot");
     RELNWM_DEMAND(robot_geom >= 0 && m->nq == 3 && m->nu == 3);
     set_pose(start);
 
@@ -286,6 +289,31 @@ Command Simulator::velocity() const {
 }
 
 double Simulator::time() const { return impl_->d->time; }
+robot::Scan Simulator::scan() const {
+  const auto& c = impl_->cfg.scan;
+  const mjModel* m = impl_->m;
+  const mjData* d = impl_->d;
+  robot::Scan s;
+  s.stamp = d->time;
+  s.angle_min = -M_PI;
+  s.angle_step = 2 * M_PI / c.beams;
+  s.range_max = c.range_max;
+  s.ranges.assign(static_cast<std::size_t>(c.beams), std::numeric_limits<float>::infinity());
+  const mjtByte groups[mjNGROUP] = {1, 1, 1, 0, 0, 0};  // not group 3: the robot's own collider
+  const double x = d->qpos[0], y = d->qpos[1], yaw = d->qpos[2];
+  for (int i = 0; i < c.beams; ++i) {
+    const double a = yaw + s.angle_min + i * s.angle_step;
+    const mjtNum dir[3] = {std::cos(a), std::sin(a), 0};
+    for (double h : c.heights) {
+      const mjtNum from[3] = {x, y, h};
+      int geom = -1;
+      const mjtNum r = mj_ray(m, d, from, dir, groups, 1, impl_->robot_body, &geom);
+      if (r >= 0 && r <= c.range_max) s.ranges[i] = std::min(s.ranges[i], static_cast<float>(r));
+    }
+  }
+  return s;
+}
+
 int Simulator::collisions() const { return impl_->collisions; }
 double Simulator::contact_seconds() const { return impl_->contact_steps * impl_->m->opt.timestep; }
 bool Simulator::in_contact() const { return impl_->touching; }

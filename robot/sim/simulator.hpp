@@ -19,6 +19,7 @@
 #include <vector>
 
 #include "engine/core/config.hpp"
+#include "robot/frame.hpp"
 #include "robot/image_io.hpp"
 #include "robot/sim/world.hpp"
 
@@ -73,10 +74,26 @@ struct CameraConfig {
   void validate() const;
 };
 
+/// The range scan standing for the G1's LiDAR: horizontal rays from the base's axis at a few
+/// heights against the world's geometry (walls, furniture: what the collider meets), the nearest
+/// return per bearing.
+struct ScanConfig {
+  int beams = 180;  // over 360°
+  double range_max = 8;
+  std::vector<double> heights = {0.1, 0.5, 1.0};
+  template <class V>
+  void visit(V& v) {
+    v("beams", beams, "rays over 360 degrees");
+    v("range_max", range_max, "the farthest return (m)");
+    v("heights", heights, "ray heights above the floor; the nearest return per bearing (m)");
+  }
+};
+
 struct SimConfig {
   WorldConfig world;
   RobotConfig robot;
   CameraConfig camera;
+  ScanConfig scan;
   double timestep = 0.01;
   double start_clearance = 0.4;
 
@@ -85,6 +102,7 @@ struct SimConfig {
     v("world", world, "procedural world");
     v("robot", robot, "base collider and limits");
     v("camera", camera, "chest camera");
+    v("scan", scan, "the range scan (the LiDAR's stand-in)");
     v("timestep", timestep, "physics step (s)");
     v("start_clearance", start_clearance, "clearance of the sampled start pose (m)");
   }
@@ -132,6 +150,8 @@ class Simulator {
   /// The measured robot-frame velocity.
   Command velocity() const;
   double time() const;
+  /// The range scan at the current pose (config.scan; robot frame, stamped with time()).
+  robot::Scan scan() const;
   /// Times a contact between the robot and the world began (touching walls or furniture).
   int collisions() const;
   /// Simulated seconds spent in contact.

@@ -430,7 +430,13 @@ int bench_sim(const ParsedArgs& a) {
               frame_ms, 1000 / frame_ms, at_ms, frames);
   std::printf("physics: %.3f ms per %.3f s step (%.0fx real time), %d collisions so far\n", step_ms, cfg.timestep,
               cfg.timestep * 1000 / step_ms, s.collisions());
-  std::printf("bench sim frame_ms=%.2f fps=%.1f step_ms=%.3f\n", frame_ms, 1000 / frame_ms, step_ms);
+  const double scan_ms = median_of(5, 100, [&] {
+    const auto t = Clock::now();
+    (void)s.scan();
+    return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
+  });
+  std::printf("scan: %.3f ms per scan (%d beams x %zu heights)\n", scan_ms, cfg.scan.beams, cfg.scan.heights.size());
+  std::printf("bench sim frame_ms=%.2f fps=%.1f step_ms=%.3f scan_ms=%.3f\n", frame_ms, 1000 / frame_ms, step_ms, scan_ms);
   return 0;
 #else
   (void)a;

@@ -26,6 +26,7 @@ void NavigateEvalConfig::validate() const {
   if (!(fixed_latency_s >= 0 && std::isfinite(fixed_latency_s))) throw Error("fixed_latency_s: must be >= 0");
   if (!(control_hz >= 4 && control_hz <= 1000)) throw Error("control_hz: must be in [4, 1000]");
   follower.validate();
+  safety.validate();
 }
 
 std::uint64_t episode_seed(std::uint64_t seed, int episode) {
@@ -109,6 +110,7 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
   const int ticks_per_frame = std::max(1, static_cast<int>(std::lround(period * config.control_hz)));
   const double dt = period / ticks_per_frame;
   robot::WaypointFollower follower(config.follower);
+  const robot::SafetyFilter safety(config.safety);
   double now = 0, plan_ms = 0, latency_s = 0;
   nav.start(now);
   r.path.push_back(r.start);
@@ -133,7 +135,12 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
       r.end_reason = st.reason;
       break;
     }
-    const robot::Velocity v = follower.step({p.x, p.y, p.yaw}, now, dt);
+    robot::Velocity v = follower.step({p.x, p.y, p.yaw}, now, dt);
+    if (config.safety.enabled) {
+      robot::Scan scan = s.scan();
+      scan.stamp = now;
+      v = safety.filter(v, &scan, now).velocity;
+    }
     s.step(dt, {v.vx, v.vy, v.omega});
     now = static_cast<double>(tick + 1) * dt;
     r.path_m += distance(p, s.pose());
@@ -183,6 +190,7 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
     s.success_rate += e.success;
     s.spl += e.spl;
     s.collisions += e.collisions;
+    s.episodes_with_collisions += e.collisions > 0;
     s.mean_final_distance_m += e.final_distance_m;
     s.reached_rate += e.reached;
     if (e.reached) s.reached_spl += e.shortest_path_m / std::max(e.reached_path_m, e.shortest_path_m);
@@ -195,6 +203,7 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
   }
   s.mean_latency_s = plans ? latency / plans : 0.0;
   s.still_ratio /= s.episodes;
+  s.collisions_per_episode = static_cast<double>(s.collisions) / s.episodes;
   s.success_rate /= s.episodes;
   s.spl /= s.episodes;
   s.mean_final_distance_m /= s.episodes;
@@ -274,6 +283,8 @@ config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSumma
   config::Json j = {{"success_rate", summary.success_rate},
                     {"spl", summary.spl},
                     {"collisions", summary.collisions},
+                    {"collisions_per_episode", summary.collisions_per_episode},
+                    {"episodes_with_collisions", summary.episodes_with_collisions},
                     {"mean_plan_ms", summary.mean_plan_ms},
                     {"mean_latency_s", summary.mean_latency_s},
                     {"still_ratio", summary.still_ratio},
@@ -293,10 +304,11 @@ std::string navigate_markdown(const NavigateSummary& s, const std::vector<Episod
   std::string md;
   char buf[512];
   std::snprintf(buf, sizeof buf,
-                "| episodes | success rate | SPL | collisions | mean plan ms | mean final distance (m) "
+                "| episodes | success rate | SPL | collisions (per episode; episodes with any) | mean plan ms | mean final distance (m) "
                 "| came within the radius | SPL had it stopped there | false arrivals | arrivals rejected |\n"
-                "|---|---|---|---|---|---|---|---|---|---|\n| %d | %.1f %% | %.3f | %d | %.0f | %.2f | %.1f %% | %.3f | %d | %d |\n\n",
-                s.episodes, 100 * s.success_rate, s.spl, s.collisions, s.mean_plan_ms, s.mean_final_distance_m,
+                "|---|---|---|---|---|---|---|---|---|---|\n| %d | %.1f %% | %.3f | %d (%.2f; %d) | %.0f | %.2f | %.1f %% | %.3f | %d | %d |\n\n",
+                s.episodes, 100 * s.success_rate, s.spl, s.collisions, s.collisions_per_episode, s.episodes_with_collisions,
+                s.mean_plan_ms, s.mean_final_distance_m,
                 100 * s.reached_rate, s.reached_spl, s.false_arrivals, s.arrival_rejections);
   md += buf;
   md += "| # | world | shortest path (m) | path (m) | final distance (m) | closest (m) | arrived | success | SPL | steps "

@@ -18,6 +18,7 @@
 #include <vector>
 
 #include "engine/core/config.hpp"
+#include "robot/safety_filter.hpp"
 #include "robot/sim/simulator.hpp"
 #include "robot/waypoint_follower.hpp"
 #include "server/navigator.hpp"
@@ -48,6 +49,7 @@ struct NavigateEvalConfig {
   double fixed_latency_s = 1.0;           // fixed: every plan takes this long
   double control_hz = 20.0;               // the follower's rate (the DDS link's)
   robot::FollowerConfig follower;         // the motion layer
+  robot::SafetyConfig safety;             // the scan-based filter after it (robot/safety_filter.hpp)
 
   template <class V>
   void visit(V& v) {
@@ -70,6 +72,7 @@ struct NavigateEvalConfig {
     v("fixed_latency_s", fixed_latency_s, "clock fixed: the latency of every plan (s)");
     v("control_hz", control_hz, "rate of the waypoint follower and of the odometry (Hz)");
     v("follower", follower, "the waypoint follower that drives the base (the G1 link's motion layer)");
+    v("safety", safety, "the range-scan safety filter between the follower and the base (enabled: false for the old behaviour)");
   }
   void validate() const;
 };
@@ -104,7 +107,9 @@ struct NavigateSummary {
   int episodes = 0;
   double success_rate = 0;
   double spl = 0;
-  int collisions = 0;
+  int collisions = 0;                 // contacts begun, all episodes
+  double collisions_per_episode = 0;
+  int episodes_with_collisions = 0;
   double mean_plan_ms = 0;
   double mean_latency_s = 0;
   double still_ratio = 0;  // mean over episodes

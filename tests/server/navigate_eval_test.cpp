@@ -77,6 +77,7 @@ TEST(NavigateEval, TheClockRunsOnWhileThePlannerThinks) {
   cfg.navigator.arrival_energy = 0;
   cfg.navigator.scan_on_start = false;
   cfg.fixed_latency_s = 1.5;
+  cfg.safety.enabled = false;  // the random nets' plans walk into walls; the filter would hold the robot there
   const auto slow = run_episode(cfg, nets.encoder, nets.model, episode_seed(7, 0), 0);
   cfg.clock = PlanClock::frozen;
   const auto frozen = run_episode(cfg, nets.encoder, nets.model, episode_seed(7, 0), 0);
@@ -95,6 +96,7 @@ TEST(NavigateEval, TheWaypointFollowerDrivesTheRobot) {
   NavigateEvalConfig cfg = tiny_eval(16, 12, 3);
   cfg.navigator.arrival_energy = 0;
   cfg.navigator.scan_on_start = false;
+  cfg.safety.enabled = false;  // the limits under test, not the filter's braking before walls
   const auto free = run_episode(cfg, nets.encoder, nets.model, episode_seed(7, 0), 0);
   cfg.follower.limits.max_forward_mps = 0.1;
   cfg.follower.limits.max_lateral_mps = 0.05;

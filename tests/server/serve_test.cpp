@@ -955,6 +955,26 @@ TEST(Serve, FoxgloveClientsGetEveryChannelInItsSchema) {
   EXPECT_GE(named, 4);
 }
 
+// The simulator's safety filter (sim.safety, on by default): an operator who holds "forward" for
+// 12 s (9.6 m at full speed: through any room of the world) is stopped short of the wall; with the
+// filter off the same drive hits it.
+TEST(Serve, TheSafetyFilterStopsAHandDriveShortOfTheWall) {
+  for (const bool enabled : {true, false}) {
+    Serve s(Json{{"sim", {{"safety", {{"enabled", enabled}}}}}});
+    s.camera();
+    for (int i = 0; i < 120; ++i) {
+      s.call("POST", "/api/v1/drive", R"({"vx": 0.8})");
+      std::this_thread::sleep_for(100ms);
+    }
+    const Json link = s.state()["link"];
+    if (enabled) {
+      EXPECT_EQ(link["collisions"], 0) << link.dump();
+    } else {
+      EXPECT_GE(link["collisions"].get<int>(), 1) << "without the filter the drive should have hit something: " << link.dump();
+    }
+  }
+}
+
 TEST(Serve, AViewTokenWatchesButNeverControls) {
   constexpr const char* kView = "serve-test-view-token-0123";
   Serve s(Json::object(), {"--token", kToken, "--view-token", kView});

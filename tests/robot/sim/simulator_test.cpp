@@ -5,6 +5,7 @@
 
 #include <cmath>
 
+#include "robot/safety_filter.hpp"
 #include "tests/test_util.hpp"
 
 namespace relnwm::robot::sim {
@@ -180,6 +181,47 @@ TEST(Simulator, WallsAreNeverPenetratedAndCollisionsCounted) {
     EXPECT_FALSE(sim.in_contact());
     sim.step(2.0, cmd);
     EXPECT_EQ(sim.collisions(), 2);
+  }
+}
+
+// The scan: rays against the geometry from the base's axis, in the robot frame.
+TEST(Simulator, TheScanSeesTheWallsAtTheirDistances) {
+  SimConfig cfg;
+  const World w = box_world(6, 5);
+  Simulator sim(cfg, w, {4.5, 2.5, kPi / 2});  // facing north
+  const robot::Scan s = sim.scan();
+  ASSERT_EQ(s.ranges.size(), static_cast<std::size_t>(cfg.scan.beams));
+  auto at = [&](double bearing) {  // the range along a robot-frame bearing
+    const long i = std::lround((bearing - s.angle_min) / s.angle_step);
+    return s.ranges[static_cast<std::size_t>((i % cfg.scan.beams + cfg.scan.beams) % cfg.scan.beams)];
+  };
+  EXPECT_NEAR(at(0), 4.8 - 2.5, 0.01) << "ahead: the north wall";
+  EXPECT_NEAR(at(kPi / 2), 4.5 - 0.2, 0.01) << "left: the west wall";
+  EXPECT_NEAR(at(-kPi / 2), 5.8 - 4.5, 0.01) << "right: the east wall";
+  EXPECT_NEAR(at(kPi), 2.5 - 0.2, 0.01) << "behind: the south wall";
+  EXPECT_DOUBLE_EQ(s.stamp, sim.time());
+}
+
+// The safety filter on the simulator's scan keeps a robot driven straight at a wall off it.
+TEST(Simulator, TheSafetyFilterOnTheScanStopsBeforeTheWall) {
+  SimConfig cfg;
+  const World w = box_world(6, 5);
+  robot::SafetyConfig sc;
+  sc.radius_m = cfg.robot.radius + 0.05;
+  const robot::SafetyFilter filter(sc);
+  const std::pair<Pose2, Command> runs[] = {{{3.0, 2.5, 0}, {0.8, 0, 0}}, {{3.0, 3.0, kPi / 4}, {0.8, 0, 0}}, {{3, 1.5, 0}, {0, -0.3, 0}}};
+  for (const auto& [start, cmd] : runs) {
+    Simulator sim(cfg, w, start);
+    double closest = 1e9;
+    for (int i = 0; i < 120; ++i) {  // 6 s at 20 Hz, a scan each tick
+      const robot::Scan s = sim.scan();
+      const auto v = filter.filter({cmd.vx, cmd.vy, cmd.wz}, &s, sim.time()).velocity;
+      sim.step(0.05, {v.vx, v.vy, v.omega});
+      closest = std::min(closest, distance_to_obstacles(w, sim.pose().x, sim.pose().y));
+    }
+    EXPECT_EQ(sim.collisions(), 0);
+    EXPECT_GE(closest, cfg.robot.radius + 0.02);
+    EXPECT_LE(closest, sc.radius_m + sc.margin_m + 0.1) << "it went most of the way";
   }
 }
 
