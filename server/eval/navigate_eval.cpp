@@ -191,6 +191,8 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
     s.spl += e.spl;
     s.collisions += e.collisions;
     s.episodes_with_collisions += e.collisions > 0;
+    s.success_rate_2m += e.arrived && e.final_distance_m <= 2.0;
+    s.never_within_2m += e.closest_distance_m > 2.0;
     s.mean_final_distance_m += e.final_distance_m;
     s.reached_rate += e.reached;
     if (e.reached) s.reached_spl += e.shortest_path_m / std::max(e.reached_path_m, e.shortest_path_m);
@@ -205,6 +207,7 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
   s.still_ratio /= s.episodes;
   s.collisions_per_episode = static_cast<double>(s.collisions) / s.episodes;
   s.success_rate /= s.episodes;
+  s.success_rate_2m /= s.episodes;
   s.spl /= s.episodes;
   s.mean_final_distance_m /= s.episodes;
   s.reached_rate /= s.episodes;
@@ -283,6 +286,8 @@ config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSumma
   config::Json j = {{"success_rate", summary.success_rate},
                     {"spl", summary.spl},
                     {"collisions", summary.collisions},
+                    {"success_rate_2m", summary.success_rate_2m},
+                    {"never_within_2m", summary.never_within_2m},
                     {"collisions_per_episode", summary.collisions_per_episode},
                     {"episodes_with_collisions", summary.episodes_with_collisions},
                     {"mean_plan_ms", summary.mean_plan_ms},
@@ -302,12 +307,14 @@ config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSumma
 
 std::string navigate_markdown(const NavigateSummary& s, const std::vector<EpisodeResult>& episodes) {
   std::string md;
-  char buf[512];
+  char buf[1024];
   std::snprintf(buf, sizeof buf,
-                "| episodes | success rate | SPL | collisions (per episode; episodes with any) | mean plan ms | mean final distance (m) "
+                "| episodes | success rate | SPL | success at 2 m | never within 2 m | collisions (per episode; episodes with any) "
+                "| mean plan ms | mean final distance (m) "
                 "| came within the radius | SPL had it stopped there | false arrivals | arrivals rejected |\n"
-                "|---|---|---|---|---|---|---|---|---|---|\n| %d | %.1f %% | %.3f | %d (%.2f; %d) | %.0f | %.2f | %.1f %% | %.3f | %d | %d |\n\n",
-                s.episodes, 100 * s.success_rate, s.spl, s.collisions, s.collisions_per_episode, s.episodes_with_collisions,
+                "|---|---|---|---|---|---|---|---|---|---|---|---|\n| %d | %.1f %% | %.3f | %.1f %% | %d | %d (%.2f; %d) | %.0f | %.2f | %.1f %% | %.3f | %d | %d |\n\n",
+                s.episodes, 100 * s.success_rate, s.spl, 100 * s.success_rate_2m, s.never_within_2m, s.collisions,
+                s.collisions_per_episode, s.episodes_with_collisions,
                 s.mean_plan_ms, s.mean_final_distance_m,
                 100 * s.reached_rate, s.reached_spl, s.false_arrivals, s.arrival_rejections);
   md += buf;

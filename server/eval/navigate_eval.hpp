@@ -107,6 +107,8 @@ struct NavigateSummary {
   int episodes = 0;
   double success_rate = 0;
   double spl = 0;
+  double success_rate_2m = 0;         // arrival declared within 2 m
+  int never_within_2m = 0;            // episodes whose path never came within 2 m of the goal
   int collisions = 0;                 // contacts begun, all episodes
   double collisions_per_episode = 0;
   int episodes_with_collisions = 0;

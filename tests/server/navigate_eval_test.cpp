@@ -117,6 +117,7 @@ TEST(NavigateEval, MeasuresTheClosestApproach) {
   for (int i = 0; i <= 8; ++i) a.path.push_back({0.5 * i, 0, 0});  // passes the goal, 0.5 m apart
   a.final_pose = a.path.back();
   a.arrived = true;  // a false arrival 1 m past the goal
+  a.final_distance_m = 1.0;
   measure_approach(a, 1.0);
   EXPECT_DOUBLE_EQ(a.closest_distance_m, 0.0);
   EXPECT_TRUE(a.reached);
@@ -137,6 +138,12 @@ TEST(NavigateEval, MeasuresTheClosestApproach) {
   EXPECT_EQ(episode_from_json(episode_json(a)).arrival_rejections, 2);
   EXPECT_DOUBLE_EQ(s.reached_rate, 0.5);
   EXPECT_DOUBLE_EQ(s.reached_spl, 0.5);  // a: 2 m shortest, 2 m walked; b: 0
+  EXPECT_DOUBLE_EQ(s.success_rate_2m, 0.5) << "a's arrival 1 m from the goal counts at 2 m";
+  EXPECT_EQ(s.never_within_2m, 0) << "b came within 1.5 m";
+  EpisodeResult far = b;
+  far.path = {{0, 0, 0}, {0, 2.5, 0}};
+  measure_approach(far, 1.0);
+  EXPECT_EQ(summarize({a, b, far}).never_within_2m, 1);
   const auto back = episode_from_json(episode_json(a));
   EXPECT_EQ(back.reached, a.reached);
   EXPECT_EQ(back.reached_path_m, a.reached_path_m);
