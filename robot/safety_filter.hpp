@@ -52,6 +52,14 @@ class SafetyFilter {
  public:
   explicit SafetyFilter(SafetyConfig config);
   SafetyResult filter(const Velocity& v, const Scan* scan, double now) const;
+  /// `v` filtered by the scan `take_scan()` makes at this instant, which is taken only when the
+  /// filter is on and `v` translates (turning in place, or standing, needs none).
+  template <class TakeScan>
+  Velocity filter_now(const Velocity& v, TakeScan&& take_scan) const {
+    if (!config_.enabled || (v.vx == 0 && v.vy == 0)) return v;
+    const Scan s = take_scan();
+    return filter(v, &s, s.stamp).velocity;
+  }
   const SafetyConfig& config() const { return config_; }
 
  private:

@@ -528,8 +528,8 @@ struct OnboardServer::Impl {
           if (next_camera < t) next_camera = t;
           if (const auto f = robot.latest_frame(); f && f->stamp != camera_tried) {
             camera_tried = f->stamp;  // a frame that throws below is not tried again
-            camera_frames.inc();
-            auto forms = std::make_shared<const CameraForms>(f, camera_frames.value(), cfg.streams.jpeg_quality);
+            auto forms = std::make_shared<const CameraForms>(f, camera_frames.value() + 1, cfg.streams.jpeg_quality);
+            camera_frames.inc();  // encoded: counted (the seq in its COM segment)
             {
               std::lock_guard g(mu);
               camera_jpeg = forms->form(0);

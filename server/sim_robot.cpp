@@ -163,12 +163,8 @@ void SimRobot::loop() {
         std::lock_guard lock(mu_);
         frame_ = std::move(f);
       }
-      robot::Velocity v = follower.step({p.x, p.y, p.yaw}, now, dt);
-      if (options_.safety.enabled) {  // the scan of this instant (the simulator's rays are cheap: 0.6 ms)
-        robot::Scan scan = sim_->scan();
-        scan.stamp = now;
-        v = safety.filter(v, &scan, now).velocity;
-      }
+      // the scan of this instant, while the base translates (0.6 ms of rays)
+      const robot::Velocity v = safety.filter_now(follower.step({p.x, p.y, p.yaw}, now, dt), [&] { return sim_->scan(); });
       sim_->step(dt, {v.vx, v.vy, v.omega});
       collisions_.store(sim_->collisions());
     }, [&](const std::string&) { follower.clear(); });

@@ -135,12 +135,7 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
       r.end_reason = st.reason;
       break;
     }
-    robot::Velocity v = follower.step({p.x, p.y, p.yaw}, now, dt);
-    if (config.safety.enabled) {
-      robot::Scan scan = s.scan();
-      scan.stamp = now;
-      v = safety.filter(v, &scan, now).velocity;
-    }
+    const robot::Velocity v = safety.filter_now(follower.step({p.x, p.y, p.yaw}, now, dt), [&] { return s.scan(); });
     s.step(dt, {v.vx, v.vy, v.omega});
     now = static_cast<double>(tick + 1) * dt;
     r.path_m += distance(p, s.pose());

@@ -102,6 +102,23 @@ TEST(SafetyFilter, NoScanOrAStaleOneStopsTheTranslationNotTheTurn) {
   EXPECT_FALSE(f.filter({0, 0, 0.4}, nullptr, 10).limited) << "standing still needs no scan";
 }
 
+TEST(SafetyFilter, ScansOnlyWhenTheRobotTranslates) {
+  SafetyConfig c = cfg();
+  int scans = 0;
+  auto take = [&] {
+    ++scans;
+    return wall_ahead(0.35);
+  };
+  const SafetyFilter f(c);
+  EXPECT_EQ(f.filter_now({0, 0, 0.5}, take).omega, 0.5);
+  EXPECT_EQ(scans, 0) << "turning in place needs no scan";
+  EXPECT_EQ(f.filter_now({0.5, 0, 0}, take).vx, 0) << "the fresh scan of a wall at 0.35 m stops it";
+  EXPECT_EQ(scans, 1);
+  c.enabled = false;
+  EXPECT_EQ(SafetyFilter(c).filter_now({0.5, 0, 0}, take).vx, 0.5);
+  EXPECT_EQ(scans, 1) << "off: no scan, nothing changed";
+}
+
 TEST(SafetyFilter, RefusesAMeaninglessConfig) {
   SafetyConfig c = cfg();
   c.radius_m = 0;
