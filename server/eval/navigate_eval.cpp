@@ -86,6 +86,7 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
     if (d >= config.min_goal_path_m && d <= config.max_goal_path_m) {
       r.goal = g;
       r.shortest_path_m = d;
+      r.goal_in_sight = straight_line_free(grid, r.start, g, 0.0);
       if (config.goal_heading == GoalHeading::path)
         r.goal.yaw = arrival_heading(grid.geodesic_path(r.start.x, r.start.y, g.x, g.y, radius), 1.0);
       found = true;
@@ -139,6 +140,7 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
     s.step(dt, {v.vx, v.vy, v.omega});
     now = static_cast<double>(tick + 1) * dt;
     r.path_m += distance(p, s.pose());
+    r.time_s = now;
     if ((tick + 1) % ticks_per_frame == 0) {
       r.path.push_back(s.pose());
       r.steps = static_cast<int>((tick + 1) / ticks_per_frame);
@@ -182,6 +184,13 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
   int plans = 0;
   double plan_ms = 0, latency = 0;
   for (const auto& e : episodes) {
+    GoalSplit& g = e.goal_in_sight ? s.in_sight : s.out_of_sight;
+    ++g.episodes;
+    g.success_rate += e.success;
+    g.spl += e.spl;
+    g.never_within_2m += e.closest_distance_m > 2.0;
+    s.mean_time_s += e.time_s;
+    s.mean_path_m += e.path_m;
     s.success_rate += e.success;
     s.spl += e.spl;
     s.collisions += e.collisions;
@@ -205,6 +214,10 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
   s.success_rate_2m /= s.episodes;
   s.spl /= s.episodes;
   s.mean_final_distance_m /= s.episodes;
+  s.mean_time_s /= s.episodes;
+  s.mean_path_m /= s.episodes;
+  for (GoalSplit* g : {&s.in_sight, &s.out_of_sight})
+    if (g->episodes > 0) g->success_rate /= g->episodes, g->spl /= g->episodes;
   s.reached_rate /= s.episodes;
   s.reached_spl /= s.episodes;
   s.mean_plan_ms = plans ? plan_ms / plans : 0.0;
@@ -226,7 +239,9 @@ config::Json episode_json(const EpisodeResult& e) {
           {"goal", pose_json(e.goal)},
           {"final", pose_json(e.final_pose)},
           {"shortest_path_m", e.shortest_path_m},
+          {"goal_in_sight", e.goal_in_sight},
           {"path_m", e.path_m},
+          {"time_s", e.time_s},
           {"final_distance_m", e.final_distance_m},
           {"closest_distance_m", e.closest_distance_m},
           {"reached", e.reached},
@@ -255,7 +270,9 @@ EpisodeResult episode_from_json(const config::Json& j) {
   e.goal = pose_of(j.at("goal"));
   e.final_pose = pose_of(j.at("final"));
   e.shortest_path_m = j.at("shortest_path_m").get<double>();
+  e.goal_in_sight = j.at("goal_in_sight").get<bool>();
   e.path_m = j.at("path_m").get<double>();
+  e.time_s = j.at("time_s").get<double>();
   e.final_distance_m = j.at("final_distance_m").get<double>();
   e.closest_distance_m = j.at("closest_distance_m").get<double>();
   e.reached = j.at("reached").get<bool>();
@@ -276,6 +293,12 @@ EpisodeResult episode_from_json(const config::Json& j) {
   return e;
 }
 
+namespace {
+config::Json split_json(const GoalSplit& g) {
+  return {{"episodes", g.episodes}, {"success_rate", g.success_rate}, {"spl", g.spl}, {"never_within_2m", g.never_within_2m}};
+}
+}  // namespace
+
 config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSummary& summary,
                            const std::vector<EpisodeResult>& episodes) {
   config::Json j = {{"success_rate", summary.success_rate},
@@ -289,6 +312,10 @@ config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSumma
                     {"mean_latency_s", summary.mean_latency_s},
                     {"still_ratio", summary.still_ratio},
                     {"mean_final_distance_m", summary.mean_final_distance_m},
+                    {"mean_time_s", summary.mean_time_s},
+                    {"mean_path_m", summary.mean_path_m},
+                    {"in_sight", split_json(summary.in_sight)},
+                    {"out_of_sight", split_json(summary.out_of_sight)},
                     {"false_arrivals", summary.false_arrivals},
                     {"arrival_rejections", summary.arrival_rejections},
                     {"reached_rate", summary.reached_rate},
@@ -313,11 +340,19 @@ std::string navigate_markdown(const NavigateSummary& s, const std::vector<Episod
                 s.mean_plan_ms, s.mean_final_distance_m,
                 100 * s.reached_rate, s.reached_spl, s.false_arrivals, s.arrival_rejections);
   md += buf;
-  md += "| # | world | shortest path (m) | path (m) | final distance (m) | closest (m) | arrived | success | SPL | steps "
-        "| collisions | end |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+  std::snprintf(buf, sizeof buf,
+                "| goal | episodes | success rate | SPL | never within 2 m |\n|---|---|---|---|---|\n"
+                "| in sight of the start | %d | %.1f %% | %.3f | %d |\n| out of sight | %d | %.1f %% | %.3f | %d |\n\n"
+                "Mean time %.1f s (simulated), mean path %.2f m.\n\n",
+                s.in_sight.episodes, 100 * s.in_sight.success_rate, s.in_sight.spl, s.in_sight.never_within_2m,
+                s.out_of_sight.episodes, 100 * s.out_of_sight.success_rate, s.out_of_sight.spl, s.out_of_sight.never_within_2m,
+                s.mean_time_s, s.mean_path_m);
+  md += buf;
+  md += "| # | world | in sight | shortest path (m) | path (m) | time (s) | final distance (m) | closest (m) | arrived | success | SPL | steps "
+        "| collisions | end |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
   for (const auto& e : episodes) {
-    std::snprintf(buf, sizeof buf, "| %d | %s | %.2f | %.2f | %.2f | %.2f | %s | %s | %.3f | %d | %d | %s |\n", e.index,
-                  e.family.c_str(), e.shortest_path_m, e.path_m, e.final_distance_m, e.closest_distance_m,
+    std::snprintf(buf, sizeof buf, "| %d | %s | %s | %.2f | %.2f | %.1f | %.2f | %.2f | %s | %s | %.3f | %d | %d | %s |\n", e.index,
+                  e.family.c_str(), e.goal_in_sight ? "yes" : "no", e.shortest_path_m, e.path_m, e.time_s, e.final_distance_m, e.closest_distance_m,
                   e.arrived ? "yes" : "no",
                   e.success ? "yes" : "no", e.spl, e.steps, e.collisions, e.end_reason.c_str());
     md += buf;

@@ -83,7 +83,9 @@ struct EpisodeResult {
   std::string family;
   robot::sim::Pose2 start, goal, final_pose;
   double shortest_path_m = 0;  // geodesic on the occupancy grid, robot radius inflated
+  bool goal_in_sight = false;  // a straight line from the start to the goal crosses no obstacle (the start look-around can see it)
   double path_m = 0;           // executed
+  double time_s = 0;           // simulated seconds until the episode ended
   double final_distance_m = 0;
   double closest_distance_m = 0;  // the path's closest pose to the goal
   bool reached = false;        // came within success_radius_m at some step (declared or not)
@@ -103,6 +105,14 @@ struct EpisodeResult {
   std::vector<robot::sim::Pose2> path;  // poses every 0.25 s
 };
 
+/// Success by where the goal was: in sight of the start (a straight free line) or out of it.
+struct GoalSplit {
+  int episodes = 0;
+  double success_rate = 0;
+  double spl = 0;
+  int never_within_2m = 0;
+};
+
 struct NavigateSummary {
   int episodes = 0;
   double success_rate = 0;
@@ -116,6 +126,9 @@ struct NavigateSummary {
   double mean_latency_s = 0;
   double still_ratio = 0;  // mean over episodes
   double mean_final_distance_m = 0;
+  double mean_time_s = 0;  // simulated, until arrival, a stop or the step limit
+  double mean_path_m = 0;  // executed
+  GoalSplit in_sight, out_of_sight;
   int false_arrivals = 0;      // arrival declared outside the success radius
   int arrival_rejections = 0;  // candidates the verification turned down, all episodes
   // What a perfect arrival test would make of the same paths: the share that came within the

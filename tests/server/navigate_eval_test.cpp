@@ -144,6 +144,21 @@ TEST(NavigateEval, MeasuresTheClosestApproach) {
   far.path = {{0, 0, 0}, {0, 2.5, 0}};
   measure_approach(far, 1.0);
   EXPECT_EQ(summarize({a, b, far}).never_within_2m, 1);
+  // in sight of the start or not: each split counts its own episodes
+  a.goal_in_sight = true, a.success = true, a.spl = 0.8, a.time_s = 10, a.path_m = 2;
+  b.time_s = 30, b.path_m = 4;
+  far.time_s = 60, far.path_m = 6;
+  const auto split = summarize({a, b, far});
+  EXPECT_EQ(split.in_sight.episodes, 1);
+  EXPECT_DOUBLE_EQ(split.in_sight.success_rate, 1.0);
+  EXPECT_DOUBLE_EQ(split.in_sight.spl, 0.8);
+  EXPECT_EQ(split.out_of_sight.episodes, 2);
+  EXPECT_DOUBLE_EQ(split.out_of_sight.success_rate, 0.0);
+  EXPECT_EQ(split.out_of_sight.never_within_2m, 1);
+  EXPECT_DOUBLE_EQ(split.mean_time_s, 100.0 / 3);
+  EXPECT_DOUBLE_EQ(split.mean_path_m, 4.0);
+  EXPECT_TRUE(episode_from_json(episode_json(a)).goal_in_sight);
+  EXPECT_DOUBLE_EQ(episode_from_json(episode_json(a)).time_s, 10.0);
   const auto back = episode_from_json(episode_json(a));
   EXPECT_EQ(back.reached, a.reached);
   EXPECT_EQ(back.reached_path_m, a.reached_path_m);
