@@ -27,6 +27,8 @@ class RobotLink {
   virtual std::shared_ptr<const StampedFrame> latest_frame() const = 0;
   /// The newest pose (odometry frame) and its stamp.
   virtual std::optional<std::pair<engine::Pose2, double>> latest_pose() const = 0;
+  /// The newest range scan (robot frame, the link's clock); null where the link has none.
+  virtual std::shared_ptr<const Scan> latest_scan() const { return nullptr; }
 
   /// Follow these waypoints (odometry frame, the link's clock) from now on.
   virtual void follow(std::vector<Waypoint> waypoints) = 0;

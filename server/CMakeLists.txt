@@ -42,6 +42,7 @@ add_library(relnwm_server
   image_planner.cpp
   cpus.cpp
   navigator.cpp
+  topo_memory.cpp
   navigator_service.cpp
   onboard_server.cpp
   plan_executor.cpp

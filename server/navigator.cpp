@@ -53,6 +53,7 @@ void NavigatorConfig::validate() const {
   if (image_size != 0 && image_size < 8) throw Error("image_size: must be 0 (from the model and encoder) or >= 8");
   if (threads < 0) throw Error("threads: must be >= 0");
   if (encoder_threads < 0) throw Error("encoder_threads: must be >= 0");
+  memory.validate();
   if (!engine::PackedLinear::supported(precision))
     throw Error("precision " + std::string(config::enum_name(precision)) + ": " +
                 engine::PackedLinear::unsupported_reason(precision) + "; use fp32");
@@ -186,6 +187,7 @@ Navigator::Navigator(NavigatorConfig config, const engine::VitEncoder& encoder, 
     if (recognizer->encoder == nullptr) throw Error("recognizer: no encoder");
     recognition_ = std::make_unique<Recognition>(*recognizer, config_.encoder_threads);
   }
+  if (config_.memory.enabled) memory_ = std::make_unique<TopoMemory>(config_.memory);
 }
 
 Navigator::~Navigator() { executor_->wait(); }  // the job uses the planner and the rollouts
@@ -193,7 +195,7 @@ Navigator::~Navigator() { executor_->wait(); }  // the job uses the planner and 
 void Navigator::event(const std::string& name, const std::string& reason) {
   {
     auto line = (name == "fault" || name == "estop" || name == "planner_behind") ? log::warn("navigator") : log::info("navigator");
-    line.kv("transition", name).kv("mode", config::enum_name(mode_));
+    line.kv("transition", name).kv("mode", config::enum_name(mode_)).kv("t", now_);
     if (mode_ == NavMode::navigating) line.kv("phase", config::enum_name(phase_));
     if (!reason.empty()) line.kv("reason", reason);
   }
@@ -243,6 +245,13 @@ void Navigator::set_goal(const robot::RgbImage& image) {
     recognition_->goal = std::move(rg);
   }
   goal_ = std::move(g);
+  if (memory_) {  // what each stored view looks like against the new goal
+    memory_->rescore([this](std::span<const float> st) {
+      return recognition_ ? energy(st, recognition_->goal, recognition_->tokens, recognition_->dim)
+                          : energy(st, goal_, model_.config().state_tokens(), model_.config().state_dim);
+    });
+    update_snapshot();
+  }
   if (config_.arrival_min_inliers > 0) {  // kept only for the geometric check
     goal_image_ = image;
     goal_features_ = robot::match_views(image, image).features_a;
@@ -275,6 +284,14 @@ void Navigator::begin_scan() {
   scan_.clear();
   scan_turned_ = 0;
   scan_started_ = -1;  // set by the first scan command
+  route_.reset();
+  if (memory_) {  // the headings to look at are chosen at its first step (the place and its scan known by then)
+    look_bins_.clear();
+    look_pending_ = true;
+    look_stop_started_ = -1;
+    target_.clear();
+    update_snapshot();
+  }
 }
 
 void Navigator::clear_goal() {
@@ -293,6 +310,7 @@ void Navigator::start(double now) {
   behind_ = false;
   extensions_ = 0;
   navigating_s_ = still_s_ = 0;
+  phase_s_ = {};
   plan_times_.clear();
   enter(NavMode::navigating, resumed ? "resumed" : "started");
   if (!resumed) {
@@ -345,6 +363,7 @@ void Navigator::on_odometry(const engine::Pose2& pose, double stamp) {
     const engine::Pose2& q = odometry_.back().second;
     if (dt < 1.0) {
       navigating_s_ += dt;
+      phase_s_[static_cast<std::size_t>(phase_)] += dt;
       const double v = std::hypot(pose.x - q.x, pose.y - q.y) / dt;
       const double w = std::abs(std::remainder(pose.theta - q.theta, 6.283185307179586)) / dt;
       if (v < 0.02 && w < 0.05) still_s_ += dt;
@@ -352,7 +371,15 @@ void Navigator::on_odometry(const engine::Pose2& pose, double stamp) {
   }
   pose_ = pose;
   pose_stamp_ = stamp;
-  if (!odometry_.empty() && stamp <= odometry_.back().first) odometry_.clear();  // a restarted clock
+  if (!odometry_.empty() && stamp <= odometry_.back().first) {  // a restarted clock: another odometry session
+    odometry_.clear();
+    if (memory_) {
+      memory_->clear();
+      plan_node_ = plan_bin_ = -1;
+      if (route_) route_.reset(), begin_scan();
+      update_snapshot();
+    }
+  }
   odometry_.emplace_back(stamp, pose);
   while (odometry_.size() > 1 && odometry_.front().first < stamp - 2.0) odometry_.pop_front();
 }
@@ -404,6 +431,12 @@ void Navigator::encode_latest() {
   }
   goal_energy_ = newest_energy();
   frames_below_ = *goal_energy_ <= config_.arrival_energy ? frames_below_ + 1 : 0;
+  ++encoded_frames_;
+  if (memory_ && mode_ == NavMode::navigating) {
+    const auto t1 = Clock::now();
+    remember();
+    memory_ms_ += ms_since(t1);
+  }
 }
 
 std::optional<float> Navigator::newest_energy() const {
@@ -415,6 +448,14 @@ std::optional<float> Navigator::newest_energy() const {
 }
 
 MotionCommand Navigator::tick(double now) {
+  const auto tick_start = Clock::now();
+  now_ = now;
+  MotionCommand out = tick_inner(now);
+  tick_ms_ += ms_since(tick_start);
+  return out;
+}
+
+MotionCommand Navigator::tick_inner(double now) {
   if (mode_ == NavMode::navigating) {  // each clock starts at the later of its last event and the start
     const double camera = now - std::max(frame_stamp_, started_), odometry = now - std::max(pose_stamp_, started_);
     const double plan = now - std::max(started_, last_command_time_);
@@ -448,13 +489,22 @@ MotionCommand Navigator::tick(double now) {
     // stuck: planning has not found a view more like the goal for a while (lost, or at the goal
     // facing the wrong way): look around again
     if (*goal_energy_ < best_energy_ - 0.01f) best_energy_ = *goal_energy_, best_energy_time_ = now;
-    else if (now - best_energy_time_ > config_.rescan_after_s) begin_scan();
+    else if (now - best_energy_time_ > config_.rescan_after_s) {
+      if (memory_ && plan_node_ >= 0) memory_->mark_spent(plan_node_, plan_bin_);  // planning from that view led nowhere
+      begin_scan();
+    }
   }
   auto take = [&out](MotionCommand c) {
     if (c.kind != MotionCommand::Kind::none) out = std::move(c);
   };
   if (pending_ && executor_->ready(now)) take(finish_plan(now));
-  if (mode_ == NavMode::navigating && phase_ != NavPhase::plan) take(look_around(now, encoded));
+  if (mode_ == NavMode::navigating && (phase_ == NavPhase::explore || (phase_ == NavPhase::scan && memory_))) {
+    const auto t1 = Clock::now();  // the memory's phases: routes, look-arounds and the decisions after them
+    take(phase_ == NavPhase::explore ? follow_route(now, encoded) : look_around(now, encoded));
+    memory_ms_ += ms_since(t1);
+  } else if (mode_ == NavMode::navigating && phase_ != NavPhase::plan) {
+    take(look_around(now, encoded));
+  }
   if (mode_ == NavMode::navigating && phase_ == NavPhase::plan && history_->count == history_->capacity && !pending_) {
     // a plan is due when the robot has executed execute_steps of the last one (frames since its
     // origin; back to back when plans take longer)
@@ -604,6 +654,7 @@ MotionCommand Navigator::look_around(double now, bool encoded) {
   if (scan_started_ < 0) scan_started_ = now;
   following_ = false;
   if (phase_ == NavPhase::verify) return verify_turn(now, encoded);
+  if (phase_ == NavPhase::scan && memory_) return look_stops(now, encoded);
   if (phase_ == NavPhase::scan) {
     if (encoded && goal_energy_) {
       const double yaw = history_->poses[history_->newest()].theta;
@@ -745,7 +796,275 @@ NavigatorStatus Navigator::status() const {
   s.plan_extensions = extensions_;
   s.navigating_s = navigating_s_;
   s.still_s = still_s_;
+  s.phase_s = phase_s_;
+  s.tick_ms = tick_ms_;
+  s.memory_ms = memory_ms_;
+  s.encoded_frames = encoded_frames_;
+  s.memory = snapshot_;
   return s;
+}
+
+// ---- the memory: places, frontiers and routes (docs/design/exploration.md) ----
+
+void Navigator::on_scan(const robot::Scan& scan, double stamp) {
+  scan_latest_ = scan;
+  scan_latest_stamp_ = stamp;
+}
+
+void Navigator::remember() {
+  const int newest = history_->newest();
+  const engine::Pose2& fp = history_->poses[newest];
+  const int here = memory_->visit(fp);
+  if (goal_energy_)
+    memory_->view(here, fp.theta, *goal_energy_,
+                  recognition_ ? std::span<const float>(recognition_->state) : history_->newest_state());
+  if (scan_latest_ && scan_latest_stamp_ > scan_used_stamp_ && here >= 0) {
+    const engine::Pose2 sp = pose_at(scan_latest_stamp_);
+    const auto& n = memory_->nodes()[here].pose;
+    if (std::hypot(sp.x - n.x, sp.y - n.y) < 0.35) memory_->scan(here, sp, *scan_latest_);  // taken at the place
+    scan_used_stamp_ = scan_latest_stamp_;
+  }
+  update_snapshot();
+}
+
+void Navigator::update_snapshot() {
+  if (!memory_) return;
+  auto s = std::make_shared<MemorySnapshot>();
+  s->headings = config_.memory.headings;
+  for (const auto& n : memory_->nodes()) {
+    MemorySnapshot::Node o{n.id, n.pose.x, n.pose.y, n.energy, n.free_m, {}};
+    for (int b = 0; b < s->headings; ++b) o.frontier.push_back(memory_->is_frontier(n.id, b) ? 1 : 0);
+    s->nodes.push_back(std::move(o));
+  }
+  for (const auto& e : memory_->edges()) s->edges.emplace_back(e.a, e.b);
+  s->current = memory_->current();
+  s->target = target_;
+  s->target_node = target_node_;
+  s->target_bin = target_bin_;
+  snapshot_ = std::move(s);
+}
+
+void Navigator::plan_from_here(double now) {
+  route_.reset();
+  set_phase(NavPhase::plan);
+  ++generation_;
+  following_ = false;
+  fresh_goal_ = true;  // plan from here, cold
+  planned_since_start_ = false;
+  best_energy_ = goal_energy_.value_or(2.0f);  // the stuck clock starts with the plans
+  best_energy_time_ = now;
+  if (memory_ && pose_) {
+    plan_node_ = memory_->visit(*pose_);
+    plan_bin_ = memory_->bin_of(pose_->theta);
+    target_ = "goal", target_node_ = plan_node_, target_bin_ = plan_bin_;
+    update_snapshot();
+  }
+}
+
+void Navigator::decide(double now) {
+  const int here = memory_->visit(*pose_);
+  const auto view = memory_->best_view(here);
+  auto to_view = [&](const TopoMemory::Target& v) {
+    plan_node_ = v.node, plan_bin_ = v.bin;
+    target_ = "goal", target_node_ = v.node, target_bin_ = v.bin;
+    if (v.node == here) {  // face it, then plan (the turn phase)
+      turn_target_ = memory_->bin_yaw(v.bin);
+      set_phase(NavPhase::turn);
+      scan_started_ = -1;
+      update_snapshot();
+    } else {
+      begin_route(now, v.node, v.bin, true);
+    }
+  };
+  char buf[160];
+  if (view && view->energy <= config_.memory.recognise_energy) {
+    std::snprintf(buf, sizeof buf, "goal recognised at place %d heading %d (energy %.3f), %.1f m away", view->node, view->bin,
+                  view->energy, view->route_m);
+    event("recognised", buf);
+    to_view(*view);
+    return;
+  }
+  if (const auto f = memory_->best_frontier(here)) {
+    memory_->mark_tried(f->node, f->bin);
+    std::snprintf(buf, sizeof buf, "frontier at place %d heading %d (energy %.3f), %.1f m away", f->node, f->bin, f->energy,
+                  f->route_m);
+    event("frontier", buf);
+    begin_route(now, f->node, f->bin, false);
+    return;
+  }
+  // nothing left to explore: the best view there is, recognised or not; or plan from here
+  if (view) to_view(*view);
+  else plan_from_here(now);
+}
+
+void Navigator::begin_route(double now, int node, int bin, bool to_goal) {
+  constexpr double kMargin = 0.4;  // a frontier walk stops this short of what the scan saw
+  const auto& mc = config_.memory;
+  const int here = memory_->visit(*pose_);
+  const auto places = memory_->route(here, node);
+  if (places.empty()) {  // not connected (cannot happen: every place is linked to its predecessor)
+    plan_from_here(now);
+    return;
+  }
+  Route r;
+  r.to_goal = to_goal, r.node = node, r.bin = bin;
+  r.points.push_back(*pose_);
+  for (int id : places) {
+    const auto& p = memory_->nodes()[id].pose;
+    if (std::hypot(p.x - r.points.back().x, p.y - r.points.back().y) > 0.2) r.points.push_back({p.x, p.y, 0});
+  }
+  if (!to_goal) {  // into the frontier: explore_step_m, or less where the scan saw a wall
+    const auto& n = memory_->nodes()[node];
+    const double yaw = memory_->bin_yaw(bin);
+    double step = mc.explore_step_m;
+    if (n.free_m[bin] >= 0) step = std::clamp(n.free_m[bin] - kMargin, 0.5, step);
+    r.points.push_back({n.pose.x + step * std::cos(yaw), n.pose.y + step * std::sin(yaw), 0});
+  }
+  for (std::size_t i = 1; i < r.points.size(); ++i) {
+    auto& a = r.points[i - 1];
+    auto& b = r.points[i];
+    b.theta = std::atan2(b.y - a.y, b.x - a.x);
+    r.length_m += std::hypot(b.x - a.x, b.y - a.y);
+  }
+  if (r.points.size() >= 2) r.points.front().theta = r.points[1].theta;
+  r.progressed_at = now;
+  route_ = std::move(r);
+  target_ = to_goal ? "goal" : "frontier", target_node_ = node, target_bin_ = bin;
+  set_phase(NavPhase::explore);
+  ++generation_;
+  following_ = false;
+  scan_started_ = -1;  // the first command at once
+  update_snapshot();
+}
+
+MotionCommand Navigator::follow_route(double now, bool encoded) {
+  constexpr double kTwoPi = 6.283185307179586;
+  if (!pose_) {
+    enter(NavMode::fault, "no odometry: cannot place waypoints");
+    return {};
+  }
+  if (!encoded && scan_started_ >= 0) return {};  // one command per new frame
+  scan_started_ = now;
+  following_ = false;
+  Route& r = *route_;
+  const engine::Pose2 p = *pose_;
+  // switch to the goal as soon as it is recognised (not from a view whose plans were spent)
+  if (encoded && goal_energy_ && *goal_energy_ <= config_.memory.recognise_energy) {
+    const int here = memory_->current();
+    if (here < 0 || !memory_->nodes()[here].spent[memory_->bin_of(p.theta)]) {
+      char buf[96];
+      std::snprintf(buf, sizeof buf, "goal recognised on the way (energy %.3f)", *goal_energy_);
+      event("recognised", buf);
+      plan_from_here(now);
+      return {};
+    }
+  }
+  // progress: the nearest point of the polyline within 1.5 m ahead of the last progress
+  auto point_at = [&](double s, double* heading) {
+    double at = 0;
+    for (std::size_t i = 1; i < r.points.size(); ++i) {
+      const auto &a = r.points[i - 1], &b = r.points[i];
+      const double len = std::hypot(b.x - a.x, b.y - a.y);
+      if (s <= at + len || i + 1 == r.points.size()) {
+        const double u = len > 0 ? std::clamp((s - at) / len, 0.0, 1.0) : 1.0;
+        if (heading) *heading = b.theta;
+        return engine::Pose2{a.x + u * (b.x - a.x), a.y + u * (b.y - a.y), b.theta};
+      }
+      at += len;
+    }
+    if (heading) *heading = r.points.back().theta;
+    return r.points.back();
+  };
+  {
+    double best = 1e300, best_s = r.progress_m;
+    for (double s = r.progress_m; s <= std::min(r.length_m, r.progress_m + 1.5); s += 0.05) {
+      const auto q = point_at(s, nullptr);
+      if (const double d = std::hypot(q.x - p.x, q.y - p.y); d < best - 1e-9) best = d, best_s = s;
+    }
+    r.progress_m = best_s;
+  }
+  if (r.progress_m >= r.progress_mark_m + 0.1) r.progress_mark_m = r.progress_m, r.progressed_at = now;
+  const auto& end = r.points.back();
+  if (r.length_m - r.progress_m < 0.15 && std::hypot(end.x - p.x, end.y - p.y) < 0.3) {  // there
+    if (r.to_goal) {
+      plan_node_ = r.node, plan_bin_ = r.bin;
+      turn_target_ = memory_->bin_yaw(r.bin);
+      route_.reset();
+      set_phase(NavPhase::turn);
+      scan_started_ = -1;
+    } else {
+      begin_scan();  // a new place: look around
+    }
+    return {};
+  }
+  if (now - r.progressed_at > 4.0) {  // held back (a wall the scan did not see, the safety filter)
+    char buf[96];
+    std::snprintf(buf, sizeof buf, "no progress for 4 s, %.1f of %.1f m along the route", r.progress_m, r.length_m);
+    event("route_blocked", buf);
+    if (r.to_goal) memory_->mark_spent(r.node, r.bin);
+    begin_scan();
+    return {};
+  }
+  const double period = config_.planner.step_seconds, v = config_.memory.explore_speed_mps;
+  const double base = history_->count > 0 ? history_->stamps[history_->newest()] : now;
+  double heading = 0;
+  point_at(r.progress_m + 0.2, &heading);
+  const double left = std::remainder(heading - p.theta, kTwoPi);
+  MotionCommand out{MotionCommand::Kind::follow, {}, {}};
+  if (std::abs(left) > 1.0) {  // face the way first (the camera sees where the robot goes)
+    const double rate = config_.scan_yaw_rate_rps;
+    for (int k = 1; k <= 2; ++k)
+      out.waypoints.push_back({base + k * period, {p.x, p.y, p.theta + std::copysign(std::min(k * rate * period, std::abs(left)), left)}});
+  } else {
+    for (int k = 1; k <= 8; ++k) {
+      const double s = std::min(r.progress_m + k * v * period, r.length_m);
+      out.waypoints.push_back({base + k * period, point_at(s, nullptr)});
+      if (s >= r.length_m) break;
+    }
+  }
+  last_command_time_ = now;
+  motion_ = true;
+  return out;
+}
+
+MotionCommand Navigator::look_stops(double now, bool encoded) {
+  constexpr double kTwoPi = 6.283185307179586;
+  const double period = config_.planner.step_seconds, rate = config_.scan_yaw_rate_rps;
+  const engine::Pose2 p = *pose_;
+  if (look_stop_started_ < 0) look_stop_started_ = now;
+  if (look_pending_) {  // this place's headings without a view, from the robot's own counter-clockwise; not
+    look_pending_ = false;  // those the scan saw closed (a wall nearer than frontier_clear_m: nothing to explore there)
+    const int here = memory_->visit(p), n = config_.memory.headings, first = memory_->bin_of(p.theta);
+    const auto& node = memory_->nodes()[here];
+    for (int k = 0; k < n; ++k) {
+      const int b = (first + k) % n;
+      const bool closed = node.free_m[b] >= 0 && node.free_m[b] < config_.memory.frontier_clear_m;
+      if (node.state[b].empty() && !closed) look_bins_.push_back(b);
+    }
+  }
+  // a heading is done when this place has its view (a frame within a quarter bin of it: the turn
+  // sweeps on through it to the next), or given up when the turn is held back for 1.5 times a
+  // quarter turn's time and a second
+  const int here = memory_->current();
+  while (!look_bins_.empty()) {
+    const bool seen = here >= 0 && !memory_->nodes()[here].state[look_bins_.front()].empty();
+    if (!seen && now - look_stop_started_ <= 1.5 * (kTwoPi / config_.memory.headings) / rate + 1.0) break;
+    look_bins_.erase(look_bins_.begin());
+    look_stop_started_ = now;
+  }
+  if (look_bins_.empty()) {
+    decide(now);
+    return {};
+  }
+  const double left = std::remainder(memory_->bin_yaw(look_bins_.front()) - p.theta, kTwoPi);
+  const double base = history_->count > 0 ? history_->stamps[history_->newest()] : now;
+  MotionCommand out{MotionCommand::Kind::follow, {}, {}};
+  for (int k = 1; k <= 2; ++k)
+    out.waypoints.push_back({base + k * period, {p.x, p.y, p.theta + std::copysign(std::min(k * rate * period, std::abs(left)), left)}});
+  last_command_time_ = now;
+  motion_ = true;
+  (void)encoded;
+  return out;
 }
 
 }  // namespace relnwm::server

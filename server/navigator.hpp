@@ -29,14 +29,21 @@
 #include "robot/frame.hpp"
 #include "robot/image_io.hpp"
 #include "server/plan_executor.hpp"
+#include "server/topo_memory.hpp"
 
 namespace relnwm::server {
 
-/// What navigating is doing: looking around before the first plan (scan), turning to the heading
-/// that looked most like the goal (turn), or planning with the world model (plan).
-enum class NavPhase { scan, turn, plan, verify };
-constexpr std::array<std::pair<NavPhase, std::string_view>, 4> enum_table(NavPhase) {
-  return {{{NavPhase::scan, "scan"}, {NavPhase::turn, "turn"}, {NavPhase::plan, "plan"}, {NavPhase::verify, "verify"}}};
+/// What navigating is doing: looking around (scan: a full circle before the first plan, or with the
+/// memory four stops at each new place), turning to the heading that looked most like the goal
+/// (turn), planning with the world model (plan), checking an arrival (verify), or walking a route
+/// of the memory to a frontier or to a place where the goal was seen (explore).
+enum class NavPhase { scan, turn, plan, verify, explore };
+constexpr std::array<std::pair<NavPhase, std::string_view>, 5> enum_table(NavPhase) {
+  return {{{NavPhase::scan, "scan"},
+           {NavPhase::turn, "turn"},
+           {NavPhase::plan, "plan"},
+           {NavPhase::verify, "verify"},
+           {NavPhase::explore, "explore"}}};
 }
 
 enum class NavMode { idle, navigating, paused, arrived, stopped, fault };
@@ -71,10 +78,12 @@ struct NavigatorConfig {
   int threads = 0;                  // rollouts; 0 = every CPU this process may use
   int encoder_threads = 1;          // perception's encoder (0 = as threads)
   engine::Precision precision = engine::Precision::fp32;  // the products of the encoder and the rollouts
+  MemoryConfig memory;              // places, views and frontiers (docs/design/exploration.md)
 
   template <class V>
   void visit(V& v) {
     v("planner", planner, "CEM planner (spec §7)");
+    v("memory", memory, "the topological memory and exploration (docs/design/exploration.md)");
     v("execute_steps", execute_steps, "steps of each plan executed before the next plan");
     v("arrival_energy", arrival_energy, "1 - cos(current observation, goal) at or below which the goal counts as reached");
     v("arrival_frames", arrival_frames,
@@ -155,6 +164,23 @@ struct PlanRecord {
   double frame_age_s = 0;           // the newest context frame's age when it started
 };
 
+/// The memory as the API and the UI show it (odometry frame).
+struct MemorySnapshot {
+  struct Node {
+    int id = 0;
+    double x = 0, y = 0;
+    std::vector<float> energy;  // per heading (2: not seen)
+    std::vector<float> free_m;  // per heading (-1: unknown)
+    std::vector<char> frontier; // per heading
+  };
+  int headings = 4;
+  std::vector<Node> nodes;
+  std::vector<std::pair<int, int>> edges;
+  int current = -1;
+  std::string target;          // "frontier" | "goal" | "" (what the robot is walking to or planning toward)
+  int target_node = -1, target_bin = -1;
+};
+
 /// A snapshot of the navigator for the API.
 struct NavigatorStatus {
   NavMode mode = NavMode::idle;
@@ -181,6 +207,11 @@ struct NavigatorStatus {
   int plan_extensions = 0;        // times the followed plan ran out before the next could arrive (its last step repeated), since start
   double navigating_s = 0;        // time navigating since the last start
   double still_s = 0;             // ... of which the robot stood still
+  std::array<double, 5> phase_s{};  // ... in each NavPhase (scan turn plan verify explore)
+  // the loop's own cost (wall clock, since construction): every tick, and of it the memory's work
+  double tick_ms = 0, memory_ms = 0;
+  int encoded_frames = 0;
+  std::shared_ptr<const MemorySnapshot> memory;  // with the memory enabled
 };
 
 /// A navigator transition for the log and the counters: start, phase changes, arrival, stop,
@@ -218,6 +249,9 @@ class Navigator {
   // ---- sensors ----
   void on_frame(const robot::RgbImage& frame, double stamp);
   void on_odometry(const engine::Pose2& pose, double stamp);
+  /// A range scan (robot frame at `stamp`): the memory's open directions. Optional: without scans
+  /// every unvisited direction is a frontier until a walk into it fails.
+  void on_scan(const robot::Scan& scan, double stamp);
 
   /// One pass of the loop at time `now`: watchdogs, history (encodes a frame when one is due),
   /// arrival, and a new plan when one is due. Returns a stop once after the robot must stop.
@@ -234,6 +268,7 @@ class Navigator {
  private:
   struct History;
   void enter(NavMode mode, const std::string& reason);
+  MotionCommand tick_inner(double now);
   bool encode_due(double now) const;
   void encode_latest();
   /// The image's state [M, Ds] (preprocess, encode, pool); false if any value is not finite.
@@ -299,7 +334,11 @@ class Navigator {
   int extensions_ = 0;
   std::deque<double> plan_times_;     // when the last plans' waypoints were sent
   double navigating_s_ = 0, still_s_ = 0;
+  std::array<double, 5> phase_s_{};
   std::vector<NavEvent> events_;
+  double now_ = 0;  // the last tick's time (the log lines')
+  double tick_ms_ = 0, memory_ms_ = 0;
+  int encoded_frames_ = 0;
   NavPhase phase_ = NavPhase::plan;
   struct ScanSample {
     double yaw;
@@ -318,6 +357,35 @@ class Navigator {
   MotionCommand verify_turn(double now, bool encoded);
   float best_energy_ = 0;         // the lowest goal energy since planning began
   double best_energy_time_ = 0;   // ... when it was reached
+
+  // ---- the memory (issue 19; docs/design/exploration.md) ----
+  std::unique_ptr<TopoMemory> memory_;
+  std::shared_ptr<const MemorySnapshot> snapshot_;
+  std::optional<robot::Scan> scan_latest_;
+  double scan_latest_stamp_ = -1e300, scan_used_stamp_ = -1e300;
+  std::vector<int> look_bins_;    // the look-around's headings still to see (bins), front first
+  bool look_pending_ = false;     // ... chosen at its first step
+  double look_stop_started_ = 0;
+  struct Route {
+    std::vector<engine::Pose2> points;  // the polyline, from where the robot was
+    double progress_m = 0, length_m = 0;
+    double progressed_at = 0;            // when progress last grew by 0.1 m
+    double progress_mark_m = 0;
+    bool to_goal = false;                // to a view of the goal (then turn and plan), else to a frontier (then look)
+    int node = -1, bin = -1;
+  };
+  std::optional<Route> route_;
+  int plan_node_ = -1, plan_bin_ = -1;  // the view the current plans started from (spent when they stall)
+  std::string target_;                 // the snapshot's target
+  int target_node_ = -1, target_bin_ = -1;
+  /// The memory's next move after a look-around or a failed walk: to the goal's best view, a frontier, or plan here.
+  void decide(double now);
+  void begin_route(double now, int node, int bin, bool to_goal);
+  MotionCommand follow_route(double now, bool encoded);
+  MotionCommand look_stops(double now, bool encoded);
+  void remember();                // the newest history frame (and the newest scan) into the memory
+  void update_snapshot();
+  void plan_from_here(double now);
 };
 
 }  // namespace relnwm::server

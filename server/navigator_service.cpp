@@ -202,6 +202,10 @@ void NavigatorService::step(Seen& seen) {
     seen.pose = p->second;
     nav_.on_odometry(p->first, p->second);
   }
+  if (const auto s = robot_.latest_scan(); s && s->stamp != seen.scan) {
+    seen.scan = s->stamp;
+    nav_.on_scan(*s, s->stamp);
+  }
   std::deque<Queued> commands;
   Listener listener;
   {

@@ -86,7 +86,7 @@ class NavigatorService {
 
  private:
   struct Seen {
-    double frame = -1, pose = -1;  // stamps of the last frame and pose fed to the navigator
+    double frame = -1, pose = -1, scan = -1;  // stamps of the last frame, pose and scan fed to the navigator
   };
   void loop();
   void step(Seen& seen);  // one tick; loop() runs it under the exception barrier

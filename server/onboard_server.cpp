@@ -387,7 +387,31 @@ struct OnboardServer::Impl {
     Json pa = Json::array();
     for (const auto& [x, y] : path) pa.push_back(Json::array({x, y}));
     j["path"] = std::move(pa);
+    j["memory"] = memory_json(s.memory.get());
     return j;
+  }
+
+  // The navigator's topological memory (odometry frame): places with their views' goal energy,
+  // free range and frontier per heading, the edges walked, where it is and what it is walking to.
+  static Json memory_json(const MemorySnapshot* m) {
+    if (!m) return nullptr;
+    Json nodes = Json::array();
+    auto finite_or_null = [](float v, float missing) { return v == missing ? Json(nullptr) : Json(std::round(v * 1e4) / 1e4); };
+    for (const auto& n : m->nodes) {
+      Json e = Json::array(), f = Json::array(), fr = Json::array();
+      for (std::size_t b = 0; b < n.energy.size(); ++b) {
+        e.push_back(finite_or_null(n.energy[b], 2.0f));
+        f.push_back(finite_or_null(n.free_m[b], -1.0f));
+        fr.push_back(n.frontier[b] != 0);
+      }
+      nodes.push_back({{"id", n.id}, {"x", n.x}, {"y", n.y}, {"energy", std::move(e)}, {"free_m", std::move(f)}, {"frontier", std::move(fr)}});
+    }
+    Json edges = Json::array();
+    for (const auto& [a, b] : m->edges) edges.push_back(Json::array({a, b}));
+    Json target = nullptr;
+    if (!m->target.empty()) target = {{"kind", m->target}, {"node", m->target_node}, {"heading", m->target_bin}};
+    return {{"headings", m->headings}, {"nodes", std::move(nodes)}, {"edges", std::move(edges)},
+            {"current", m->current >= 0 ? Json(m->current) : Json(nullptr)}, {"target", std::move(target)}};
   }
 
   // The streams' bookkeeping from a status snapshot: the energy history and the driven path.

@@ -38,6 +38,11 @@ std::shared_ptr<const StampedFrame> SimRobot::latest_frame() const {
   return frame_;
 }
 
+std::shared_ptr<const robot::Scan> SimRobot::latest_scan() const {
+  std::lock_guard lock(mu_);
+  return scan_;
+}
+
 std::optional<std::pair<engine::Pose2, double>> SimRobot::latest_pose() const {
   std::lock_guard lock(mu_);
   return pose_;
@@ -160,8 +165,11 @@ void SimRobot::loop() {
         f->stamp = now;
         next_frame += frame_period;
         if (next_frame < now) next_frame = now + frame_period;  // fell behind: skip, do not burst
+        auto scan = std::make_shared<robot::Scan>(sim_->scan());  // the navigator's memory: what is open around
+        scan->stamp = now;
         std::lock_guard lock(mu_);
         frame_ = std::move(f);
+        scan_ = std::move(scan);
       }
       // the scan of this instant, while the base translates (0.6 ms of rays)
       const robot::Velocity v = safety.filter_now(follower.step({p.x, p.y, p.yaw}, now, dt), [&] { return sim_->scan(); });

@@ -52,6 +52,7 @@ class SimRobot final : public robot::RobotLink {
 
   std::shared_ptr<const StampedFrame> latest_frame() const override;
   std::optional<std::pair<engine::Pose2, double>> latest_pose() const override;
+  std::shared_ptr<const robot::Scan> latest_scan() const override;
   /// Follow these waypoints (odometry frame, navigator clock) from now on.
   void follow(std::vector<Waypoint> waypoints) override;
   /// Stand still until the next follow().
@@ -76,6 +77,7 @@ class SimRobot final : public robot::RobotLink {
   std::atomic<int> collisions_{0};
   mutable std::mutex mu_;  // guards the members below
   std::shared_ptr<const StampedFrame> frame_;
+  std::shared_ptr<const robot::Scan> scan_;  // taken with every camera frame
   std::optional<std::pair<engine::Pose2, double>> pose_;
   std::vector<Waypoint> waypoints_;
   std::optional<std::pair<robot::Velocity, double>> drive_;  // driven by hand: the velocity and until when

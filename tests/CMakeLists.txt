@@ -106,7 +106,8 @@ relnwm_gtest(official_weights_tests
 
 # The application's parts below the command line.
 set(_server_test_sources server/control_lock_test.cpp server/cpus_test.cpp server/goal_store_test.cpp
-    server/image_planner_test.cpp server/navigator_test.cpp server/plan_executor_test.cpp server/recorder_test.cpp)
+    server/image_planner_test.cpp server/navigator_test.cpp server/plan_executor_test.cpp server/recorder_test.cpp
+    server/topo_memory_test.cpp)
 if(TARGET relnwm_sim)
   list(APPEND _server_test_sources server/navigate_eval_test.cpp server/navigator_service_test.cpp
        server/shipped_configs_test.cpp)

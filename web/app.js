@@ -150,6 +150,7 @@ socket.addEventListener('state', (ev) => {
   state = ev.detail;
   if (!('path' in state)) state.path = prev?.path ?? [];
   if (!('energy_history' in state)) state.energy_history = prev?.energy_history ?? [];
+  if (!('memory' in state)) state.memory = prev?.memory ?? null;
   checkLease();
   renderState();
   const goalId = state.goal?.id ?? null;
@@ -166,7 +167,8 @@ function renderState() {
   mode.dataset.mode = s.mode;
   mode.textContent = s.mode;
   const phase = $('phase');
-  const phaseText = { scan: 'looking around', turn: 'turning to the goal', verify: 'checking arrival' }[s.phase];
+  const phaseText = { scan: 'looking around', turn: 'turning to the goal', verify: 'checking arrival',
+    explore: s.memory?.target?.kind === 'goal' ? 'walking to where the goal was seen' : 'exploring' }[s.phase];
   phase.hidden = s.mode !== 'navigating' || !phaseText;
   phase.textContent = phaseText ?? '';
   // plans take longer than the steps a plan executes: the robot keeps walking the extended path
@@ -496,7 +498,9 @@ function scheduleDraw() {
     const { ctx, w, h } = fitCanvas(map);
     const drawn = plan && plan.frame !== 'robot' ? plan : null;
     const place = goals.goals.find((g) => g.id === goals.active)?.place ?? null;
-    drawTopDown(ctx, w, h, { pose: state?.pose ?? null, path: state?.path ?? [], plan: drawn, goalPlace: place });
+    drawTopDown(ctx, w, h, { pose: state?.pose ?? null, path: state?.path ?? [], plan: drawn, goalPlace: place,
+      memory: state?.memory ?? null });
+    map.dataset.places = String(state?.memory?.nodes?.length ?? 0);
     if (drawn) map.dataset.planIndex = String(drawn.index);
     const chart = fitCanvas($('energy-chart'));
     drawEnergyChart(chart.ctx, chart.w, chart.h, state?.energy_history ?? []);

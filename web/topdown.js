@@ -55,6 +55,34 @@ export function energyColor(e, lo, hi, alpha = 1) {
   return `hsla(${hue}, 85%, 45%, ${alpha})`;
 }
 
+/**
+ * The memory's drawing, pure: per place its centre, its lowest goal energy seen (null: none) and
+ * its frontier stubs (from the centre `stub` metres along each open heading); the edges as point
+ * pairs; the target's place and heading. Headings are bins of 2π/headings, bin 0 along +x.
+ */
+export function memoryShapes(memory, stub = 0.45) {
+  if (!memory || !Array.isArray(memory.nodes)) return { places: [], edges: [], target: null };
+  const byId = new Map(memory.nodes.map((n) => [n.id, n]));
+  const step = 2 * Math.PI / (memory.headings || 4);
+  const places = memory.nodes.map((n) => {
+    const seen = (n.energy || []).filter((e) => Number.isFinite(e));
+    const stubs = [];
+    (n.frontier || []).forEach((open, b) => {
+      if (open) stubs.push([[n.x, n.y], [n.x + stub * Math.cos(b * step), n.y + stub * Math.sin(b * step)]]);
+    });
+    return { id: n.id, x: n.x, y: n.y, energy: seen.length ? Math.min(...seen) : null, current: n.id === memory.current, stubs };
+  });
+  const edges = [];
+  for (const [a, b] of memory.edges || []) {
+    const p = byId.get(a), q = byId.get(b);
+    if (p && q) edges.push([[p.x, p.y], [q.x, q.y]]);
+  }
+  let target = null;
+  const t = memory.target, tn = t ? byId.get(t.node) : null;
+  if (tn) target = { kind: t.kind, x: tn.x, y: tn.y, yaw: t.heading * step };
+  return { places, edges, target };
+}
+
 /** min and max of the candidates' energies (finite ones), [0, 0] when there are none. */
 export function energyRange(candidates) {
   let lo = Infinity, hi = -Infinity;
@@ -64,10 +92,11 @@ export function energyRange(candidates) {
   return lo <= hi ? [lo, hi] : [0, 0];
 }
 
-/** Every point the view should fit: a sim goal's place, the plan's poses, the waypoints and the last `pathTail` path points. */
-export function scenePoints({ plan, path, goalPlace }, pathTail = 200) {
+/** Every point the view should fit: a sim goal's place, the plan's poses, the waypoints, the memory's places and the last `pathTail` path points. */
+export function scenePoints({ plan, path, goalPlace, memory }, pathTail = 200) {
   const pts = [];
   if (goalPlace) pts.push([goalPlace.x, goalPlace.y]);
+  for (const n of memory?.nodes || []) pts.push([n.x, n.y]);
   if (plan && plan.frame !== 'robot') {
     for (const p of plan.trajectory || []) pts.push(p);
     for (const c of plan.candidates || []) for (const p of c.trajectory || []) pts.push(p);
@@ -92,9 +121,9 @@ function polyline(ctx, view, poses) {
  * Draws the scene {pose, path, plan} on a 2D context of size (width, height) in CSS pixels.
  * A plan in the robot frame (POST /api/v1/plan) is not drawn here. Returns the view used.
  */
-export function drawTopDown(ctx, width, height, { pose, path = [], plan = null, goalPlace = null }) {
+export function drawTopDown(ctx, width, height, { pose, path = [], plan = null, goalPlace = null, memory = null }) {
   const center = pose ? [pose.x, pose.y] : null;
-  const view = fitView(center, scenePoints({ plan, path, goalPlace }), width, height);
+  const view = fitView(center, scenePoints({ plan, path, goalPlace, memory }), width, height);
   const css = getComputedStyle(ctx.canvas);
   const fg = css.getPropertyValue('--fg').trim() || '#ddd';
   const grid = css.getPropertyValue('--grid').trim() || 'rgba(128,128,128,0.25)';
@@ -120,6 +149,31 @@ export function drawTopDown(ctx, width, height, { pose, path = [], plan = null, 
   ctx.fillStyle = fg;
   ctx.font = '12px system-ui, sans-serif';
   ctx.fillText(`grid ${step} m`, 8, height - 8);
+
+  // the memory: edges, places coloured by the lowest goal energy seen there, frontier stubs, the target
+  const mem = memoryShapes(memory);
+  ctx.lineWidth = 2;
+  ctx.strokeStyle = grid;
+  for (const [a, b] of mem.edges) polyline(ctx, view, [a, b]);
+  ctx.setLineDash([3, 3]);
+  ctx.strokeStyle = '#8a63d2';
+  for (const p of mem.places) for (const s of p.stubs) polyline(ctx, view, s);
+  ctx.setLineDash([]);
+  for (const p of mem.places) {
+    const [u, v] = worldToCanvas(view, p.x, p.y);
+    ctx.fillStyle = p.energy === null ? grid : energyColor(p.energy, 0, 1, 0.9);
+    ctx.strokeStyle = p.current ? fg : grid;
+    ctx.lineWidth = p.current ? 2 : 1;
+    ctx.beginPath(); ctx.arc(u, v, 5, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
+  }
+  if (mem.target) {
+    const [u, v] = worldToCanvas(view, mem.target.x, mem.target.y);
+    ctx.strokeStyle = mem.target.kind === 'goal' ? '#2ea44f' : '#8a63d2';
+    ctx.lineWidth = 2;
+    ctx.beginPath(); ctx.arc(u, v, 9, 0, 2 * Math.PI); ctx.stroke();
+    ctx.beginPath(); ctx.moveTo(u, v);
+    ctx.lineTo(u + 18 * Math.cos(mem.target.yaw), v - 18 * Math.sin(mem.target.yaw)); ctx.stroke();
+  }
 
   if (plan && plan.frame !== 'robot') {
     const [lo, hi] = energyRange(plan.candidates);

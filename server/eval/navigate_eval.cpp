@@ -86,7 +86,7 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
     if (d >= config.min_goal_path_m && d <= config.max_goal_path_m) {
       r.goal = g;
       r.shortest_path_m = d;
-      r.goal_in_sight = straight_line_free(grid, r.start, g, 0.0);
+      r.goal_in_sight = straight_line_free(grid, r.start, g, 1e-6);  // every free cell has clearance >= half a cell
       if (config.goal_heading == GoalHeading::path)
         r.goal.yaw = arrival_heading(grid.geodesic_path(r.start.x, r.start.y, g.x, g.y, radius), 1.0);
       found = true;
@@ -119,7 +119,10 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
   const long long ticks = static_cast<long long>(config.max_steps) * ticks_per_frame;
   for (long long tick = 0; tick < ticks; ++tick) {
     const sim::Pose2 p = s.pose();
-    if (tick % ticks_per_frame == 0) nav.on_frame(sim::to_rgb_image(s.render()), now);
+    if (tick % ticks_per_frame == 0) {
+      nav.on_frame(sim::to_rgb_image(s.render()), now);
+      if (nav.config().memory.enabled) nav.on_scan(s.scan(), now);  // the memory's open directions
+    }
     nav.on_odometry({p.x, p.y, p.yaw}, now);
     const int plans_before = nav.status().plans;
     const MotionCommand c = nav.tick(now);  // a plan started here is used when the clock has run on by its latency
@@ -149,6 +152,10 @@ EpisodeResult run_episode(const NavigateEvalConfig& config, const engine::VitEnc
   const NavigatorStatus st = nav.status();
   r.plan_extensions = st.plan_extensions;
   r.still_ratio = st.navigating_s > 0 ? st.still_s / st.navigating_s : 0.0;
+  r.phase_s = st.phase_s;
+  r.loop_ms = st.tick_ms - plan_ms;
+  r.memory_ms = st.memory_ms;
+  r.frames = st.encoded_frames;
   r.final_pose = s.pose();
   r.final_distance_m = distance(r.final_pose, r.goal);
   measure_approach(r, config.success_radius_m);
@@ -181,7 +188,7 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
   NavigateSummary s;
   s.episodes = static_cast<int>(episodes.size());
   if (episodes.empty()) return s;
-  int plans = 0;
+  int plans = 0, frames = 0;
   double plan_ms = 0, latency = 0;
   for (const auto& e : episodes) {
     GoalSplit& g = e.goal_in_sight ? s.in_sight : s.out_of_sight;
@@ -190,6 +197,8 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
     g.spl += e.spl;
     g.never_within_2m += e.closest_distance_m > 2.0;
     s.mean_time_s += e.time_s;
+    for (std::size_t k = 0; k < e.phase_s.size(); ++k) s.phase_share[k] += e.phase_s[k];
+    s.loop_ms_per_frame += e.loop_ms, s.memory_ms_per_frame += e.memory_ms, frames += e.frames;
     s.mean_path_m += e.path_m;
     s.success_rate += e.success;
     s.spl += e.spl;
@@ -216,6 +225,12 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
   s.mean_final_distance_m /= s.episodes;
   s.mean_time_s /= s.episodes;
   s.mean_path_m /= s.episodes;
+  s.memory_share = s.loop_ms_per_frame > 0 ? s.memory_ms_per_frame / s.loop_ms_per_frame : 0.0;
+  s.loop_ms_per_frame = frames ? s.loop_ms_per_frame / frames : 0.0;
+  s.memory_ms_per_frame = frames ? s.memory_ms_per_frame / frames : 0.0;
+  double phases = 0;
+  for (double v : s.phase_share) phases += v;
+  for (double& v : s.phase_share) v = phases > 0 ? v / phases : 0.0;
   for (GoalSplit* g : {&s.in_sight, &s.out_of_sight})
     if (g->episodes > 0) g->success_rate /= g->episodes, g->spl /= g->episodes;
   s.reached_rate /= s.episodes;
@@ -228,6 +243,10 @@ namespace {
 config::Json pose_json(const sim::Pose2& p) { return {{"x", p.x}, {"y", p.y}, {"yaw", p.yaw}}; }
 sim::Pose2 pose_of(const config::Json& j) { return {j.at("x").get<double>(), j.at("y").get<double>(), j.at("yaw").get<double>()}; }
 }  // namespace
+
+namespace {
+config::Json phases_json(const std::array<double, 5>& v);
+}
 
 config::Json episode_json(const EpisodeResult& e) {
   config::Json path = config::Json::array();
@@ -256,6 +275,10 @@ config::Json episode_json(const EpisodeResult& e) {
           {"mean_latency_s", e.mean_latency_s},
           {"plan_extensions", e.plan_extensions},
           {"still_ratio", e.still_ratio},
+          {"phase_s", phases_json(e.phase_s)},
+          {"loop_ms", e.loop_ms},
+          {"memory_ms", e.memory_ms},
+          {"frames", e.frames},
           {"arrival_rejections", e.arrival_rejections},
           {"end_reason", e.end_reason},
           {"path", std::move(path)}};
@@ -287,6 +310,11 @@ EpisodeResult episode_from_json(const config::Json& j) {
   e.mean_latency_s = j.at("mean_latency_s").get<double>();
   e.plan_extensions = j.at("plan_extensions").get<int>();
   e.still_ratio = j.at("still_ratio").get<double>();
+  e.loop_ms = j.at("loop_ms").get<double>();
+  e.memory_ms = j.at("memory_ms").get<double>();
+  e.frames = j.at("frames").get<int>();
+  for (std::size_t k = 0; k < e.phase_s.size(); ++k)
+    e.phase_s[k] = j.at("phase_s").at(std::string(config::enum_name(static_cast<NavPhase>(k)))).get<double>();
   e.arrival_rejections = j.value("arrival_rejections", 0);  // journals written before verified arrival have none
   e.end_reason = j.at("end_reason").get<std::string>();
   for (const auto& p : j.at("path")) e.path.push_back({p.at(0).get<double>(), p.at(1).get<double>(), p.at(2).get<double>()});
@@ -294,6 +322,11 @@ EpisodeResult episode_from_json(const config::Json& j) {
 }
 
 namespace {
+config::Json phases_json(const std::array<double, 5>& v) {
+  config::Json j = config::Json::object();
+  for (std::size_t k = 0; k < v.size(); ++k) j[std::string(config::enum_name(static_cast<NavPhase>(k)))] = v[k];
+  return j;
+}
 config::Json split_json(const GoalSplit& g) {
   return {{"episodes", g.episodes}, {"success_rate", g.success_rate}, {"spl", g.spl}, {"never_within_2m", g.never_within_2m}};
 }
@@ -311,6 +344,10 @@ config::Json navigate_json(const NavigateEvalConfig& config, const NavigateSumma
                     {"mean_plan_ms", summary.mean_plan_ms},
                     {"mean_latency_s", summary.mean_latency_s},
                     {"still_ratio", summary.still_ratio},
+                    {"phase_share", phases_json(summary.phase_share)},
+                    {"loop_ms_per_frame", summary.loop_ms_per_frame},
+                    {"memory_ms_per_frame", summary.memory_ms_per_frame},
+                    {"memory_share", summary.memory_share},
                     {"mean_final_distance_m", summary.mean_final_distance_m},
                     {"mean_time_s", summary.mean_time_s},
                     {"mean_path_m", summary.mean_path_m},
@@ -343,10 +380,14 @@ std::string navigate_markdown(const NavigateSummary& s, const std::vector<Episod
   std::snprintf(buf, sizeof buf,
                 "| goal | episodes | success rate | SPL | never within 2 m |\n|---|---|---|---|---|\n"
                 "| in sight of the start | %d | %.1f %% | %.3f | %d |\n| out of sight | %d | %.1f %% | %.3f | %d |\n\n"
-                "Mean time %.1f s (simulated), mean path %.2f m.\n\n",
+                "Mean time %.1f s (simulated), mean path %.2f m. Time navigating by phase: scan %.0f %%, turn %.0f %%, "
+                "plan %.0f %%, verify %.0f %%, explore %.0f %%. The navigator's loop without plans: %.1f ms a frame, of "
+                "which the memory %.2f ms (%.1f %%).\n\n",
                 s.in_sight.episodes, 100 * s.in_sight.success_rate, s.in_sight.spl, s.in_sight.never_within_2m,
                 s.out_of_sight.episodes, 100 * s.out_of_sight.success_rate, s.out_of_sight.spl, s.out_of_sight.never_within_2m,
-                s.mean_time_s, s.mean_path_m);
+                s.mean_time_s, s.mean_path_m, 100 * s.phase_share[0], 100 * s.phase_share[1], 100 * s.phase_share[2],
+                100 * s.phase_share[3], 100 * s.phase_share[4], s.loop_ms_per_frame, s.memory_ms_per_frame,
+                100 * s.memory_share);
   md += buf;
   md += "| # | world | in sight | shortest path (m) | path (m) | time (s) | final distance (m) | closest (m) | arrived | success | SPL | steps "
         "| collisions | end |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";

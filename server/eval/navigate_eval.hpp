@@ -100,6 +100,11 @@ struct EpisodeResult {
   double mean_latency_s = 0;   // simulated seconds from a plan's start until its waypoints were sent
   int plan_extensions = 0;     // the path extended for a slow plan
   double still_ratio = 0;      // share of the time navigating that the robot stood still
+  std::array<double, 5> phase_s{};  // seconds in each navigator phase (scan turn plan verify explore)
+  // the navigator's own cost (wall clock): its ticks less the plans computed in them (a worker's on
+  // the server), and of that the memory's work; per encoded frame
+  double loop_ms = 0, memory_ms = 0;
+  int frames = 0;
   int arrival_rejections = 0;  // candidate arrivals the verification turned down
   std::string end_reason;  // the navigator's reason, or "step limit"
   std::vector<robot::sim::Pose2> path;  // poses every 0.25 s
@@ -125,6 +130,9 @@ struct NavigateSummary {
   double mean_plan_ms = 0;
   double mean_latency_s = 0;
   double still_ratio = 0;  // mean over episodes
+  std::array<double, 5> phase_share{};  // the share of all navigating time in each phase
+  double loop_ms_per_frame = 0, memory_ms_per_frame = 0;  // the navigator's loop without plans, and the memory in it
+  double memory_share = 0;                                // memory_ms / loop_ms
   double mean_final_distance_m = 0;
   double mean_time_s = 0;  // simulated, until arrival, a stop or the step limit
   double mean_path_m = 0;  // executed

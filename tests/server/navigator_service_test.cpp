@@ -37,6 +37,7 @@ NavigatorConfig quick_config() {
   nc.planner.samples = 12, nc.planner.iterations = 1, nc.planner.elites = 3;
   nc.arrival_energy = 0;
   nc.threads = 1;
+  nc.memory.enabled = false;  // plans from the first look-around (the memory would explore first)
   return nc;
 }
 robot::sim::SimConfig plain_sim() {

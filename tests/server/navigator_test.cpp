@@ -409,6 +409,7 @@ TEST(Navigator, ScansTurnsToTheGoalsHeadingThenPlans) {
   constexpr double kPi = 3.14159265358979323846;
   auto cfg = small_nav();
   cfg.scan_on_start = true;
+  cfg.memory.enabled = false;  // the full circle without the memory (its look-around has its own test)
   cfg.arrival_energy = 0;
   auto sector = [&](double yaw) { return static_cast<int>(std::floor(std::remainder(yaw, 2 * kPi) / (kPi / 4) + 8.5)) % 8; };
   auto goal = pattern_image(5);
@@ -654,6 +655,7 @@ TEST(Navigator, APlanForAnOldGoalIsDropped) {
 TEST(Navigator, EveryTransitionIsAnEvent) {
   NavigatorConfig c = small_nav();
   c.scan_on_start = true;
+  c.memory.enabled = false;
   c.scan_yaw_rate_rps = 1.0;
   Fixture f(engine::init_world_model_weights(small_model(), 2, false), c);
   f.nav.set_goal(pattern_image(40));
@@ -730,6 +732,106 @@ TEST(Navigator, RunsThePrecisionItIsGivenOrSaysWhyNot) {
     ASSERT_TRUE(nav.last_plan()) << name << ": no plan";
     EXPECT_TRUE(std::isfinite(nav.last_plan()->plan.best_energy));
   }
+}
+
+}  // namespace
+}  // namespace relnwm::server
+
+namespace relnwm::server {
+namespace {
+
+// The memory (issue 19): a world whose view depends on the position's cell and the heading's
+// quadrant. The robot follows every command exactly (its first waypoint).
+struct Quadrants {
+  static int image(const Pose2& p) {
+    constexpr double kPi = 3.14159265358979323846;
+    const int q = static_cast<int>(std::lround(std::remainder(p.theta, 2 * kPi) / (kPi / 2)) + 4) % 4;
+    const int cell = static_cast<int>(std::floor(p.x / 1.5)) & 3;
+    return 4 * cell + q;
+  }
+};
+
+NavigatorConfig memory_nav() {
+  auto c = small_nav();
+  c.scan_on_start = true;
+  c.memory.enabled = true;
+  c.arrival_energy = 0;
+  return c;
+}
+
+TEST(NavigatorMemory, LooksAroundInFourHeadingsThenWalksIntoAFrontier) {
+  auto cfg = memory_nav();
+  cfg.memory.recognise_energy = 0;  // nothing is recognised: explore
+  Fixture f(engine::init_world_model_weights(small_model(), 2, false), cfg);
+  f.nav.set_goal(pattern_image(40));
+  f.nav.start(f.now);
+  Pose2 pose{0.2, 0.0, 0.3};
+  std::vector<NavPhase> phases;
+  double walked = 0;
+  for (int k = 0; k < 120; ++k) {
+    const auto c = f.step(Quadrants::image(pose), pose);
+    ASSERT_EQ(f.nav.status().mode, NavMode::navigating) << f.nav.status().reason;
+    const NavPhase ph = f.nav.status().phase;
+    if (phases.empty() || phases.back() != ph) phases.push_back(ph);
+    if (c.kind == MotionCommand::Kind::follow) {
+      const Pose2 next = c.waypoints[0].pose;
+      walked += std::hypot(next.x - pose.x, next.y - pose.y);
+      pose = next;
+    }
+  }
+  EXPECT_EQ(f.nav.status().plans, 0) << "no goal recognised: no plan toward it";
+  ASSERT_GE(phases.size(), 3u);
+  EXPECT_EQ(phases[0], NavPhase::scan);
+  EXPECT_EQ(phases[1], NavPhase::explore);
+  EXPECT_EQ(phases[2], NavPhase::scan) << "a look-around at the new place";
+  EXPECT_GT(walked, 3.0) << "several frontiers walked in 30 s";
+  const auto m = f.nav.status().memory;
+  ASSERT_TRUE(m);
+  EXPECT_GE(m->nodes.size(), 3u);
+  EXPECT_GE(m->edges.size(), 2u);
+  // the first place saw all four headings; each tried frontier is no longer one
+  for (float e : m->nodes[0].energy) EXPECT_LT(e, 2.0f);
+  int frontiers0 = 0;
+  for (char fr : m->nodes[0].frontier) frontiers0 += fr;
+  EXPECT_LT(frontiers0, 4);
+}
+
+TEST(NavigatorMemory, RecognisesTheGoalInAStoredViewAndPlansFacingIt) {
+  auto goal = pattern_image(2);  // the view at the first cell, heading west (quadrant 2)
+  for (auto& v : goal.data) v = std::min(1.0f, v + 0.02f);
+  // the threshold between the goal's own view and the others (random features are all close)
+  float own = 2, others = 2;
+  {
+    Fixture probe;
+    probe.nav.set_goal(goal);
+    for (int img = 0; img < 4; ++img) {
+      probe.nav.on_frame(pattern_image(img), probe.now);
+      probe.nav.tick(probe.now);
+      probe.now += 0.25;
+      const float e = *probe.nav.status().goal_energy;
+      (img == 2 ? own : others) = img == 2 ? e : std::min(others, e);
+    }
+  }
+  ASSERT_LT(own, others);
+  auto cfg = memory_nav();
+  cfg.memory.recognise_energy = 0.5 * (own + others);
+  Fixture f(engine::init_world_model_weights(small_model(), 2, false), cfg);
+  f.nav.set_goal(goal);
+  f.nav.start(f.now);
+  Pose2 pose{0.2, 0.0, 0.1};
+  int k = 0;
+  for (; k < 80 && f.nav.status().plans == 0; ++k) {
+    const auto c = f.step(Quadrants::image(pose), pose);
+    ASSERT_EQ(f.nav.status().mode, NavMode::navigating) << f.nav.status().reason;
+    if (c.kind == MotionCommand::Kind::follow && f.nav.status().plans == 0) pose = c.waypoints[0].pose;
+  }
+  ASSERT_GT(f.nav.status().plans, 0) << "never planned";
+  EXPECT_EQ(Quadrants::image(pose), 2) << "planning from yaw " << pose.theta << ", not facing the goal's view";
+  EXPECT_NEAR(pose.x, 0.2, 1e-9) << "recognised from where it stood: no walk";
+  const auto m = f.nav.status().memory;
+  ASSERT_TRUE(m);
+  EXPECT_EQ(m->target, "goal");
+  EXPECT_EQ(m->target_bin, 2);
 }
 
 }  // namespace

@@ -2,7 +2,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import {
-  niceHalfSpan, fitView, worldToCanvas, canvasToWorld, gridStep, energyColor, energyRange, scenePoints,
+  niceHalfSpan, fitView, worldToCanvas, canvasToWorld, gridStep, energyColor, energyRange, scenePoints, memoryShapes,
 } from '../../web/topdown.js';
 import { chartRanges } from '../../web/chart.js';
 import { backoffMs, jpegComment } from '../../web/ws.js';
@@ -80,6 +80,30 @@ test('scenePoints: odometry-frame plans and the path tail; robot-frame plans are
   assert.deepEqual(pts.slice(0, 3).map((p) => [p[0], p[1]]), [[1, 2], [3, 4], [5, 6]]);
   assert.equal(scenePoints({ plan: { ...plan, frame: 'robot' }, path: [] }).length, 0);
   assert.deepEqual(scenePoints({ plan: null, path: [], goalPlace: { x: 7, y: 8, yaw: 0 } }), [[7, 8]]);
+});
+
+test('memoryShapes: places by their lowest energy, frontier stubs along open headings, edges, the target', () => {
+  const memory = {
+    headings: 4, current: 1,
+    nodes: [{ id: 0, x: 0, y: 0, energy: [0.6, null, 0.3, null], frontier: [false, true, false, false] },
+            { id: 1, x: 1, y: 0, energy: [null, null, null, null], frontier: [true, false, false, true] }],
+    edges: [[0, 1], [0, 7]],
+    target: { kind: 'frontier', node: 1, heading: 3 },
+  };
+  const m = memoryShapes(memory, 0.5);
+  assert.equal(m.places.length, 2);
+  close(m.places[0].energy, 0.3);
+  assert.equal(m.places[1].energy, null);
+  assert.equal(m.places[1].current, true);
+  assert.equal(m.places[0].stubs.length, 1);
+  close(m.places[0].stubs[0][1][0], 0);      // heading 1: +y
+  close(m.places[0].stubs[0][1][1], 0.5);
+  close(m.places[1].stubs[1][1][1], -0.5);   // heading 3: -y
+  assert.deepEqual(m.edges, [[[0, 0], [1, 0]]]);   // the edge to an unknown place is left out
+  close(m.target.yaw, 1.5 * Math.PI);
+  assert.equal(m.target.kind, 'frontier');
+  assert.deepEqual(memoryShapes(null), { places: [], edges: [], target: null });
+  assert.deepEqual(scenePoints({ plan: null, path: [], memory }), [[0, 0], [1, 0]]);
 });
 
 test('chartRanges and reconnect backoff', () => {
