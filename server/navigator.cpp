@@ -195,9 +195,10 @@ Navigator::~Navigator() { executor_->wait(); }  // the job uses the planner and 
 void Navigator::event(const std::string& name, const std::string& reason) {
   {
     auto line = (name == "fault" || name == "estop" || name == "planner_behind") ? log::warn("navigator") : log::info("navigator");
-    line.kv("transition", name).kv("mode", config::enum_name(mode_)).kv("t", now_);
+    line.kv("transition", name).kv("mode", config::enum_name(mode_));
     if (mode_ == NavMode::navigating) line.kv("phase", config::enum_name(phase_));
     if (!reason.empty()) line.kv("reason", reason);
+    line.kv("t", now_);  // the navigator's clock (simulated seconds in eval navigate)
   }
   if (events_.size() >= 256) events_.erase(events_.begin());  // nobody takes them (eval): keep the newest
   events_.push_back({name, reason});

@@ -30,11 +30,11 @@ struct MemoryConfig {
   bool enabled = true;
   double node_spacing_m = 1.0;      // a new place when the robot is this far from every place
   int headings = 4;                 // view directions per place (90 degrees apart, odometry-aligned)
-  double recognise_energy = 0.25;   // a stored view at or below this goal energy: the goal is recognised there
+  double recognise_energy = 0.4;    // a stored view at or below this goal energy: the goal is recognised there
   double frontier_clear_m = 1.0;    // a direction is open when the scan sees at least this much free range along it
-  double explore_step_m = 2.0;      // how far a frontier is walked into before the next look-around
+  double explore_step_m = 2.5;      // how far a frontier is walked into before the next look-around
   double explore_speed_mps = 0.6;   // walking speed along routes
-  double distance_weight = 0.05;    // frontier score = its view's goal energy + this x the route's metres
+  double distance_weight = 0.15;    // frontier score = its view's goal energy + this x the route's metres
   int max_nodes = 400;              // places kept (the oldest beyond it are not dropped: new ones stop)
 
   template <class V>

@@ -150,31 +150,6 @@ export function drawTopDown(ctx, width, height, { pose, path = [], plan = null, 
   ctx.font = '12px system-ui, sans-serif';
   ctx.fillText(`grid ${step} m`, 8, height - 8);
 
-  // the memory: edges, places coloured by the lowest goal energy seen there, frontier stubs, the target
-  const mem = memoryShapes(memory);
-  ctx.lineWidth = 2;
-  ctx.strokeStyle = grid;
-  for (const [a, b] of mem.edges) polyline(ctx, view, [a, b]);
-  ctx.setLineDash([3, 3]);
-  ctx.strokeStyle = '#8a63d2';
-  for (const p of mem.places) for (const s of p.stubs) polyline(ctx, view, s);
-  ctx.setLineDash([]);
-  for (const p of mem.places) {
-    const [u, v] = worldToCanvas(view, p.x, p.y);
-    ctx.fillStyle = p.energy === null ? grid : energyColor(p.energy, 0, 1, 0.9);
-    ctx.strokeStyle = p.current ? fg : grid;
-    ctx.lineWidth = p.current ? 2 : 1;
-    ctx.beginPath(); ctx.arc(u, v, 5, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
-  }
-  if (mem.target) {
-    const [u, v] = worldToCanvas(view, mem.target.x, mem.target.y);
-    ctx.strokeStyle = mem.target.kind === 'goal' ? '#2ea44f' : '#8a63d2';
-    ctx.lineWidth = 2;
-    ctx.beginPath(); ctx.arc(u, v, 9, 0, 2 * Math.PI); ctx.stroke();
-    ctx.beginPath(); ctx.moveTo(u, v);
-    ctx.lineTo(u + 18 * Math.cos(mem.target.yaw), v - 18 * Math.sin(mem.target.yaw)); ctx.stroke();
-  }
-
   if (plan && plan.frame !== 'robot') {
     const [lo, hi] = energyRange(plan.candidates);
     // worst first, so the best candidates lie on top
@@ -215,6 +190,31 @@ export function drawTopDown(ctx, width, height, { pose, path = [], plan = null, 
     ctx.setLineDash([5, 4]);
     polyline(ctx, view, path);
     ctx.setLineDash([]);
+  }
+
+  // the memory (over the plan: its places stay visible): edges, places coloured by the lowest goal energy seen there, frontier stubs, the target
+  const mem = memoryShapes(memory);
+  ctx.lineWidth = 2;
+  ctx.strokeStyle = grid;
+  for (const [a, b] of mem.edges) polyline(ctx, view, [a, b]);
+  ctx.setLineDash([3, 3]);
+  ctx.strokeStyle = '#8a63d2';
+  for (const p of mem.places) for (const s of p.stubs) polyline(ctx, view, s);
+  ctx.setLineDash([]);
+  for (const p of mem.places) {
+    const [u, v] = worldToCanvas(view, p.x, p.y);
+    ctx.fillStyle = p.energy === null ? grid : energyColor(p.energy, 0, 1, 0.9);
+    ctx.strokeStyle = p.current ? fg : grid;
+    ctx.lineWidth = p.current ? 2 : 1;
+    ctx.beginPath(); ctx.arc(u, v, 5, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
+  }
+  if (mem.target) {
+    const [u, v] = worldToCanvas(view, mem.target.x, mem.target.y);
+    ctx.strokeStyle = mem.target.kind === 'goal' ? '#2ea44f' : '#8a63d2';
+    ctx.lineWidth = 2;
+    ctx.beginPath(); ctx.arc(u, v, 9, 0, 2 * Math.PI); ctx.stroke();
+    ctx.beginPath(); ctx.moveTo(u, v);
+    ctx.lineTo(u + 18 * Math.cos(mem.target.yaw), v - 18 * Math.sin(mem.target.yaw)); ctx.stroke();
   }
 
   if (pose) {

@@ -38,7 +38,7 @@ class DdsPair {
                 {"http", {{"static_dir", std::string(RELNWM_SOURCE_DIR) + "/web"}, {"threads", 2}}},
                 // a smaller planner than the robot's (120 x 3) keeps plans well inside the watchdogs
                 // when ctest runs another test beside this one on two cores
-                {"navigator", {{"arrival_energy", 0.05}, {"planner", {{"samples", 60}, {"iterations", 2}}}}},
+                {"navigator", {{"arrival_energy", 0.05}, {"planner", {{"samples", 60}, {"iterations", 2}}}, {"memory", {{"enabled", false}}}}},
                 {"plan_threads", 1},
                 {"sim", {{"seed", 7}, {"camera_hz", 8}}},
                 {"dds", {{"domain_id", domain_}, {"cyclone_config", kLoopback}}}};

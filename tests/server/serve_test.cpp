@@ -67,7 +67,8 @@ class Serve {
                 {"encoder_weights", models().encoder},
                 {"token_file", dir_.file("token")},
                 {"http", {{"static_dir", std::string(RELNWM_SOURCE_DIR) + "/web"}, {"threads", 3}}},
-                {"navigator", {{"planner", {{"samples", 16}, {"iterations", 1}}}, {"threads", 1}}},
+                // plans from the first look-around: the memory's exploration has its own test
+                {"navigator", {{"planner", {{"samples", 16}, {"iterations", 1}}}, {"threads", 1}, {"memory", {{"enabled", false}}}}},
                 {"plan_threads", 1},
                 {"sim", {{"seed", 3}}}};
     cfg.merge_patch(overrides);
@@ -973,6 +974,34 @@ TEST(Serve, TheSafetyFilterStopsAHandDriveShortOfTheWall) {
       EXPECT_GE(link["collisions"].get<int>(), 1) << "without the filter the drive should have hit something: " << link.dump();
     }
   }
+}
+
+// The memory (issue 19): a goal never recognised (recognise_energy 0) sends the robot exploring; the
+// state shows its places with their views and the simulator scan's free ranges, the edges, and the
+// frontier it walks to.
+TEST(Serve, TheMemoryExploresAndShowsItsPlacesInTheState) {
+  Serve s(Json{{"navigator", {{"memory", {{"enabled", true}, {"recognise_energy", 0}}}}}});
+  s.camera();
+  ASSERT_EQ(s.call("POST", "/api/v1/goal", slurp(kRoom), {{"Content-Type", "image/png"}}).status, 201);
+  ASSERT_EQ(s.call("POST", "/api/v1/navigation/start").status, 200);
+  bool explored = false;
+  Json st;
+  ASSERT_TRUE(poll([&] {
+    st = s.state();
+    explored = explored || st["phase"] == "explore";
+    return explored && st["memory"].is_object() && st["memory"]["nodes"].size() >= 2;
+  }, 90s)) << st.dump();
+  EXPECT_EQ(st["mode"], "navigating") << st["reason"];
+  const Json m = st["memory"];
+  EXPECT_EQ(m["headings"], 4);
+  EXPECT_GE(m["edges"].size(), 1u);
+  const Json first = m["nodes"][0];
+  int looked = 0, scanned = 0;
+  for (int b = 0; b < 4; ++b) looked += !first["energy"][b].is_null(), scanned += !first["free_m"][b].is_null();
+  EXPECT_GE(looked, 2) << "the look-around at the first place: " << first.dump();
+  EXPECT_EQ(scanned, 4) << "the simulator's scan reaches the memory: " << first.dump();
+  EXPECT_EQ(st["plans"], 0) << "never recognised: no plan toward the goal";
+  EXPECT_EQ(st["link"]["collisions"], 0);
 }
 
 TEST(Serve, AViewTokenWatchesButNeverControls) {

@@ -29,7 +29,8 @@ function serverConfig(dir) {
     // generous watchdogs: this tests the UI on a shared CI machine, not the navigator's real-time budget
     // a plan (120 samples) takes longer than the one step (0.25 s) it executes: the planner is behind
     navigator: { planner: { samples: 120, iterations: 1 }, execute_steps: 1, plan_timeout_s: 60, camera_timeout_s: 30,
-      odometry_timeout_s: 30 },
+      // the memory on, every view "recognised": it plans after the first look-around, and the places show
+      odometry_timeout_s: 30, memory: { enabled: true, recognise_energy: 2 } },
     // 5 Hz camera (rendered and streamed): still ≥ the model's 4 Hz, and half the CPU of the default
     // 10 Hz, so a loaded 2-core machine keeps the history ring filled (a gap > 2.5 steps empties it)
     sim: { seed: 3, camera_hz: 5 },
@@ -220,6 +221,10 @@ test('operator UI: goal, navigate, camera, plan, e-stop, phone layout', async (t
     // A plan drawn on the top-down canvas.
     const planIndex = await until('a plan drawn on the canvas', () => page.getAttribute('#topdown', 'data-plan-index'), { timeoutMs: 120000 });
     assert.ok(Number(planIndex) >= 1);
+    // the memory's places on the same canvas (state.memory comes with the histories, once a second)
+    const places = await until('the memory\'s places drawn', async () => Number(await page.getAttribute('#topdown', 'data-places')) || null,
+      { timeoutMs: 15000 });
+    assert.ok(places >= 1);
     await shot('plan.png');
     // ... slower than the steps it executes: the state and the UI say so
     await until('the state to say the planner is behind', async () =>
