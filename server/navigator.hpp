@@ -217,7 +217,8 @@ struct NavigatorStatus {
 /// A navigator transition for the log and the counters: start, phase changes, arrival, stop,
 /// pause, fault, e-stop, and the planner falling behind or catching up.
 struct NavEvent {
-  std::string event;   // started resumed scan turn plan arrived stopped paused fault estop planner_behind planner_caught_up
+  std::string event;   // started resumed scan turn plan verify explore arrived arrival_rejected stopped paused fault estop
+                       // planner_behind planner_caught_up; with the memory: recognised frontier route_blocked
   std::string reason;  // why (a fault's reason, the arrival's energy); may be empty
 };
 

@@ -101,6 +101,7 @@ TEST(TopoMemory, TheScanGivesEachHeadingItsFreeCorridor) {
 TEST(TopoMemory, FrontiersAreOpenUntriedAndUnvisitedDirections) {
   auto c = config();
   c.frontier_clear_m = 1.0;
+  c.distance_weight = 0.05;
   TopoMemory m(c);
   const engine::Pose2 p0{1.0, 0.5, 0};
   const int a = m.visit(p0);
