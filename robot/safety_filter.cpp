@@ -15,6 +15,7 @@ void SafetyConfig::validate() const {
   if (!(steer_range_m >= 0)) throw Error("safety.steer_range_m must be >= 0");
   if (!(steer_gain >= 0)) throw Error("safety.steer_gain must be >= 0");
   if (!(max_scan_age_s > 0)) throw Error("safety.max_scan_age_s must be > 0");
+  if (!(latency_s >= 0 && latency_s <= 2)) throw Error("safety.latency_s must be in [0, 2]");
 }
 
 SafetyFilter::SafetyFilter(SafetyConfig config) : config_(config) { config_.validate(); }
@@ -87,7 +88,10 @@ SafetyResult SafetyFilter::filter(const Velocity& v, const Scan* scan, double no
   if (s > 0) {
     const double free = clearance(points, vx / s, vy / s, scan->range_max);
     out.clearance_m = free;
-    const double allowed = std::sqrt(2 * config_.decel_mps2 * std::max(0.0, free - config_.margin_m));
+    // stopping distance with a reaction time L (the command's latency and the scan's age, walked at
+    // speed v before braking): v L + v^2 / 2a <= free - margin
+    const double a = config_.decel_mps2, L = config_.latency_s + std::max(0.0, now - scan->stamp);
+    const double allowed = -a * L + std::sqrt(a * a * L * L + 2 * a * std::max(0.0, free - config_.margin_m));
     if (allowed < s) {
       vx *= allowed / s;
       vy *= allowed / s;

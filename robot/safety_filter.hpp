@@ -28,6 +28,7 @@ struct SafetyConfig {
   double steer_range_m = 0.35;  // returns closer than this to the footprint push the robot away
   double steer_gain = 0.6;      // lateral push (m/s) at full intrusion, per m/s of speed
   double max_scan_age_s = 0.3;  // an older scan (or none): no translation
+  double latency_s = 0;         // from a command to the base acting on it (beside the scan's age)
   template <class V>
   void visit(V& v) {
     v("enabled", enabled, "filter the motion layer's velocity by the range scan (off: unchanged)");
@@ -37,6 +38,9 @@ struct SafetyConfig {
     v("steer_range_m", steer_range_m, "returns closer than this to the footprint push the robot away from them (m)");
     v("steer_gain", steer_gain, "sideways push at full intrusion, per m/s of speed");
     v("max_scan_age_s", max_scan_age_s, "a scan older than this, or none, stops the translation (s)");
+    v("latency_s", latency_s,
+      "from a command to the base acting on it (s): the robot goes on at its speed this long, and the scan's age, before "
+      "braking begins (0 where the scan is of this instant and the base acts at once: the embedded simulator)");
   }
   void validate() const;
 };

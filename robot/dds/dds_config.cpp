@@ -10,6 +10,14 @@ void LocoConfig::validate() const {
   if (!(timeout_s > 0 && timeout_s <= 60)) throw Error("loco.timeout_s: must be in (0, 60]");
 }
 
+void ScanConfig::validate() const {
+  if (topic.empty()) throw Error("dds.scan.topic: must not be empty");
+  if (!(z_max > z_min)) throw Error("dds.scan.z_max: must be above z_min");
+  if (beams < 8 || beams > 4096) throw Error("dds.scan.beams: must be in 8..4096");
+  if (!(range_max > 0)) throw Error("dds.scan.range_max: must be > 0");
+  if (max_bytes < 1) throw Error("dds.scan.max_bytes: must be >= 1");
+}
+
 void DdsLinkConfig::validate() const {
   if (odometry.topic.empty()) throw Error("dds.odometry.topic: must not be empty");
   if (!(odometry.timeout_s > 0)) throw Error("dds.odometry.timeout_s: must be > 0");
@@ -23,6 +31,8 @@ void DdsLinkConfig::validate() const {
     throw Error("dds: no motion sink: enable loco_velocity (the G1 loco API) and/or ros.enabled (/way_point)");
   loco.validate();
   follower.validate();
+  scan.validate();
+  safety.validate();
   if (!(control_hz >= 10 && control_hz <= 200)) throw Error("dds.control_hz: must be in [10, 200]");
   if (!(command_duration_s >= 1.5 / control_hz && command_duration_s <= 2.0))
     throw Error("dds.command_duration_s: must cover at least 1.5 control periods and be at most 2 s");
@@ -39,6 +49,8 @@ void SimPeerConfig::validate() const {
   if (!(odometry_hz >= 50 && odometry_hz <= 1000)) throw Error("sim_peer.odometry_hz: must be in [50, 1000]");
   if (jpeg_quality < 1 || jpeg_quality > 100) throw Error("sim_peer.jpeg_quality: must be in 1..100");
   if (initial_fsm < 0) throw Error("sim_peer.initial_fsm: must be >= 0");
+  if (!(scan_hz >= 0 && scan_hz <= 50)) throw Error("sim_peer.scan_hz: must be in [0, 50]");
+  if (scan_hz > 0 && scan_topic.empty()) throw Error("sim_peer.scan_topic: must not be empty");
 }
 
 }  // namespace relnwm::robot::dds

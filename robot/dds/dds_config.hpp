@@ -9,6 +9,7 @@
 #include <utility>
 
 #include "robot/camera_source.hpp"
+#include "robot/safety_filter.hpp"
 #include "robot/waypoint_follower.hpp"
 
 namespace relnwm::robot::dds {
@@ -89,6 +90,33 @@ struct RosOutputConfig {
   }
 };
 
+/// The range scan from a LiDAR point cloud (sensor_msgs/PointCloud2): the points between z_min and
+/// z_max reduced to `beams` ranges around the robot (robot::Scan), for the safety filter and the
+/// navigator's memory (docs/design/safety-filter.md).
+struct ScanConfig {
+  bool enabled = false;
+  std::string topic = "rt/registered_scan";  // ROS /registered_scan: the CMU stack's registered cloud
+  bool registered = true;   // points in the odometry frame (moved into the robot's by its pose); false: in the robot's
+  double z_min = 0.1, z_max = 1.6;  // the band kept: above the floor, below the ceiling (m, the cloud's z)
+  int beams = 180;
+  double range_max = 8.0;
+  int max_bytes = 16 << 20;  // a larger cloud sample is dropped
+  template <class V>
+  void visit(V& v) {
+    v("enabled", enabled, "read a point cloud into a range scan (the safety filter on the loco path, the navigator's memory)");
+    v("topic", topic, "DDS topic of the sensor_msgs/PointCloud2 (rt/registered_scan = ROS /registered_scan)");
+    v("registered", registered,
+      "points are in the odometry frame (as /registered_scan): moved into the robot's frame by the odometry pose; false: "
+      "already in the robot's frame (x forward, y left)");
+    v("z_min", z_min, "points below this height are the floor (m, the cloud's z)");
+    v("z_max", z_max, "points above this height are not obstacles to the robot (m)");
+    v("beams", beams, "ranges around the robot (360 degrees)");
+    v("range_max", range_max, "points farther than this are ignored (m)");
+    v("max_bytes", max_bytes, "cloud samples larger than this are dropped (bytes)");
+  }
+  void validate() const;
+};
+
 struct DdsLinkConfig {
   int domain_id = 0;
   std::string cyclone_config;  // a Cyclone XML file; empty: CYCLONEDDS_URI or Cyclone's defaults
@@ -104,6 +132,8 @@ struct DdsLinkConfig {
   bool start_walking = true;   // prepare_motion: from lock-stand (FSM 4) into walk (500) by Start()
   bool damp_on_estop = false;  // the e-stop also sends Damp (FSM 1): the G1 goes limp
   RosOutputConfig ros;
+  ScanConfig scan;
+  SafetyConfig safety{.latency_s = 0.25};  // on the loco path when a scan is read (SetVelocity's pipeline: ~0.25 s)
   template <class V>
   void visit(V& v) {
     v("domain_id", domain_id, "DDS domain (the G1's is 0)");
@@ -120,6 +150,10 @@ struct DdsLinkConfig {
     v("start_walking", start_walking, "before navigating, Start() (FSM 500) a G1 that stands in lock-stand (FSM 4)");
     v("damp_on_estop", damp_on_estop, "the e-stop also sends Damp (FSM 1)");
     v("ros", ros, "ROS 2-compatible outputs for a local planner");
+    v("scan", scan, "a LiDAR point cloud read as a range scan (off: no scan)");
+    v("safety", safety,
+      "the range-scan safety filter on the loco path (SetVelocity), used with scan.enabled; a local planner taking "
+      "/way_point does its own avoidance");
   }
   void validate() const;
 };
@@ -129,9 +163,15 @@ struct SimPeerConfig {
   double odometry_hz = 100;  // rt/odommodestate rate (the G1: 500 Hz, its lf topic 20 Hz)
   int jpeg_quality = 90;     // the camera's CompressedImage
   int initial_fsm = 4;       // the FSM the simulated G1 starts in (4: lock standing; 500: walking)
+  double scan_hz = 10;       // its range scan as a registered point cloud (0: none)
+  std::string scan_topic = "rt/registered_scan";
   template <class V>
   void visit(V& v) {
     v("odometry_hz", odometry_hz, "odometry samples per second on the odometry topic (>= 50)");
+    v("scan_hz", scan_hz,
+      "the simulator's range scan as a sensor_msgs/PointCloud2 registered in the odometry frame, clouds per second (0: "
+      "none), as the G1's MID-360 through the CMU stack's /registered_scan");
+    v("scan_topic", scan_topic, "DDS topic of that cloud");
     v("jpeg_quality", jpeg_quality, "JPEG quality of the camera topic (1-100)");
     v("initial_fsm", initial_fsm, "FSM id the simulated G1 starts in (4 lock standing, 500 walk, 1 damping)");
   }

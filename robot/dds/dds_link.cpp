@@ -73,6 +73,10 @@ DdsLink::DdsLink(DdsLinkConfig config, Clock::time_point epoch)
   } else {
     camera_ = std::make_unique<CameraSource>(config_.camera.opencv, epoch_);
   }
+  if (config_.scan.enabled)
+    clouds_ = std::make_unique<Subscription<sensor_msgs_msg_dds__PointCloud2_>>(
+        p, sensor_msgs_msg_dds__PointCloud2__desc, config_.scan.topic, sensor,
+        [this](const sensor_msgs_msg_dds__PointCloud2_& m) { on_cloud(m); });
   if (config_.loco_velocity) loco_ = std::make_unique<LocoClient>(p, config_.loco);
   if (config_.ros.enabled) {
     const Qos ros{.reliable = true, .depth = 5};  // the CMU stack subscribes reliable, depth 5
@@ -131,6 +135,41 @@ std::shared_ptr<const StampedFrame> DdsLink::latest_frame() const {
 std::optional<std::pair<engine::Pose2, double>> DdsLink::latest_pose() const {
   std::lock_guard lock(mu_);
   return pose_;
+}
+
+std::shared_ptr<const Scan> DdsLink::latest_scan() const {
+  std::lock_guard lock(mu_);
+  return scan_;
+}
+
+// A cloud into a range scan at the newest pose (a registered cloud is in the odometry frame); a
+// malformed or oversized one is dropped and said once (the link goes on; a stale scan stops the
+// filtered translation).
+void DdsLink::on_cloud(const sensor_msgs_msg_dds__PointCloud2_& m) {
+  const double now = seconds_since(epoch_);
+  std::string why;
+  std::shared_ptr<Scan> s;
+  try {
+    if (m.data._length > static_cast<std::uint32_t>(config_.scan.max_bytes))
+      throw Error("a cloud of " + std::to_string(m.data._length) + " bytes exceeds scan.max_bytes (" +
+                  std::to_string(config_.scan.max_bytes) + ")");
+    const auto pose = latest_pose();
+    if (config_.scan.registered && !pose) throw Error("a registered cloud before any odometry");
+    s = std::make_shared<Scan>(scan_from_cloud(m, pose ? pose->first : engine::Pose2{}, config_.scan));
+    s->stamp = now;
+  } catch (const Error& e) {
+    why = e.what();
+  }
+  std::lock_guard lock(mu_);
+  if (!why.empty()) {
+    ++clouds_dropped_;
+    if (cloud_error_ != why) log::Line(log::Level::warn, "dds_cloud_dropped").kv("topic", config_.scan.topic).kv("error", why);
+    cloud_error_ = why;
+    return;
+  }
+  ++clouds_read_;
+  cloud_error_.clear();
+  scan_ = std::move(s);
 }
 
 void DdsLink::on_pose(const engine::Pose2& pose, double stamp) {
@@ -397,6 +436,11 @@ nlohmann::json DdsLink::describe() const {
     j["camera"] = {{"source", "dds"}, {"topic", config_.camera.topic}, {"frames", frames_},
                    {"dropped", images_dropped_}, {"error", image_error_}};
   }
+  if (config_.scan.enabled)
+    j["scan"] = {{"topic", config_.scan.topic}, {"clouds", clouds_read_}, {"dropped", clouds_dropped_},
+                 {"error", cloud_error_.empty() ? nlohmann::json(nullptr) : nlohmann::json(cloud_error_)},
+                 {"age_s", scan_ ? nlohmann::json(now - scan_->stamp) : nlohmann::json(nullptr)},
+                 {"safety", config_.safety.enabled && config_.loco_velocity}};
   if (loco_)
     j["loco"] = {{"service", config_.loco.service}, {"connected", loco_->connected()},
                  {"velocity_commands", velocity_commands_}, {"stop_commands", stop_commands_},
@@ -456,7 +500,10 @@ void DdsLink::control_loop() {
           send_stop("watchdog");  // a local planner is told to hold where the robot is
         } else if (follower_.active() && loco_) {
           const bool driving = follower_.driving();
-          const Velocity v = clamp_velocity(follower_.step(pose->first, now, dt), config_.follower.limits);
+          Velocity v = clamp_velocity(follower_.step(pose->first, now, dt), config_.follower.limits);
+          // the range-scan safety filter between the follower and SetVelocity (a local planner
+          // taking /way_point avoids by itself); without a fresh scan it stops translation
+          if (config_.scan.enabled && config_.safety.enabled) v = safety_.filter(v, latest_scan().get(), now).velocity;
           if (driving && !follower_.driving()) {  // driven by hand, not renewed in time: StopMove, now
             send_stop("the drive's dead-man");
           } else {

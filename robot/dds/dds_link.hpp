@@ -38,6 +38,7 @@ class DdsLink final : public RobotLink {
   void stop() override;
   std::shared_ptr<const StampedFrame> latest_frame() const override;
   std::optional<std::pair<engine::Pose2, double>> latest_pose() const override;
+  std::shared_ptr<const Scan> latest_scan() const override;
   void follow(std::vector<Waypoint> waypoints) override;
   void halt() override;
   void drive(const Velocity& v, double hold_s) override;
@@ -57,12 +58,14 @@ class DdsLink final : public RobotLink {
   std::string odometry_stale(double now) const;  // under mu_; "" while fresh
   void write_waypoint(double x, double y);  // /way_point now, in the configured frame
   void on_image(const sensor_msgs_msg_dds__CompressedImage_& m);
+  void on_cloud(const sensor_msgs_msg_dds__PointCloud2_& m);
   void send_stop(const char* why);   // under motion_mu_
   void publish_path(const std::vector<Waypoint>& w);
   void publish_stop(int value);      // ROS /stop
   void hold_position();              // ROS: the waypoint becomes where the robot is, sent now
 
   DdsLinkConfig config_;
+  SafetyFilter safety_{config_.safety};
   std::chrono::steady_clock::time_point epoch_;
   std::unique_ptr<Participant> participant_;  // outlives every endpoint below
 
@@ -73,6 +76,9 @@ class DdsLink final : public RobotLink {
   std::chrono::steady_clock::time_point loco_cleared_at_{};  // loco failures before this are forgiven
   std::string motion_fault_;  // why the link itself stopped the robot (until prepare_motion)
   long long frames_ = 0, images_dropped_ = 0, odometry_samples_ = 0;
+  std::shared_ptr<const Scan> scan_;  // from the newest cloud (dds.scan)
+  long long clouds_read_ = 0, clouds_dropped_ = 0;
+  std::string cloud_error_;
   long long odometry_repeats_ = 0;  // samples dropped since the last new one: their stamp did not advance
   double odometry_stamp_ = 0;       // the last accepted sample's own stamp
   long long velocity_commands_ = 0, stop_commands_ = 0;
@@ -94,7 +100,7 @@ class DdsLink final : public RobotLink {
   std::unique_ptr<Writer<nav_msgs_msg_dds__Path_>> path_writer_;
   std::unique_ptr<Writer<std_msgs_msg_dds__Int8_>> stop_writer_;
   std::unique_ptr<CameraSource> camera_;
-  std::unique_ptr<SubscriptionBase> odometry_, images_;
+  std::unique_ptr<SubscriptionBase> odometry_, images_, clouds_;
 };
 
 }  // namespace relnwm::robot::dds

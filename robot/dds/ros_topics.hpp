@@ -8,7 +8,9 @@
 #include "engine/se2.hpp"
 #include "geometry_msgs.h"
 #include "nav_msgs.h"
+#include "robot/dds/dds_config.hpp"
 #include "robot/frame.hpp"
+#include "sensor_msgs.h"
 #include "unitree_go.h"
 
 namespace relnwm::robot::dds {
@@ -19,6 +21,19 @@ engine::Pose2 pose_from_sport_state(const unitree_go_msg_dds__SportModeState_& s
 /// The planar pose of a nav_msgs/Odometry (yaw from the orientation quaternion). Throws when a
 /// value is not finite or the quaternion is not unit length (±10 %).
 engine::Pose2 pose_from_odometry(const nav_msgs_msg_dds__Odometry_& o);
+
+/// A point cloud's obstacles as a range scan around the robot at `T_odom_robot` (used when the
+/// cloud is registered in the odometry frame): the points with z in [z_min, z_max] within
+/// range_max, the nearest per beam (angle_min −π, `beams` beams over 360°; no return: infinity).
+/// x, y, z must be FLOAT32 or FLOAT64 fields, little-endian. Throws relnwm::Error saying what is
+/// wrong with a malformed cloud (missing field, sizes that do not add up, non-finite pose).
+Scan scan_from_cloud(const sensor_msgs_msg_dds__PointCloud2_& cloud, const engine::Pose2& T_odom_robot, const ScanConfig& config);
+
+/// The cloud of a scan's returns (the simulator peer's /registered_scan): one point per finite
+/// beam at each of `heights`, in the odometry frame of `T_odom_robot` (registered) or the robot's:
+/// x, y, z per point (FLOAT32 fields at offsets 0, 4, 8 of a 12-byte point).
+std::vector<float> cloud_points(const Scan& scan, const engine::Pose2& T_odom_robot, bool registered,
+                                const std::vector<double>& heights);
 
 /// builtin_interfaces/Time of the wall clock now (ROS stamps are system time).
 builtin_interfaces_msg_dds__Time_ ros_time_now();

@@ -2,6 +2,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <set>
@@ -39,6 +40,7 @@ struct SimDdsPeer::Impl {
   dds::Writer<unitree_api_msg_dds__Response_> responses;
   dds::Writer<unitree_go_msg_dds__SportModeState_> odometry;
   dds::Writer<sensor_msgs_msg_dds__CompressedImage_> camera;
+  std::unique_ptr<dds::Writer<sensor_msgs_msg_dds__PointCloud2_>> clouds;  // with peer.scan_hz
   std::unique_ptr<dds::Subscription<unitree_api_msg_dds__Request_>> requests;
 
   std::mutex mu;  // guards the command state
@@ -57,6 +59,9 @@ struct SimDdsPeer::Impl {
         odometry(participant, unitree_go_msg_dds__SportModeState__desc, o.odometry_topic, {.reliable = false, .depth = 1}),
         camera(participant, sensor_msgs_msg_dds__CompressedImage__desc, o.camera_topic, {.reliable = false, .depth = 1}),
         fsm_id(o.peer.initial_fsm) {
+    if (o.peer.scan_hz > 0)
+      clouds = std::make_unique<dds::Writer<sensor_msgs_msg_dds__PointCloud2_>>(
+          participant, sensor_msgs_msg_dds__PointCloud2__desc, o.peer.scan_topic, dds::Qos{.reliable = false, .depth = 1});
     requests = std::make_unique<dds::Subscription<unitree_api_msg_dds__Request_>>(
         participant, unitree_api_msg_dds__Request__desc, "rt/api/" + o.loco_service + "/request",
         dds::Qos{.reliable = true, .depth = 10}, [this](const unitree_api_msg_dds__Request_& r) { on_request(r); });
@@ -144,6 +149,28 @@ struct SimDdsPeer::Impl {
     odometry.write(s);
   }
 
+  // The scan's returns at two heights, registered in the odometry frame (the start's, as the
+  // odometry): what the CMU stack publishes as /registered_scan from the MID-360.
+  void publish_cloud() {
+    const Pose2 p = sim.pose();
+    const engine::Pose2 rel = engine::between({start.x, start.y, start.yaw}, {p.x, p.y, p.yaw});
+    std::vector<float> xyz = dds::cloud_points(sim.scan(), rel, true, {0.3, 0.9});
+    char x[] = "x", y[] = "y", z[] = "z";
+    sensor_msgs_msg_dds__PointField_ fields[3] = {{x, 0, 7, 1}, {y, 4, 7, 1}, {z, 8, 7, 1}};
+    sensor_msgs_msg_dds__PointCloud2_ m{};
+    m.header.stamp = dds::ros_time_now();
+    m.header.frame_id = const_cast<char*>("map");
+    m.height = 1;
+    m.width = static_cast<std::uint32_t>(xyz.size() / 3);
+    m.fields = {3, 3, fields, false};
+    m.point_step = 12;
+    m.row_step = 12 * m.width;
+    const auto bytes = static_cast<std::uint32_t>(xyz.size() * sizeof(float));
+    m.data = {bytes, bytes, reinterpret_cast<std::uint8_t*>(xyz.data()), false};
+    m.is_dense = true;
+    clouds->write(m);
+  }
+
   void publish_frame() {
     const Frame f = sim.render();
     std::vector<std::uint8_t> jpeg = encode_jpeg_rgb8(f.width, f.height, f.rgb, o.peer.jpeg_quality);
@@ -169,6 +196,8 @@ void SimDdsPeer::run(const std::atomic<bool>& stop) {
   Impl& m = *impl_;
   const double dt = 1.0 / m.o.physics_hz, frame_period = 1.0 / m.o.camera_hz, odom_period = 1.0 / m.o.peer.odometry_hz;
   double next_frame = m.now(), next_odom = m.now(), last = m.now();
+  const double scan_period = m.o.peer.scan_hz > 0 ? 1.0 / m.o.peer.scan_hz : 0.0;
+  double next_scan = m.clouds ? m.now() : std::numeric_limits<double>::infinity();
   log::Line(log::Level::info, "sim_dds_ready")
       .kv("seed", m.o.seed)
       .kv("domain", m.o.domain.domain_id)
@@ -197,10 +226,14 @@ void SimDdsPeer::run(const std::atomic<bool>& stop) {
         m.publish_frame();
         next_frame = std::max(next_frame + frame_period, t);
       }
+      if (m.clouds && t >= next_scan) {
+        m.publish_cloud();
+        next_scan = std::max(next_scan + scan_period, t);
+      }
     } catch (const Error& e) {
       log::Line(log::Level::warn, "sim_publish_failed").kv("error", e.what());
     }
-    const double wake = std::min({next_odom, next_frame, t + dt});
+    const double wake = std::min({next_odom, next_frame, next_scan, t + dt});
     std::this_thread::sleep_for(std::chrono::duration<double>(std::max(0.0, wake - m.now())));
   }
 }

@@ -42,19 +42,28 @@ TEST(SafetyFilter, BrakesSoThatItStopsBeforeAWall) {
   const SafetyFilter f(cfg());
   const Velocity fwd{0.8, 0, 0.2};
   const Scan at2 = wall_ahead(2.0), at06 = wall_ahead(0.6), at035 = wall_ahead(0.35);
-  const auto far = f.filter(fwd, &at2, 10.05);
+  const auto far = f.filter(fwd, &at2, 10.0);
   EXPECT_FALSE(far.limited);
   EXPECT_NEAR(far.clearance_m, 1.7, 1e-6);
-  const auto near = f.filter(fwd, &at06, 10.05);
+  const auto near = f.filter(fwd, &at06, 10.0);
   EXPECT_TRUE(near.limited);
   EXPECT_NEAR(near.velocity.vx, std::sqrt(2 * 1.0 * (0.3 - 0.1)), 1e-6);  // free 0.3, margin 0.1
   EXPECT_DOUBLE_EQ(near.velocity.omega, 0.2) << "turning is never limited";
-  const auto touching = f.filter(fwd, &at035, 10.05);
+  const auto touching = f.filter(fwd, &at035, 10.0);
   EXPECT_DOUBLE_EQ(touching.velocity.vx, 0);
   EXPECT_NE(touching.why.find("ahead"), std::string::npos);
   // backing away from it is free
-  const auto back = f.filter({-0.3, 0, 0}, &at035, 10.05);
+  const auto back = f.filter({-0.3, 0, 0}, &at035, 10.0);
   EXPECT_DOUBLE_EQ(back.velocity.vx, -0.3);
+  // a reaction time (the command's latency and the scan's age) is walked at speed before braking:
+  // v L + v^2 / 2a <= free - margin
+  auto c = cfg();
+  c.latency_s = 0.2;
+  const SafetyFilter late(c);
+  const double L = 0.2 + 0.05, v = -L + std::sqrt(L * L + 2 * (0.3 - 0.1));
+  const auto slow = late.filter(fwd, &at06, 10.05);
+  EXPECT_NEAR(slow.velocity.vx, v, 1e-6);
+  EXPECT_NEAR(slow.velocity.vx * L + slow.velocity.vx * slow.velocity.vx / 2, 0.2, 1e-6) << "it stops at the margin";
 }
 
 TEST(SafetyFilter, APostBesideThePathDoesNotStopItButPushesItAway) {
@@ -63,14 +72,14 @@ TEST(SafetyFilter, APostBesideThePathDoesNotStopItButPushesItAway) {
   Scan s = scan_of([](double) { return INFINITY; });
   const double a = std::atan2(0.45, 1.0);
   s.ranges[static_cast<std::size_t>(std::lround((a - s.angle_min) / s.angle_step))] = static_cast<float>(std::hypot(1.0, 0.45));
-  const auto r = f.filter({0.5, 0, 0}, &s, 10.05);
+  const auto r = f.filter({0.5, 0, 0}, &s, 10.0);
   EXPECT_NEAR(r.velocity.vx, 0.5, 1e-9);
   EXPECT_DOUBLE_EQ(r.velocity.vy, 0) << "1.1 m away: beyond the steering range";
   // the same post 0.45 m to the left, 0.2 m ahead: within the steering range, pushed right
   s = scan_of([](double) { return INFINITY; });
   const double b = std::atan2(0.45, 0.2);
   s.ranges[static_cast<std::size_t>(std::lround((b - s.angle_min) / s.angle_step))] = static_cast<float>(std::hypot(0.2, 0.45));
-  const auto p = f.filter({0.5, 0, 0}, &s, 10.05);
+  const auto p = f.filter({0.5, 0, 0}, &s, 10.0);
   EXPECT_LT(p.velocity.vy, 0);
   EXPECT_TRUE(p.limited);
 }
@@ -78,12 +87,12 @@ TEST(SafetyFilter, APostBesideThePathDoesNotStopItButPushesItAway) {
 TEST(SafetyFilter, ACorridorWiderThanTheRobotIsDrivenThroughCentred) {
   const SafetyFilter f(cfg());
   const Scan s = corridor(0.5);
-  const auto r = f.filter({0.6, 0, 0}, &s, 10.05);
+  const auto r = f.filter({0.6, 0, 0}, &s, 10.0);
   EXPECT_NEAR(r.velocity.vx, 0.6, 1e-9) << "walls parallel to the motion are outside its corridor";
   EXPECT_NEAR(r.velocity.vy, 0, 1e-9) << "equal on both sides: no push";
   // sideways toward a wall 0.2 m from the footprint: what stops within 0.1 m is let through
-  EXPECT_NEAR(f.filter({0, 0.3, 0}, &s, 10.05).velocity.vy, 0.3, 1e-9);
-  const auto side = f.filter({0, 0.6, 0}, &s, 10.05);
+  EXPECT_NEAR(f.filter({0, 0.3, 0}, &s, 10.0).velocity.vy, 0.3, 1e-9);
+  const auto side = f.filter({0, 0.6, 0}, &s, 10.0);
   EXPECT_NEAR(side.velocity.vy, std::sqrt(2 * 1.0 * (0.2 - 0.1)), 0.01);
   EXPECT_NEAR(side.clearance_m, 0.2, 0.01);
 }

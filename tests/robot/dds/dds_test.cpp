@@ -5,7 +5,9 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <array>
 #include <cmath>
+#include <limits>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <thread>
@@ -622,6 +624,108 @@ TEST(SimPeer, PublishesOdometryAtAtLeast50Hz) {
   const int before = n;
   std::this_thread::sleep_for(1s);
   EXPECT_GE(n - before, 50);  // configured 100 Hz; 50 is the floor
+}
+
+// A cloud as the CMU stack's /registered_scan sends it (points in the odometry frame), built here.
+struct Cloud {
+  std::vector<std::uint8_t> data;
+  char x[2] = "x", y[2] = "y", z[2] = "z";
+  sensor_msgs_msg_dds__PointField_ fields[3] = {{x, 0, 7, 1}, {y, 4, 7, 1}, {z, 8, 7, 1}};
+  sensor_msgs_msg_dds__PointCloud2_ msg{};
+  explicit Cloud(const std::vector<std::array<float, 3>>& points) {
+    for (const auto& p : points) {
+      const auto* b = reinterpret_cast<const std::uint8_t*>(p.data());
+      data.insert(data.end(), b, b + 12);
+    }
+    msg.height = 1;
+    msg.width = static_cast<std::uint32_t>(points.size());
+    msg.fields = {3, 3, fields, false};
+    msg.point_step = 12;
+    msg.row_step = 12 * msg.width;
+    msg.data = {static_cast<std::uint32_t>(data.size()), static_cast<std::uint32_t>(data.size()), data.data(), false};
+  }
+};
+
+TEST(RosTopics, ARegisteredCloudBecomesARangeScanAroundTheRobot) {
+  ScanConfig cfg;
+  cfg.beams = 36;  // 10 degrees a beam
+  // the robot at (1, 2) facing +y; a wall point 2 m ahead of it (odometry (1, 4)), one 1 m to its
+  // right (odometry (2, 2)), the floor (z 0.02) and a ceiling lamp (z 2.4) ahead at 0.5 m
+  const engine::Pose2 robot{1.0, 2.0, M_PI / 2};
+  Cloud c({{1.0f, 4.0f, 0.5f}, {1.0f, 4.1f, 1.0f}, {2.0f, 2.0f, 0.3f}, {1.0f, 2.5f, 0.02f}, {1.0f, 2.5f, 2.4f}});
+  const Scan s = scan_from_cloud(c.msg, robot, cfg);
+  ASSERT_EQ(s.ranges.size(), 36u);
+  auto beam = [&](double angle) { return s.ranges[static_cast<std::size_t>(std::floor((angle + M_PI) / s.angle_step))]; };
+  EXPECT_NEAR(beam(0.01), 2.0, 1e-5) << "ahead: the nearer of the two wall points";
+  EXPECT_NEAR(beam(-M_PI / 2 + 0.01), 1.0, 1e-5) << "right";
+  int finite = 0;
+  for (float r : s.ranges) finite += std::isfinite(r);
+  EXPECT_EQ(finite, 2) << "the floor and the lamp are not obstacles";
+  // the same points already in the robot's frame
+  cfg.registered = false;
+  Cloud local({{2.0f, 0.0f, 0.5f}});
+  EXPECT_NEAR(scan_from_cloud(local.msg, {}, cfg).ranges[18], 2.0, 1e-5);
+  // malformed clouds say what is wrong
+  Cloud bad({{1.0f, 1.0f, 1.0f}});
+  bad.msg.data._length = 8;
+  RELNWM_EXPECT_THROW_MESSAGE(scan_from_cloud(bad.msg, robot, cfg), Error, "8 data bytes, the header needs 12");
+  Cloud no_z({{1.0f, 1.0f, 1.0f}});
+  no_z.msg.fields._length = 2;
+  RELNWM_EXPECT_THROW_MESSAGE(scan_from_cloud(no_z.msg, robot, cfg), Error, "no field z");
+  Cloud ints({{1.0f, 1.0f, 1.0f}});
+  ints.fields[1].datatype = 5;
+  RELNWM_EXPECT_THROW_MESSAGE(scan_from_cloud(ints.msg, robot, cfg), Error, "field y has datatype 5");
+  Cloud beyond({{1.0f, 1.0f, 1.0f}});
+  beyond.fields[2].offset = 10;
+  RELNWM_EXPECT_THROW_MESSAGE(scan_from_cloud(beyond.msg, robot, cfg), Error, "field z lies beyond point_step 12");
+  // and back: a scan's returns as a registered cloud, read again, give the same ranges
+  const auto xyz = cloud_points(s, robot, true, {0.5});
+  std::vector<std::array<float, 3>> pts;
+  for (std::size_t i = 0; i < xyz.size(); i += 3) pts.push_back({xyz[i], xyz[i + 1], xyz[i + 2]});
+  cfg.registered = true;
+  const Scan again = scan_from_cloud(Cloud(pts).msg, robot, cfg);
+  for (std::size_t i = 0; i < s.ranges.size(); ++i)
+    if (std::isfinite(s.ranges[i])) EXPECT_NEAR(again.ranges[i], s.ranges[i], 1e-4) << i;
+}
+
+// The simulated G1's cloud (sim_peer.scan_hz) read as the link's scan; driven by hand at a wall
+// through the loco sink, the safety filter stops the robot short of it; without the filter it
+// walks into it.
+TEST(DdsLink, ReadsTheSimulatedG1sCloudAndItsSafetyFilterStopsShortOfAWall) {
+  if (!RELNWM_WITH_SIM) GTEST_SKIP() << "this build has no simulator (relnwm sim serve-dds)";
+  for (const bool filtered : {true, false}) {
+    test::TempDir dir;
+    const int domain = test_domain(filtered ? 10 : 11);
+    SimPeer sim(dir, domain);
+    DdsLinkConfig c = loopback_link(domain);
+    c.scan.enabled = true;
+    c.safety.enabled = filtered;
+    const auto epoch = Clock::now();
+    DdsLink link(c, epoch);
+    start_walking(link);
+    if (HasFatalFailure()) return;
+    ASSERT_TRUE(eventually([&] { return link.latest_scan() != nullptr; }, 10s)) << link.describe().dump();
+    EXPECT_GT(link.describe()["scan"]["clouds"].get<int>(), 0);
+    auto ahead = [&](double cone) {  // the nearest return within `cone` of straight ahead
+      const auto s = link.latest_scan();
+      float r = std::numeric_limits<float>::infinity();
+      for (std::size_t i = 0; i < s->ranges.size(); ++i)
+        if (std::abs(s->angle_min + i * s->angle_step) < cone) r = std::min(r, s->ranges[i]);
+      return r;
+    };
+    ASSERT_LT(ahead(0.35), 8.0f) << "the simulated G1 should start facing something within the scan's range";
+    for (int i = 0; i < 120; ++i) {  // 12 s forward by hand: long enough to reach anything within 8 m
+      link.drive({0.8, 0.0, 0.0}, 0.3);
+      std::this_thread::sleep_for(100ms);
+    }
+    const float left = ahead(4);  // the nearest return anywhere
+    if (filtered) {  // (measured: 0.32 m; without the latency term the robot reached the wall at 0.26 m)
+      EXPECT_GT(left, 0.3f) << "the filter keeps every return outside the 0.3 m footprint";
+    } else {
+      EXPECT_LT(left, 0.27f) << "without the filter the robot's 0.25 m collider is against the wall";
+    }
+    link.stop();
+  }
 }
 
 }  // namespace
