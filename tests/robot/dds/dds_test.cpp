@@ -684,8 +684,11 @@ TEST(RosTopics, ARegisteredCloudBecomesARangeScanAroundTheRobot) {
   for (std::size_t i = 0; i < xyz.size(); i += 3) pts.push_back({xyz[i], xyz[i + 1], xyz[i + 2]});
   cfg.registered = true;
   const Scan again = scan_from_cloud(Cloud(pts).msg, robot, cfg);
-  for (std::size_t i = 0; i < s.ranges.size(); ++i)
-    if (std::isfinite(s.ranges[i])) EXPECT_NEAR(again.ranges[i], s.ranges[i], 1e-4) << i;
+  for (std::size_t i = 0; i < s.ranges.size(); ++i) {
+    if (std::isfinite(s.ranges[i])) {
+      EXPECT_NEAR(again.ranges[i], s.ranges[i], 1e-4) << i;
+    }
+  }
 }
 
 // The simulated G1's cloud (sim_peer.scan_hz) read as the link's scan; driven by hand at a wall
