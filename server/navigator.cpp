@@ -655,7 +655,7 @@ MotionCommand Navigator::look_around(double now, bool encoded) {
   if (scan_started_ < 0) scan_started_ = now;
   following_ = false;
   if (phase_ == NavPhase::verify) return verify_turn(now, encoded);
-  if (phase_ == NavPhase::scan && memory_) return look_stops(now, encoded);
+  if (phase_ == NavPhase::scan && memory_) return look_stops(now);
   if (phase_ == NavPhase::scan) {
     if (encoded && goal_energy_) {
       const double yaw = history_->poses[history_->newest()].theta;
@@ -1028,7 +1028,7 @@ MotionCommand Navigator::follow_route(double now, bool encoded) {
   return out;
 }
 
-MotionCommand Navigator::look_stops(double now, bool encoded) {
+MotionCommand Navigator::look_stops(double now) {
   constexpr double kTwoPi = 6.283185307179586;
   const double period = config_.planner.step_seconds, rate = config_.scan_yaw_rate_rps;
   const engine::Pose2 p = *pose_;
@@ -1064,7 +1064,6 @@ MotionCommand Navigator::look_stops(double now, bool encoded) {
     out.waypoints.push_back({base + k * period, {p.x, p.y, p.theta + std::copysign(std::min(k * rate * period, std::abs(left)), left)}});
   last_command_time_ = now;
   motion_ = true;
-  (void)encoded;
   return out;
 }
 

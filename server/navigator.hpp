@@ -383,7 +383,7 @@ class Navigator {
   void decide(double now);
   void begin_route(double now, int node, int bin, bool to_goal);
   MotionCommand follow_route(double now, bool encoded);
-  MotionCommand look_stops(double now, bool encoded);
+  MotionCommand look_stops(double now);
   void remember();                // the newest history frame (and the newest scan) into the memory
   void update_snapshot();
   void plan_from_here(double now);

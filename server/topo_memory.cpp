@@ -85,7 +85,7 @@ int TopoMemory::visit(const engine::Pose2& pose) {
 
 void TopoMemory::view(int node, double yaw, float energy, std::span<const float> state) {
   if (node < 0 || node >= static_cast<int>(nodes_.size())) return;
-  if (off_bin(yaw) > 0.5 * kTwoPi / config_.headings * 0.5) return;  // within a quarter of a bin's width of its centre
+  if (off_bin(yaw) > kTwoPi / config_.headings / 4) return;  // within a quarter of a bin's width of its centre
   TopoNode& n = nodes_[node];
   const int b = bin_of(yaw);
   if (energy < n.energy[b]) {

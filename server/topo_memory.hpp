@@ -35,7 +35,7 @@ struct MemoryConfig {
   double explore_step_m = 2.5;      // how far a frontier is walked into before the next look-around
   double explore_speed_mps = 0.6;   // walking speed along routes
   double distance_weight = 0.15;    // frontier score = its view's goal energy + this x the route's metres
-  int max_nodes = 400;              // places kept (the oldest beyond it are not dropped: new ones stop)
+  int max_nodes = 200;              // places kept: no new ones beyond (a view of the demo model is 75 kB: 60 MB at the cap)
 
   template <class V>
   void visit(V& v) {

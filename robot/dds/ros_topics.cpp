@@ -69,7 +69,6 @@ Scan scan_from_cloud(const sensor_msgs_msg_dds__PointCloud2_& c, const engine::P
   }
   for (int k = 0; k < 3; ++k)
     if (off[k] < 0) throw Error(std::string("point cloud: no field ") + "xyz"[k]);
-  const std::uint64_t points = static_cast<std::uint64_t>(c.width) * c.height;
   for (int k = 0; k < 3; ++k)
     if (static_cast<std::uint64_t>(off[k]) + (type[k] == 7 ? 4 : 8) > c.point_step)
       throw Error(std::string("point cloud: field ") + "xyz"[k] + " lies beyond point_step " + std::to_string(c.point_step));
@@ -94,7 +93,6 @@ Scan scan_from_cloud(const sensor_msgs_msg_dds__PointCloud2_& c, const engine::P
     return v;
   };
   const double cs = std::cos(T.theta), sn = std::sin(T.theta);
-  (void)points;
   for (std::uint32_t r = 0; r < c.height; ++r)
     for (std::uint32_t i = 0; i < c.width; ++i) {
       const std::uint8_t* p = c.data._buffer + static_cast<std::size_t>(r) * c.row_step + static_cast<std::size_t>(i) * c.point_step;
@@ -107,8 +105,9 @@ Scan scan_from_cloud(const sensor_msgs_msg_dds__PointCloud2_& c, const engine::P
       }
       const double d = std::hypot(bx, by);
       if (d > cfg.range_max || d <= 1e-3) continue;
-      const int beam = static_cast<int>(std::floor((std::atan2(by, bx) - s.angle_min) / s.angle_step)) % cfg.beams;
-      auto& slot = s.ranges[static_cast<std::size_t>(std::max(beam, 0))];
+      // atan2 is in [-pi, pi]: the beam in [0, beams] (pi itself wraps to beam 0, which also looks back)
+      const int beam = static_cast<int>((std::atan2(by, bx) - s.angle_min) / s.angle_step) % cfg.beams;
+      auto& slot = s.ranges[static_cast<std::size_t>(beam)];
       slot = std::min(slot, static_cast<float>(d));
     }
   return s;

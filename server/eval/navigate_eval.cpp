@@ -240,13 +240,14 @@ NavigateSummary summarize(const std::vector<EpisodeResult>& episodes) {
 }
 
 namespace {
+config::Json phases_json(const std::array<double, 5>& v) {
+  config::Json j = config::Json::object();
+  for (std::size_t k = 0; k < v.size(); ++k) j[std::string(config::enum_name(static_cast<NavPhase>(k)))] = v[k];
+  return j;
+}
 config::Json pose_json(const sim::Pose2& p) { return {{"x", p.x}, {"y", p.y}, {"yaw", p.yaw}}; }
 sim::Pose2 pose_of(const config::Json& j) { return {j.at("x").get<double>(), j.at("y").get<double>(), j.at("yaw").get<double>()}; }
 }  // namespace
-
-namespace {
-config::Json phases_json(const std::array<double, 5>& v);
-}
 
 config::Json episode_json(const EpisodeResult& e) {
   config::Json path = config::Json::array();
@@ -322,11 +323,6 @@ EpisodeResult episode_from_json(const config::Json& j) {
 }
 
 namespace {
-config::Json phases_json(const std::array<double, 5>& v) {
-  config::Json j = config::Json::object();
-  for (std::size_t k = 0; k < v.size(); ++k) j[std::string(config::enum_name(static_cast<NavPhase>(k)))] = v[k];
-  return j;
-}
 config::Json split_json(const GoalSplit& g) {
   return {{"episodes", g.episodes}, {"success_rate", g.success_rate}, {"spl", g.spl}, {"never_within_2m", g.never_within_2m}};
 }
