@@ -25,6 +25,17 @@ else()
 endif()
 message(STATUS "relnwm: architecture flags '${RELNWM_ARCH_FLAGS}' (RELNWM_NATIVE=${RELNWM_NATIVE})")
 
+# ccache, when installed (docker/install-deps.sh installs it): the cache lives outside the clone
+# (~/.cache/ccache), so a fresh checkout, CI and every build dir (ci, native, fuzz, arm64) rebuild
+# from it instead of compiling again.
+find_program(RELNWM_CCACHE_PROGRAM ccache)
+option(RELNWM_CCACHE "Compile through ccache when it is installed" ON)
+if(RELNWM_CCACHE AND RELNWM_CCACHE_PROGRAM AND NOT CMAKE_CXX_COMPILER_LAUNCHER)
+  set(CMAKE_CXX_COMPILER_LAUNCHER ${RELNWM_CCACHE_PROGRAM})
+  set(CMAKE_C_COMPILER_LAUNCHER ${RELNWM_CCACHE_PROGRAM})
+endif()
+message(STATUS "relnwm: compiler launcher '${CMAKE_CXX_COMPILER_LAUNCHER}'")
+
 # Every relnwm target links this for flags and warnings.
 add_library(relnwm_options INTERFACE)
 target_compile_options(relnwm_options INTERFACE ${RELNWM_ARCH_FLAGS} -Wall -Wextra -Wpedantic

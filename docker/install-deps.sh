@@ -10,6 +10,7 @@ root="$(dirname "$here")"
 packages=(
   # toolchain
   build-essential cmake ninja-build pkg-config git ca-certificates
+  ccache                              # rebuilds of every build dir (CI, the arm64 cross build)
   clang libclang-rt-14-dev            # libFuzzer target, sanitizers
   # engine
   libeigen3-dev nlohmann-json3-dev
