@@ -53,15 +53,19 @@ for stage in "${stages[@]}"; do
             "$relnwm" eval arrival --seed 2000 --goals 120 --views 20 --model "$work/model.safetensors" --weights "$weights" \
               --config "$here/eval-navigate.json" --geometric --json "$work/eval/arrival.json" ;;
     eval)   # the reported figure: simulated time runs on by a 1 s latency per plan (eval-navigate.json), the
-            # robot walking meanwhile; beside it the same episodes with the clock frozen (a diagnostic) and
-            # the goal-in-view diagnostic (goals in line of sight, the start facing them)
-            for run in fixed frozen in-view; do
+            # robot walking meanwhile; beside it the same episodes with the clock frozen (a diagnostic),
+            # the goal-in-view diagnostic (goals in line of sight, the start facing them), and the demo
+            # default: the shipped trained encoder recognizing (its own arrival threshold)
+            for run in fixed frozen in-view recognition; do
               out="$work/eval/navigate.json"
+              cfg="$here/eval-navigate.json"
               extra=(--clock fixed)
               [ "$run" = frozen ] && out="$work/eval/navigate-frozen.json" && extra=(--clock frozen)
               [ "$run" = in-view ] && out="$work/eval/navigate-in-view.json" && extra=(--clock fixed --goal-in-view)
+              [ "$run" = recognition ] && out="$work/eval/navigate-recognition.json" && cfg="$here/eval-navigate-recognition.json" \
+                && extra=(--clock fixed --recognition-weights "$here/encoder.safetensors")
               "$relnwm" eval navigate --seed 1000 --episodes 50 --model "$work/model.safetensors" --weights "$weights" \
-                --config "$here/eval-navigate.json" "${extra[@]}" --json "$out" --no-progress
+                --config "$cfg" "${extra[@]}" --json "$out" --no-progress
             done ;;
     ablation)  # the paper's Table 3 on simulator data: the same recipe for the full model and both baselines
             for variant in full concat cnn; do

@@ -22,13 +22,21 @@ TEST(ShippedConfigs, ServerConfigsLoadAndValidate) {
     ServeConfig c;
     ASSERT_NO_THROW(c = config::from_json<ServeConfig>(config::load_file(kConfig + name), "")) << name;
     EXPECT_NO_THROW(c.validate());
+    // the files they name exist (relative paths: to the config file's folder, as serve resolves them)
+    for (const std::string& file : {c.model, c.encoder_weights, c.recognition_weights})
+      if (!file.empty()) {
+        EXPECT_TRUE(std::filesystem::exists(kConfig + file)) << file;
+      }
   }
 }
 
 TEST(ShippedConfigs, DemoConfigsLoadAndValidate) {
-  NavigateEvalConfig e;
-  ASSERT_NO_THROW(e = config::from_json<NavigateEvalConfig>(config::load_file(kConfig + "demo/eval-navigate.json"), ""));
-  EXPECT_NO_THROW(e.validate());
+  for (const char* name : {"demo/eval-navigate.json", "demo/eval-navigate-recognition.json"}) {
+    SCOPED_TRACE(name);
+    NavigateEvalConfig e;
+    ASSERT_NO_THROW(e = config::from_json<NavigateEvalConfig>(config::load_file(kConfig + name), ""));
+    EXPECT_NO_THROW(e.validate());
+  }
   std::vector<std::string> models = {"demo/model.json", "demo/model-concat.json", "demo/model-cnn.json"};
   for (const auto& f : std::filesystem::directory_iterator(kConfig + "demo/sizes")) models.push_back("demo/sizes/" + f.path().filename().string());
   EXPECT_GE(models.size(), 7u);
